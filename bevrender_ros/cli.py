@@ -1,0 +1,28 @@
+"""The ``bevrender`` command: one subcommand per job (simulate, evaluate, ...)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the top-level parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog='bevrender',
+        description='BEVRender localization against an aerial map: simulate worlds, evaluate, '
+                    'train, export, replay bags, benchmark.')
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    from bevrender_ros.sim import cli as sim_cli
+    sim_cli.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``bevrender`` console script."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""THE image decoder: ``sensor_msgs/Image`` and ``CompressedImage`` <-> numpy RGB, without cv_bridge.
+
+Works on any object with the message's fields (rclpy messages and rosbags dataclasses alike).
+Honours ``step`` (row padding), ``is_bigendian`` and the common encodings of
+``sensor_msgs/image_encodings.hpp``; everything else raises :class:`ImageDecodeError` with a
+message naming the field and what was expected.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+
+#: encoding -> (channels, numpy dtype, conversion to RGB or None for already-RGB)
+_ENCODINGS: dict[str, tuple[int, str, int | None]] = {
+    'rgb8': (3, 'u1', None),
+    'bgr8': (3, 'u1', cv2.COLOR_BGR2RGB),
+    'rgba8': (4, 'u1', cv2.COLOR_RGBA2RGB),
+    'bgra8': (4, 'u1', cv2.COLOR_BGRA2RGB),
+    'mono8': (1, 'u1', cv2.COLOR_GRAY2RGB),
+    '8UC1': (1, 'u1', cv2.COLOR_GRAY2RGB),
+    '8UC3': (3, 'u1', cv2.COLOR_BGR2RGB),  # OpenCV's default channel order
+    'rgb16': (3, 'u2', None),
+    'bgr16': (3, 'u2', cv2.COLOR_BGR2RGB),
+    'rgba16': (4, 'u2', cv2.COLOR_RGBA2RGB),
+    'bgra16': (4, 'u2', cv2.COLOR_BGRA2RGB),
+    'mono16': (1, 'u2', cv2.COLOR_GRAY2RGB),
+    '16UC1': (1, 'u2', cv2.COLOR_GRAY2RGB),
+    'bayer_rggb8': (1, 'u1', cv2.COLOR_BayerRG2RGB),
+    'bayer_bggr8': (1, 'u1', cv2.COLOR_BayerBG2RGB),
+    'bayer_gbrg8': (1, 'u1', cv2.COLOR_BayerGB2RGB),
+    'bayer_grbg8': (1, 'u1', cv2.COLOR_BayerGR2RGB),
+    'yuv422': (2, 'u1', cv2.COLOR_YUV2RGB_UYVY),  # = uyvy
+    'uyvy': (2, 'u1', cv2.COLOR_YUV2RGB_UYVY),
+    'yuyv': (2, 'u1', cv2.COLOR_YUV2RGB_YUYV),
+}
+
+#: Refuse images larger than this many pixels (a garbage header must not allocate gigabytes).
+MAX_PIXELS = 50_000_000
+
+
+class ImageDecodeError(ValueError):
+    """An image message cannot be decoded; the message says which field is wrong."""
+
+
+def decode_image(msg: Any) -> np.ndarray:
+    """Decode a ``sensor_msgs/Image`` into an ``(H, W, 3)`` uint8 RGB array (a new array).
+
+    16-bit encodings are scaled to 8 bits. Raises :class:`ImageDecodeError`.
+    """
+    encoding = str(msg.encoding)
+    if encoding not in _ENCODINGS:
+        raise ImageDecodeError(f'unsupported encoding {encoding!r}; supported: '
+                               f'{", ".join(sorted(_ENCODINGS))}')
+    channels, kind, conversion = _ENCODINGS[encoding]
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if height <= 0 or width <= 0:
+        raise ImageDecodeError(f'empty image: width={width}, height={height}')
+    if height * width > MAX_PIXELS:
+        raise ImageDecodeError(f'image of {width}x{height} px exceeds {MAX_PIXELS} pixels')
+    itemsize = 2 if kind == 'u2' else 1
+    row_bytes = width * channels * itemsize
+    if step < row_bytes:
+        raise ImageDecodeError(f'step {step} is smaller than width*bytes_per_pixel = {row_bytes}'
+                               f' for {encoding}')
+    data = msg.data
+    buffer = np.frombuffer(data if isinstance(data, (bytes, bytearray, memoryview))
+                           else np.asarray(data, dtype=np.uint8), dtype=np.uint8)
+    # The last row needs only row_bytes (some drivers omit the final padding).
+    needed = step * (height - 1) + row_bytes
+    if buffer.size < needed:
+        raise ImageDecodeError(f'data has {buffer.size} bytes, expected step*height = '
+                               f'{step * height} ({width}x{height} {encoding})')
+    if buffer.size < step * height:
+        buffer = np.concatenate([buffer, np.zeros(step * height - buffer.size, np.uint8)])
+    rows = buffer[:step * height].reshape(height, step)[:, :row_bytes]
+    big_endian_data = bool(msg.is_bigendian)
+    dtype = np.dtype(('>' if big_endian_data else '<') + kind) if kind == 'u2' else np.uint8
+    pixels = np.ascontiguousarray(rows).view(dtype).reshape(height, width, channels)
+    if kind == 'u2':
+        pixels = (pixels.astype(np.uint16) >> 8).astype(np.uint8)
+    if conversion is None:
+        return np.ascontiguousarray(pixels)
+    src = pixels[:, :, 0] if channels == 1 else pixels
+    return cv2.cvtColor(np.ascontiguousarray(src), conversion)
+
+
+def decode_compressed(msg: Any) -> np.ndarray:
+    """Decode a ``sensor_msgs/CompressedImage`` (JPEG/PNG/...) into ``(H, W, 3)`` uint8 RGB."""
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    if data.size == 0:
+        raise ImageDecodeError(f'compressed image (format {msg.format!r}) has no data')
+    decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    if decoded is None:
+        raise ImageDecodeError(f'compressed image (format {msg.format!r}, {data.size} bytes) '
+                               'could not be decoded: corrupt or unsupported codec')
+    if decoded.shape[0] * decoded.shape[1] > MAX_PIXELS:
+        raise ImageDecodeError(f'decoded image {decoded.shape[1]}x{decoded.shape[0]} px exceeds '
+                               f'{MAX_PIXELS} pixels')
+    # compressed_image_transport's format says e.g. "rgb8; jpeg compressed bgr8": imdecode
+    # always returns BGR, whatever the original pixel format was.
+    return cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
+
+
+def image_fields(rgb: np.ndarray) -> dict[str, Any]:
+    """Fields of an ``rgb8`` ``sensor_msgs/Image`` for an ``(H, W, 3)`` uint8 RGB array."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f'expected (H, W, 3) uint8, got {rgb.dtype} {rgb.shape}')
+    return {'height': int(rgb.shape[0]), 'width': int(rgb.shape[1]), 'encoding': 'rgb8',
+            'is_bigendian': 0, 'step': int(rgb.shape[1] * 3),
+            'data': np.ascontiguousarray(rgb).reshape(-1)}
+
+
+def jpeg_bytes(rgb: np.ndarray, quality: int = 90) -> bytes:
+    """Encode ``(H, W, 3)`` uint8 RGB as JPEG bytes (for ``CompressedImage``, format 'jpeg')."""
+    ok, buf = cv2.imencode('.jpg', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError('JPEG encoding failed')
+    return buf.tobytes()
+
