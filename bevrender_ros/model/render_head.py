@@ -1,0 +1,82 @@
+"""The render head of the paper's Table I: BEV features ``(B, C, l, w)`` -> RGB ``(B, 3, S, S)``.
+
+Width ``w0`` = 64 at paper settings; ``conv`` = 3x3 conv without bias + BatchNorm::
+
+    decoder block 0   7x7 stride-2 conv C -> w0 + BN + ReLU              (l/2)
+    decoder block 1   4 x conv w0 -> w0, ReLU
+    decoder block 2   4 x conv, w0 -> 2 w0 -> 2 w0 ...
+    decoder block 3   4 x conv, 2 w0 -> w0 -> w0 ...
+    upsample block 0  bilinear x2, 2 x conv w0 -> w0/2                   (l)
+    upsample block 1  bilinear x2, 2 x conv w0/2 -> w0/4                 (2 l)
+    upsample block 2  bilinear x2, 2 x conv w0/4 -> w0/4                 (4 l)
+    upsample block 3  bilinear x2, conv w0/4 -> w0/8, 1x1 conv -> 3, sigmoid   (8 l)
+
+28 cells give 224 px. The last block ends in a biased 1x1 conv and the sigmoid, like the
+reference code (Table I's "(Conv2d + BN) x 2 + Sigmoid" would put a BN right before the
+sigmoid). With ``inner_relu`` every conv + BN is followed by a ReLU; otherwise (the reference)
+only the end of each block is, which makes each block's 4 convs a single linear map. If ``8 l``
+(or ``8 w``) differs from the render size, the image is bilinearly resized to it at the end.
+"""
+
+from __future__ import annotations
+
+from typing import List
+
+import torch
+from torch import nn, Tensor
+import torch.nn.functional as F
+
+
+def _conv_stack(widths: List[int], inner_relu: bool, first_kernel: int = 3,
+                first_stride: int = 1) -> List[nn.Module]:
+    """Conv + BN layers ``widths[0] -> widths[1] -> ...``, ReLU inside if asked and at the end."""
+    layers: List[nn.Module] = []
+    for i in range(len(widths) - 1):
+        k = first_kernel if i == 0 else 3
+        s = first_stride if i == 0 else 1
+        layers.append(nn.Conv2d(widths[i], widths[i + 1], k, stride=s, padding=k // 2,
+                                bias=False))
+        layers.append(nn.BatchNorm2d(widths[i + 1]))
+        if inner_relu or i == len(widths) - 2:
+            layers.append(nn.ReLU(inplace=True))
+    return layers
+
+
+class RenderHead(nn.Module):
+    """``(B, C, l, w)`` BEV features -> ``(B, 3, render_size, render_size)`` in [0, 1]."""
+
+    def __init__(self, in_channels: int, render_size: int, width: int = 64,
+                 inner_relu: bool = True) -> None:
+        super().__init__()
+        w0, w2, w4, w8 = width, width // 2, width // 4, width // 8
+        self.render_size = int(render_size)
+        self.decoder0 = nn.Sequential(*_conv_stack([in_channels, w0], True, 7, 2))
+        self.decoder1 = nn.Sequential(*_conv_stack([w0] * 5, inner_relu))
+        self.decoder2 = nn.Sequential(*_conv_stack([w0] + [2 * w0] * 4, inner_relu))
+        self.decoder3 = nn.Sequential(*_conv_stack([2 * w0] + [w0] * 4, inner_relu))
+        self.upsample0 = nn.Sequential(*_conv_stack([w0, w2, w2], inner_relu))
+        self.upsample1 = nn.Sequential(*_conv_stack([w2, w4, w4], inner_relu))
+        self.upsample2 = nn.Sequential(*_conv_stack([w4, w4, w4], inner_relu))
+        last: List[nn.Module] = [nn.Conv2d(w4, w8, 3, padding=1, bias=False), nn.BatchNorm2d(w8)]
+        if inner_relu:
+            last.append(nn.ReLU(inplace=True))
+        last.append(nn.Conv2d(w8, 3, 1))
+        self.upsample3 = nn.Sequential(*last)
+
+    @staticmethod
+    def _up(x: Tensor) -> Tensor:
+        return F.interpolate(x, scale_factor=2.0, mode='bilinear', align_corners=False)
+
+    def forward(self, bev: Tensor) -> Tensor:
+        """``(B, C, l, w)`` -> ``(B, 3, S, S)`` RGB in [0, 1] (S = render size)."""
+        # Channels-last runs the oneDNN convs ~25 % faster on CPU; the output is made contiguous.
+        x = bev.contiguous(memory_format=torch.channels_last)
+        x = self.decoder3(self.decoder2(self.decoder1(self.decoder0(x))))
+        x = self.upsample0(self._up(x))
+        x = self.upsample1(self._up(x))
+        x = self.upsample2(self._up(x))
+        x = self.upsample3(self._up(x)).sigmoid().contiguous()
+        if x.shape[-2] != self.render_size or x.shape[-1] != self.render_size:
+            x = F.interpolate(x, size=[self.render_size, self.render_size], mode='bilinear',
+                              align_corners=False)
+        return x
