@@ -13,8 +13,17 @@ def build_parser() -> argparse.ArgumentParser:
         description='BEVRender localization against an aerial map: simulate worlds, evaluate, '
                     'train, export, replay bags, benchmark.')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    # Imported here so that `bevrender --help` stays fast and a broken optional part (e.g. the
+    # network) cannot take the other subcommands down with it.
+    from bevrender_ros.evaluation import cli as evaluation_cli
+    from bevrender_ros import demo, replay
     from bevrender_ros.sim import cli as sim_cli
+    from bevrender_ros.training import cli as training_cli
     sim_cli.register(sub)
+    evaluation_cli.register(sub)
+    replay.register(sub)
+    training_cli.register(sub)
+    demo.register(sub)
     return parser
 
 

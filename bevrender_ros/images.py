@@ -121,3 +121,8 @@ def jpeg_bytes(rgb: np.ndarray, quality: int = 90) -> bytes:
         raise ValueError('JPEG encoding failed')
     return buf.tobytes()
 
+
+
+def decode_any(msg: Any) -> np.ndarray:
+    """Decode an ``Image`` or a ``CompressedImage`` (told apart by its ``format`` field)."""
+    return decode_compressed(msg) if hasattr(msg, 'format') else decode_image(msg)

@@ -61,12 +61,19 @@ class IpmRenderer:
         self.valid = np.isfinite(depths.min(axis=0))
         self._owner[~self.valid] = -1
 
-    def render(self, images: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    name = 'ipm'
+
+    def reset(self) -> None:
+        """Nothing to forget: a single-frame renderer."""
+
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Project the images onto the ground.
 
         Args:
             images: one ``(H, W, 3)`` uint8 RGB image per camera, in rig order, each of the
                 camera's calibrated size.
+            odom_pose: unused (the renderer keeps no history); part of the renderer interface.
 
         Returns:
             ``bev`` ``(N, N, 3)`` uint8 heading-up, and ``valid`` ``(N, N)`` bool (a ground point
@@ -131,6 +138,8 @@ class AccumulatingIpm:
     trustworthy.
     """
 
+    name = 'ipm-accum'
+
     def __init__(self, renderer: IpmRenderer, frames: int = 10) -> None:
         if frames < 1:
             raise ValueError(f'frames must be >= 1, got {frames}')
@@ -138,12 +147,20 @@ class AccumulatingIpm:
         self.frames = frames
         self._history: deque[tuple[SE2, np.ndarray, np.ndarray]] = deque(maxlen=frames - 1)
 
+    @property
+    def geometry(self) -> BevGeometry:
+        """The output raster's geometry (that of the single-frame renderer)."""
+        return self.renderer.geometry
+
     def reset(self) -> None:
         """Forget the history (e.g. after a time jump)."""
         self._history.clear()
 
-    def render(self, images: list[np.ndarray], odom_pose: SE2) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Render the fused BEV for the current frame at ``odom_pose`` (``T_odom_base``)."""
+        if odom_pose is None:
+            raise ValueError('AccumulatingIpm needs the odom pose of every frame')
         bev, valid = self.renderer.render(images)
         fused, fused_valid = bev.copy(), valid.copy()
         geometry = self.renderer.geometry

@@ -126,9 +126,19 @@ class PoseBuffer:
         self._poses.clear()
 
     @property
+    def oldest_stamp_ns(self) -> int | None:
+        """Stamp of the oldest pose, or None when empty."""
+        return self._stamps[0] if self._stamps else None
+
+    @property
     def newest_stamp_ns(self) -> int | None:
         """Stamp of the newest pose, or None when empty."""
         return self._stamps[-1] if self._stamps else None
+
+    @property
+    def newest_pose(self) -> SE2 | None:
+        """The newest pose, or None when empty."""
+        return self._poses[-1] if self._poses else None
 
     def add(self, stamp_ns: int, pose: SE2) -> bool:
         """Append a pose; returns False (and ignores it) when it is not newer than the last."""

@@ -37,3 +37,13 @@ def rig() -> list[PinholeCamera]:
     return [PinholeCamera(name, 320, 200, k, camera_mount([0.0, 0.0, 1.8], yaw, math.radians(12)))
             for name, yaw in (('left', math.radians(60)), ('front', 0.0),
                               ('right', math.radians(-60)))]
+
+
+@pytest.fixture(scope='session')
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> 'Path':
+    """A small offroad world (400 m map, 36 frames = 12 s), made once per test session."""
+    from pathlib import Path
+    from bevrender_ros.sim.simulate import simulate
+    out = Path(tmp_path_factory.mktemp('tiny_world'))
+    simulate(out, preset='offroad', seed=5, frames=36, map_size_m=400.0, progress=False)
+    return out

@@ -1,0 +1,1 @@
+"""Offline evaluation: replay recordings through the localizer core, the paper's metrics, plots."""

@@ -1,0 +1,293 @@
+"""Temporal filter of the ``map <- odom`` correction from gated registration fixes.
+
+VIO gives ``T_odom_base`` (smooth, drifting); registration gives occasional fixes of
+``T_map_base`` with a covariance (noisy, sometimes wrong). The filter estimates the correction
+``C = T_map_odom`` so that ``T_map_base = C @ T_odom_base`` (REP-105: map -> odom -> base_link).
+
+State ``c = (x, y, yaw)`` of ``C`` (m, m, rad; ROS yaw), covariance ``P`` (3, 3) in that order.
+The correction is modelled as a random walk driven by VIO drift:
+
+* ``predict``: the drift of the VIO since the last call, ``eps`` in ``base_link`` (forward,
+  left, yaw) with variances growing with distance travelled and with time, enters as
+  ``C <- C @ (O eps O^-1)`` (the error happens at the vehicle, not at the odom origin), i.e.
+  ``P += L Q L^T`` with ``L = [[R(yaw_c) R(yaw_o), -R(yaw_c) J p_o], [0, 0, 1]]``, ``J`` the 90 deg
+  rotation, ``p_o`` the odom position. A yaw drift thus turns the correction about the vehicle's
+  current position and leaves the current map position's uncertainty unchanged.
+* ``update``: the fix measures ``h(c) = c_xy + R(yaw_c) p_o`` (and ``yaw_c + yaw_o`` when the fix
+  has a heading covariance): an EKF update with the Jacobian
+  ``H = [[1, 0, (J R(yaw_c) p_o)_x], [0, 1, (J R(yaw_c) p_o)_y], [0, 0, 1]]``: the correction's yaw
+  rotates the odom position, so position fixes far from the odom origin also observe the yaw.
+  Outliers: squared Mahalanobis distance of the innovation against a chi-square gate; accepted
+  fixes are optionally down-weighted (Huber or Cauchy) by inflating their covariance. Joseph-form
+  covariance update.
+
+ROS-free; the localizer uses ``map_pose(odom)`` as the prior of the next search and
+``pose_covariance(odom)`` for the matcher's Mahalanobis gate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+import math
+from typing import Any
+
+import numpy as np
+from scipy.special import gammaincinv
+
+from bevrender_ros.geometry import SE2, wrap_angle
+
+#: Robust reweighting of accepted fixes.
+ROBUST_LOSSES = ('none', 'huber', 'cauchy')
+#: A fix heading variance above this (rad^2; a standard deviation beyond 180 deg), or an
+#: infinite one, means "heading not measured": the fix is used as position-only.
+UNMEASURED_YAW_ABOVE = math.pi ** 2
+
+_J = np.array([[0.0, -1.0], [1.0, 0.0]])  # d R(a) / d a = J R(a)
+
+
+def _rot(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s], [s, c]])
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """Chi-square quantile (inverse CDF) for ``dof`` degrees of freedom."""
+    return float(2.0 * gammaincinv(dof / 2.0, probability))
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Settings of :class:`CorrectionFilter`.
+
+    Attributes:
+        gate_probability: chi-square probability of the Mahalanobis gate (0..1); an innovation
+            outside it is an outlier (0.999: 13.8 for 2 dof, 16.3 for 3 dof).
+        robust: reweighting of accepted fixes: ``'none'``, ``'huber'`` or ``'cauchy'``.
+        robust_k: scale of the robust loss in Mahalanobis units (sigmas): fixes beyond it are
+            down-weighted (Huber: weight ``k / d``; Cauchy: ``1 / (1 + d^2 / k^2)``).
+        drift_xy_per_sqrt_m: VIO position random walk per metre travelled, along each axis
+            (m / sqrt(m)); 0.05 gives 0.5 m after 100 m.
+        drift_yaw_per_sqrt_m: VIO heading random walk per metre travelled (rad / sqrt(m)).
+        drift_xy_per_sqrt_s: VIO position random walk per second (m / sqrt(s)), also at rest.
+        drift_yaw_per_sqrt_s: VIO heading random walk per second (rad / sqrt(s)).
+        init_sigma_yaw_rad: heading standard deviation assumed when the filter is initialised
+            from a fix without heading covariance (rad).
+    """
+
+    gate_probability: float = 0.999
+    robust: str = 'huber'
+    robust_k: float = 2.0
+    drift_xy_per_sqrt_m: float = 0.05
+    drift_yaw_per_sqrt_m: float = 0.002
+    drift_xy_per_sqrt_s: float = 0.01
+    drift_yaw_per_sqrt_s: float = 0.0005
+    init_sigma_yaw_rad: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not (0.0 < float(self.gate_probability) < 1.0):
+            raise ValueError(f'FilterConfig.gate_probability: expected a number in (0, 1), '
+                             f'got {self.gate_probability!r}')
+        if self.robust not in ROBUST_LOSSES:
+            raise ValueError(f'FilterConfig.robust: expected one of {list(ROBUST_LOSSES)}, '
+                             f'got {self.robust!r}')
+        for name in ('robust_k', 'init_sigma_yaw_rad'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f'FilterConfig.{name}: expected a positive number, got {value!r}')
+        for name in ('drift_xy_per_sqrt_m', 'drift_yaw_per_sqrt_m', 'drift_xy_per_sqrt_s',
+                     'drift_yaw_per_sqrt_s'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value >= 0 and math.isfinite(value)):
+                raise ValueError(f'FilterConfig.{name}: expected a non-negative number, '
+                                 f'got {value!r}')
+
+    @staticmethod
+    def from_dict(values: dict[str, Any]) -> FilterConfig:
+        """Build from a plain dict; unknown keys raise ``ValueError``."""
+        known = {f.name for f in fields(FilterConfig)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f'unknown filter keys {unknown}; expected some of {sorted(known)}')
+        return FilterConfig(**values)
+
+
+class CorrectionFilter:
+    """EKF of ``T_map_odom`` with outlier gating; see the module docstring for the model."""
+
+    def __init__(self, config: FilterConfig | None = None) -> None:
+        self.config = config or FilterConfig()
+        self._gate = {dof: chi2_quantile(self.config.gate_probability, dof) for dof in (2, 3)}
+        self._c = np.zeros(3)
+        self._p = np.eye(3)
+        self._initialized = False
+        self._last_odom: SE2 | None = None
+        #: Accepted / rejected fix counts since construction or the last reset.
+        self.n_accepted = 0
+        self.n_rejected = 0
+        #: Squared Mahalanobis distance of the last fix offered to :meth:`update` (nan before).
+        self.last_mahalanobis_sq = math.nan
+
+    # --- state -----------------------------------------------------------------------------
+    @property
+    def initialized(self) -> bool:
+        """Whether the correction has been set (by :meth:`reset` or a first fix)."""
+        return self._initialized
+
+    @property
+    def correction(self) -> SE2:
+        """The estimate of ``T_map_odom`` (identity before initialisation)."""
+        return SE2(float(self._c[0]), float(self._c[1]), float(self._c[2]))
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """``(3, 3)`` covariance of the correction (x, y in m; yaw in rad); a copy."""
+        return self._p.copy()
+
+    def map_pose(self, odom_pose: SE2) -> SE2:
+        """Return the filtered ``T_map_base`` for an odometry pose ``T_odom_base``."""
+        return self.correction @ odom_pose
+
+    def pose_covariance(self, odom_pose: SE2) -> np.ndarray:
+        """``(3, 3)`` covariance of :meth:`map_pose` (x, y, yaw in ``map``), from ``P`` alone."""
+        h = self._jacobian(odom_pose)
+        return h @ self._p @ h.T
+
+    # --- initialisation ----------------------------------------------------------------------
+    def reset(self, correction: SE2, covariance: np.ndarray) -> None:
+        """Set the correction ``T_map_odom`` and its ``(3, 3)`` covariance; clears the counts."""
+        cov = np.asarray(covariance, float)
+        if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+            raise ValueError(f'correction covariance must be a finite (3, 3) array, got '
+                             f'shape {cov.shape}')
+        self._c = np.array(correction.as_tuple(), float)
+        self._p = 0.5 * (cov + cov.T)
+        self._initialized = True
+        self.n_accepted = 0
+        self.n_rejected = 0
+        self.last_mahalanobis_sq = math.nan
+
+    def reset_from_pose(self, map_pose: SE2, pose_cov: np.ndarray, odom_pose: SE2) -> None:
+        """Initialise from a vehicle pose in ``map`` (e.g. rviz's initial pose) at ``odom_pose``.
+
+        Args:
+            map_pose: ``T_map_base``.
+            pose_cov: ``(2, 2)`` position or ``(3, 3)`` (x, y, yaw) covariance of ``map_pose``;
+                a 2x2 (or an unmeasured heading) gets ``init_sigma_yaw_rad`` for the heading.
+            odom_pose: ``T_odom_base`` at the same time.
+        """
+        cov = self._pose_cov3(pose_cov)
+        c = map_pose @ odom_pose.inverse()
+        # c_xy = f_xy - R(c_yaw) p_o, c_yaw = f_yaw - o_yaw: Jacobian w.r.t. the pose (f).
+        g = np.eye(3)
+        g[:2, 2] = -_J @ _rot(c.yaw) @ np.array([odom_pose.x, odom_pose.y])
+        self.reset(c, g @ cov @ g.T)
+        self._last_odom = odom_pose
+
+    # --- filter steps ------------------------------------------------------------------------
+    def predict(self, odom_pose: SE2, dt: float = 0.0, distance_m: float | None = None) -> None:
+        """Grow the covariance by the VIO drift since the last odometry pose.
+
+        Args:
+            odom_pose: the current ``T_odom_base``.
+            dt: time since the last call (s), for the per-second drift.
+            distance_m: distance travelled (m); default: straight line from the last odometry
+                pose given to :meth:`predict`/:meth:`update`.
+        """
+        if dt < 0 or (distance_m is not None and distance_m < 0):
+            raise ValueError(f'dt and distance_m must be non-negative, got {dt}, {distance_m}')
+        last, self._last_odom = self._last_odom, odom_pose
+        if not self._initialized:
+            return
+        if distance_m is None:
+            distance_m = 0.0 if last is None else odom_pose.distance_to(last)
+        cfg = self.config
+        var_xy = cfg.drift_xy_per_sqrt_m ** 2 * distance_m + cfg.drift_xy_per_sqrt_s ** 2 * dt
+        var_yaw = (cfg.drift_yaw_per_sqrt_m ** 2 * distance_m
+                   + cfg.drift_yaw_per_sqrt_s ** 2 * dt)
+        if var_xy == 0.0 and var_yaw == 0.0:
+            return
+        rc = _rot(self._c[2])
+        lmat = np.zeros((3, 3))
+        lmat[:2, :2] = rc @ _rot(odom_pose.yaw)
+        lmat[:2, 2] = -rc @ _J @ np.array([odom_pose.x, odom_pose.y])
+        lmat[2, 2] = 1.0
+        q = np.diag([var_xy, var_xy, var_yaw])
+        self._p = self._p + lmat @ q @ lmat.T
+
+    def update(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Fuse one fix; returns whether it passed the gate.
+
+        Args:
+            fix_pose: the registration fix ``T_map_base``.
+            fix_cov: ``(2, 2)`` position covariance (m^2; the fix heading is then ignored, as it
+                is the prior's without a yaw search) or ``(3, 3)`` (x, y, yaw) covariance; a
+                heading variance above :data:`UNMEASURED_YAW_ABOVE` (or inf) counts as 2x2.
+            odom_pose: ``T_odom_base`` at the fix's stamp; :meth:`predict` runs to it first.
+
+        The first fix of an uninitialised filter initialises it (and is accepted).
+        """
+        cov = np.asarray(fix_cov, float)
+        if cov.shape == (3, 3) and not cov[2, 2] <= UNMEASURED_YAW_ABOVE:
+            cov = cov[:2, :2]  # the heading is unmeasured (e.g. the prior's, without yaw search)
+        if cov.shape not in ((2, 2), (3, 3)) or not np.all(np.isfinite(cov)):
+            raise ValueError(f'fix covariance must be a finite (2, 2) or (3, 3) array, got '
+                             f'{cov.tolist() if cov.size <= 9 else cov.shape}')
+        if not self._initialized:
+            self.reset_from_pose(fix_pose, cov, odom_pose)
+            self.n_accepted = 1
+            return True
+        self.predict(odom_pose)
+        dof = cov.shape[0]
+        h = self._jacobian(odom_pose)[:dof]
+        pred = self.map_pose(odom_pose)
+        innov = np.array([fix_pose.x - pred.x, fix_pose.y - pred.y,
+                          wrap_angle(fix_pose.yaw - pred.yaw)])[:dof]
+        s = h @ self._p @ h.T + cov
+        d2 = float(innov @ np.linalg.solve(s, innov))
+        self.last_mahalanobis_sq = d2
+        if not d2 <= self._gate[dof]:
+            self.n_rejected += 1
+            return False
+        weight = self._robust_weight(math.sqrt(d2))
+        r = cov / weight
+        s = h @ self._p @ h.T + r
+        k = np.linalg.solve(s, h @ self._p).T  # P H^T S^-1 (S, P symmetric)
+        self._c = self._c + k @ innov
+        self._c[2] = wrap_angle(self._c[2])
+        a = np.eye(3) - k @ h
+        p = a @ self._p @ a.T + k @ r @ k.T  # Joseph form: stays symmetric positive definite
+        self._p = 0.5 * (p + p.T)
+        self.n_accepted += 1
+        return True
+
+    # --- helpers -----------------------------------------------------------------------------
+    def _jacobian(self, odom_pose: SE2) -> np.ndarray:
+        """d(C @ O)/dc: (3, 3), rows (x, y, yaw) of the map pose, columns (x, y, yaw) of c."""
+        h = np.eye(3)
+        h[:2, 2] = _J @ _rot(self._c[2]) @ np.array([odom_pose.x, odom_pose.y])
+        return h
+
+    def _robust_weight(self, d: float) -> float:
+        k = self.config.robust_k
+        if self.config.robust == 'huber':
+            return 1.0 if d <= k else k / d
+        if self.config.robust == 'cauchy':
+            return 1.0 / (1.0 + (d / k) ** 2)
+        return 1.0
+
+    def _pose_cov3(self, cov: np.ndarray) -> np.ndarray:
+        cov = np.asarray(cov, float)
+        if cov.shape == (3, 3) and cov[2, 2] <= UNMEASURED_YAW_ABOVE:
+            return cov
+        if cov.shape == (3, 3):
+            cov = cov[:2, :2]
+        if cov.shape == (2, 2):
+            out = np.zeros((3, 3))
+            out[:2, :2] = cov
+            out[2, 2] = self.config.init_sigma_yaw_rad ** 2
+            return out
+        raise ValueError(f'pose covariance must be (2, 2) or (3, 3), got shape {cov.shape}')
+
+
+__all__ = ['CorrectionFilter', 'FilterConfig', 'ROBUST_LOSSES', 'UNMEASURED_YAW_ABOVE',
+           'chi2_quantile']

@@ -1,0 +1,103 @@
+"""Assemble localizer frames (synchronised camera set + VIO pose at the image stamp).
+
+The node and the offline evaluation feed the same :class:`FrameAssembler` with the messages they
+receive, so both see exactly the same frames. Camera messages are kept raw until a frame is
+complete; decoding happens later, only for frames that are processed.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from bevrender_ros.geometry import SE2
+from bevrender_ros.sync import ApproximateSync, PoseBuffer
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One synchronised camera set with the VIO pose at its stamp.
+
+    Attributes:
+        stamp_ns: the newest camera stamp of the set (ns); fixes carry this stamp.
+        images: raw camera messages in rig order (decode with :mod:`bevrender_ros.images`).
+        odom_pose: ``T_odom_base`` interpolated at ``stamp_ns``.
+    """
+
+    stamp_ns: int
+    images: list[Any]
+    odom_pose: SE2
+
+
+@dataclass
+class AssemblerStats:
+    """Counts for diagnostics."""
+
+    frames: int = 0
+    dropped_no_odom: int = 0
+    odom_rejected: int = 0
+
+
+class FrameAssembler:
+    """Camera sync + VIO interpolation, tolerant of VIO arriving after the images.
+
+    Args:
+        n_cameras: number of camera streams.
+        slop_ns: camera sync slop (ns).
+        queue_size: per-camera sync queue.
+        max_pending: synchronised sets waiting for VIO to reach their stamp, at most; older ones
+            are dropped (and counted) so a stopped VIO cannot grow a queue.
+        odom_buffer: the VIO buffer (default: 10 s history, 0.1 s extrapolation).
+    """
+
+    def __init__(self, n_cameras: int, slop_ns: int, queue_size: int = 5,
+                 max_pending: int = 3, odom_buffer: PoseBuffer | None = None) -> None:
+        self.sync: ApproximateSync[Any] = ApproximateSync(n_cameras, slop_ns, queue_size)
+        self.odom = odom_buffer if odom_buffer is not None else PoseBuffer()
+        self.max_pending = max_pending
+        self._pending: deque[tuple[int, list[Any]]] = deque()
+        self.stats = AssemblerStats()
+
+    def reset(self) -> None:
+        """Forget queued messages and VIO history (time jump); queued sets count as dropped."""
+        self.sync.reset()
+        self.stats.dropped_no_odom += len(self._pending)
+        self._pending.clear()
+        self.odom.clear()
+
+    def add_image(self, index: int, stamp_ns: int, msg: Any) -> list[Frame]:
+        """Add a camera message; returns the frames that became complete (usually 0 or 1)."""
+        synced = self.sync.add(index, stamp_ns, msg)
+        if synced is not None:
+            self._pending.append(synced)
+            while len(self._pending) > self.max_pending:
+                # VIO is late or stopped: keep the newest sets, count the others.
+                self._pending.popleft()
+                self.stats.dropped_no_odom += 1
+        return self._release()
+
+    def add_odom(self, stamp_ns: int, pose: SE2) -> list[Frame]:
+        """Add a VIO pose (``T_odom_base``); returns frames that became complete."""
+        if not self.odom.add(stamp_ns, pose):
+            self.stats.odom_rejected += 1
+        return self._release()
+
+    def _release(self) -> list[Frame]:
+        out: list[Frame] = []
+        while self._pending:
+            stamp, images = self._pending[0]
+            pose = self.odom.lookup(stamp)
+            if pose is not None:
+                self._pending.popleft()
+                out.append(Frame(stamp, images, pose))
+                self.stats.frames += 1
+                continue
+            oldest = self.odom.oldest_stamp_ns
+            if oldest is not None and stamp < oldest:
+                # The VIO history starts after this stamp: it will never be covered.
+                self._pending.popleft()
+                self.stats.dropped_no_odom += 1
+                continue
+            break  # VIO has not reached this stamp yet
+        return out

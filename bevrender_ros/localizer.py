@@ -1,0 +1,195 @@
+"""The ROS-free localizer core: one frame in, one (gated) pose fix and a filtered pose out.
+
+Per frame: decode the camera images, render a heading-up BEV (network or IPM), search the map
+around the prior with NCC, gate the match, update the ``map <- odom`` correction filter. The
+node and ``bevrender evaluate`` both call :meth:`Localizer.process`, so their outputs agree.
+
+Frames: the prior, fixes and filtered poses are ``T_map_base`` (``map``); the VIO pose is
+``T_odom_base`` (``odom``). Before an initial pose is known the localizer only reports that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import time
+from typing import Protocol
+
+import numpy as np
+
+from bevrender_ros.filtering import CorrectionFilter, FilterConfig
+from bevrender_ros.frames import Frame
+from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.images import decode_any
+from bevrender_ros.maps import GeoMap
+from bevrender_ros.registration import MapMatcher, MatcherConfig, MatchResult
+
+
+#: Default standard deviations of an initial pose: x, y (m), yaw (rad).
+DEFAULT_INITIAL_SIGMAS = (3.0, 3.0, 0.05)
+
+
+class BevRenderer(Protocol):
+    """What the localizer needs from a BEV renderer (network, IPM, accumulating IPM)."""
+
+    name: str
+    geometry: BevGeometry  # the output raster: render_size px at map_resolution m/px
+
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Return a heading-up ``(N, N, 3)`` uint8 BEV and its ``(N, N)`` bool validity."""
+
+    def reset(self) -> None:
+        """Forget any temporal state (window, history)."""
+
+
+class NotInitialized(RuntimeError):
+    """No initial pose yet: the localizer does not know where on the map to search."""
+
+
+@dataclass
+class FrameResult:
+    """Everything the localizer computed for one frame.
+
+    Attributes:
+        stamp_ns: the frame's stamp (ns).
+        odom_pose: ``T_odom_base`` at the stamp.
+        prior: ``T_map_base`` the search was centred on.
+        match: the matcher's result (also for rejected matches), or None if it failed.
+        fix: the accepted per-frame fix (``T_map_base``), None when gated.
+        fix_covariance: 3x3 covariance of (x, y, yaw) of the fix (m^2, rad^2).
+        filtered: ``T_map_base`` from the correction filter after this frame.
+        filtered_covariance: 3x3 covariance of the filtered pose.
+        bev: the rendered BEV ``(N, N, 3)`` uint8, and ``bev_valid`` ``(N, N)`` bool.
+        timings_ms: wall time per stage (decode, render, match, filter).
+    """
+
+    stamp_ns: int
+    odom_pose: SE2
+    prior: SE2
+    match: MatchResult | None
+    fix: SE2 | None
+    fix_covariance: np.ndarray | None
+    filtered: SE2
+    filtered_covariance: np.ndarray
+    bev: np.ndarray
+    bev_valid: np.ndarray
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def score(self) -> float:
+        """Peak NCC of the match (NaN without a match)."""
+        return float(self.match.score) if self.match is not None else float('nan')
+
+
+class Localizer:
+    """Render -> match -> gate -> filter, for one vehicle on one map.
+
+    Args:
+        geo_map: the aerial map (loaded once).
+        renderer: produces the BEV from the decoded images; its ``geometry`` describes it.
+        matcher_config: NCC search settings and gates.
+        filter_config: correction-filter settings; ``None`` disables the filter, so every
+            search is centred on the VIO prior alone (the paper's setting) and the "filtered"
+            pose is the VIO-propagated initial pose.
+    """
+
+    def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
+                 matcher_config: MatcherConfig | None = None,
+                 filter_config: FilterConfig | None = None) -> None:
+        self.geo_map = geo_map
+        self.geometry = renderer.geometry
+        self.renderer = renderer
+        self.matcher = MapMatcher(geo_map, matcher_config or MatcherConfig(), self.geometry)
+        self.filter = CorrectionFilter(filter_config or FilterConfig())
+        self.use_filter = filter_config is not None
+        self._vio_correction: SE2 | None = None  # T_map_odom at initialisation
+        self._last_stamp_ns: int | None = None
+
+    @property
+    def initialized(self) -> bool:
+        """Whether an initial pose is known."""
+        return self._vio_correction is not None
+
+    def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
+        """Initialise (or re-initialise) with ``T_map_base`` known at ``T_odom_base``.
+
+        Args:
+            map_pose: the vehicle pose in ``map`` (e.g. rviz's 2D Pose Estimate).
+            odom_pose: the VIO pose at the same instant.
+            covariance: 3x3 covariance of (x, y, yaw) of ``map_pose``.
+        """
+        self._vio_correction = map_pose @ odom_pose.inverse()
+        self.filter.reset_from_pose(map_pose, np.asarray(covariance, dtype=float), odom_pose)
+        self._last_stamp_ns = None
+        self.renderer.reset()
+
+    def reset(self) -> None:
+        """Forget the initial pose, the filter and the renderer's window (time jump)."""
+        self._vio_correction = None
+        self.renderer.reset()
+
+    def prior(self, odom_pose: SE2) -> SE2:
+        """The pose the next search is centred on: filtered, or VIO alone without the filter."""
+        if self._vio_correction is None:
+            raise NotInitialized('no initial pose: set one with set_pose() / initialpose')
+        if self.use_filter:
+            return self.filter.map_pose(odom_pose)
+        return self._vio_correction @ odom_pose
+
+    def process(self, frame: Frame) -> FrameResult:
+        """Localize one frame. Raises :class:`NotInitialized` or an image decoding error."""
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        images = [decode_any(msg) for msg in frame.images]
+        t1 = time.perf_counter()
+        timings['decode'] = 1e3 * (t1 - t0)
+        return self.process_images(images, frame.stamp_ns, frame.odom_pose, timings)
+
+    def process_images(self, images: list[np.ndarray], stamp_ns: int, odom_pose: SE2,
+                       timings: dict[str, float] | None = None) -> FrameResult:
+        """Localize one frame of already-decoded ``(H, W, 3)`` uint8 RGB images (rig order)."""
+        timings = {} if timings is None else timings
+        prior = self.prior(odom_pose)
+        prior_cov = None
+        if self.use_filter:
+            dt = 0.0 if self._last_stamp_ns is None else max(
+                0.0, (stamp_ns - self._last_stamp_ns) * 1e-9)
+            self.filter.predict(odom_pose, dt=dt)
+            prior_cov = self.filter.pose_covariance(odom_pose)
+        self._last_stamp_ns = stamp_ns
+        t0 = time.perf_counter()
+        bev, valid = self.renderer.render(images, odom_pose)
+        t1 = time.perf_counter()
+        match = self.matcher.register(bev, valid, prior, self.geometry.map_resolution,
+                                      prior_cov=None if prior_cov is None else prior_cov[:2, :2])
+        t2 = time.perf_counter()
+        fix, fix_cov = None, None
+        if match.accepted:
+            fix = match.pose
+            fix_cov = self._fix_covariance(match, prior_cov)
+            if self.use_filter:
+                # Without a yaw search the fix's heading is the prior's: fuse position only.
+                self.filter.update(fix, fix_cov if match.yaw_sigma is not None
+                                   else fix_cov[:2, :2], odom_pose)
+        t3 = time.perf_counter()
+        timings.update(render=1e3 * (t1 - t0), match=1e3 * (t2 - t1), filter=1e3 * (t3 - t2))
+        filtered = self.prior(odom_pose)
+        filtered_cov = (self.filter.pose_covariance(odom_pose) if self.use_filter
+                        else np.diag([np.inf, np.inf, np.inf]))
+        return FrameResult(stamp_ns, odom_pose, prior, match, fix, fix_cov, filtered,
+                           filtered_cov, bev, valid, timings)
+
+    @staticmethod
+    def _fix_covariance(match: MatchResult, prior_cov: np.ndarray | None) -> np.ndarray:
+        """(x, y, yaw) covariance of a fix: the match's position block; the heading's from the
+        yaw search, else the prior's heading variance (the fix copies the prior's heading)."""
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = match.covariance
+        if match.yaw_sigma is not None:
+            cov[2, 2] = match.yaw_sigma ** 2
+        elif prior_cov is not None:
+            cov[2, 2] = prior_cov[2, 2]
+        else:
+            cov[2, 2] = math.radians(1.0) ** 2  # VIO heading, which the paper takes as exact
+        return cov

@@ -1,0 +1,213 @@
+"""The localizer node's parameters: one table with types, defaults and descriptions, ROS-free.
+
+The node declares exactly these (with descriptors), ``config/localizer.yaml`` sets them, and the
+README table is checked against them by a test. :func:`settings_from_values` validates a full
+set of values and raises :class:`ConfigError` naming the parameter, expected vs got.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+from pathlib import Path
+from typing import Any
+
+from bevrender_ros.filtering import FilterConfig
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
+from bevrender_ros.registration import MatcherConfig
+
+_MATCHER = MatcherConfig()
+
+
+class ConfigError(ValueError):
+    """A node parameter has a wrong type or value."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name, default (its type is the parameter's type), description."""
+
+    name: str
+    default: Any
+    description: str
+    choices: tuple[str, ...] = ()
+    min_value: float | None = None
+    max_value: float | None = None
+
+
+PARAMS: tuple[ParamSpec, ...] = (
+    # --- inputs --------------------------------------------------------------------------------
+    ParamSpec('map_path', '', 'Aerial map: GeoTIFF (.tif) or the .yaml sidecar of a PNG/JPG. '
+              'Relative paths are taken from the working directory.'),
+    ParamSpec('map_origin_utm', [0.0, 0.0], 'Easting, northing of the map frame origin in the '
+              "map's CRS; [0, 0] = the map's south-west corner."),
+    ParamSpec('map_max_pixels', 400_000_000, 'Refuse maps with more pixels than this (checked '
+              'before decoding).', min_value=1),
+    ParamSpec('cameras_file', '', 'Camera calibration YAML (cameras.yaml): names, topics, '
+              'intrinsics, T_base_cam, in rig order.'),
+    ParamSpec('image_transport', 'raw', "'raw' subscribes to sensor_msgs/Image on each camera "
+              "topic; 'compressed' to CompressedImage on <topic>/compressed.",
+              choices=('raw', 'compressed')),
+    ParamSpec('odom_topic', 'vio/odom', 'VIO odometry (nav_msgs/Odometry, odom -> base_link).'),
+    ParamSpec('sync_slop_s', 0.05, 'Largest spread of the camera stamps in one frame (s).',
+              min_value=0.0, max_value=1.0),
+    ParamSpec('sync_queue_size', 5, 'Messages kept per camera while waiting for partners.',
+              min_value=1, max_value=100),
+    ParamSpec('vio_timeout_s', 1.0, 'Stop publishing fixes when the newest VIO pose is older '
+              'than this relative to the image stamp (s).', min_value=0.01),
+    # --- renderer ------------------------------------------------------------------------------
+    ParamSpec('renderer', 'ipm', "BEV renderer: 'bevrender' (the network; needs model_path), "
+              "'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).",
+              choices=('bevrender', 'ipm', 'ipm-accum')),
+    ParamSpec('model_path', '', 'Exported TorchScript model (bevrender export); its BEV '
+              'geometry and camera calibration must match cameras_file.'),
+    ParamSpec('window_frames', 5, 'Frames in the rolling window (bevrender, ipm-accum).',
+              min_value=1, max_value=50),
+    ParamSpec('window_seconds', 5.0, 'Longest time span of the rolling window (s).',
+              min_value=0.1),
+    # --- registration --------------------------------------------------------------------------
+    # Defaults come from MatcherConfig, so the node and `bevrender evaluate` agree.
+    ParamSpec('search_m', _MATCHER.search_m, 'Side of the square search region around the '
+              'prior (m).', min_value=10.0, max_value=2000.0),
+    ParamSpec('ncc_method', _MATCHER.method, "NCC variant: 'ccoeff_normed' (zero-mean, "
+              "default) or 'ccorr_normed' (the paper's).",
+              choices=('ccoeff_normed', 'ccorr_normed')),
+    ParamSpec('yaw_search_deg', _MATCHER.yaw_search_deg, 'Half-range of a heading search '
+              'around the prior (deg); 0 disables it.', min_value=0.0, max_value=45.0),
+    ParamSpec('min_score', -1.0, 'Reject matches whose peak NCC is below this; a negative '
+              "value selects the method's default (0.3 for ccoeff_normed, 0.95 for "
+              'ccorr_normed).', min_value=-1.0, max_value=1.0),
+    ParamSpec('min_sharpness', _MATCHER.min_sharpness, 'Reject matches whose '
+              'peak-to-sidelobe ratio is below this.', min_value=0.0),
+    ParamSpec('max_jump_m', 1e9 if math.isinf(_MATCHER.max_jump_m) else _MATCHER.max_jump_m,
+              'Reject fixes farther than this from the prior (m); the filter\'s Mahalanobis '
+              'gate usually decides first.', min_value=0.0),
+    # --- temporal filter ------------------------------------------------------------------------
+    ParamSpec('use_filter', True, 'Keep a filtered map <- odom correction and centre each '
+              'search on it; false centres every search on VIO alone (the paper).'),
+    ParamSpec('initial_pose', [0.0, 0.0, 0.0], 'x, y (m) and yaw (rad, ROS) of base_link in '
+              'map to start from; used when set_initial_pose is true. Otherwise the node '
+              'waits for the initialpose topic.'),
+    ParamSpec('set_initial_pose', False, 'Start from initial_pose instead of waiting for '
+              'initialpose.'),
+    ParamSpec('initial_pose_sigma', list(DEFAULT_INITIAL_SIGMAS), 'Standard deviations of x, '
+              'y (m) and yaw (rad) of the initial pose.'),
+    # --- outputs ---------------------------------------------------------------------------------
+    ParamSpec('map_frame', 'map', 'Frame id of the published poses.'),
+    ParamSpec('base_frame', 'base_link', 'Frame id of the vehicle body.'),
+    ParamSpec('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
+              min_value=0.1),
+)
+
+SPECS = {spec.name: spec for spec in PARAMS}
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """Validated node settings, grouped for the core."""
+
+    values: dict[str, Any]
+    matcher: MatcherConfig
+    filter: FilterConfig | None
+
+    def __getitem__(self, name: str) -> Any:
+        return self.values[name]
+
+
+def _check_type(spec: ParamSpec, value: Any) -> Any:
+    default = spec.default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f'parameter {spec.name}: expected a bool, got {value!r}')
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f'parameter {spec.name}: expected an integer, got {value!r}')
+    elif isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f'parameter {spec.name}: expected a number, got {value!r}')
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f'parameter {spec.name}: expected a finite number, got {value}')
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f'parameter {spec.name}: expected a string, got {value!r}')
+        if spec.choices and value not in spec.choices:
+            raise ConfigError(f'parameter {spec.name}: expected one of {list(spec.choices)}, '
+                              f'got {value!r}')
+    elif isinstance(default, list):
+        if (not isinstance(value, (list, tuple)) or len(value) != len(default)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                           and math.isfinite(v) for v in value)):
+            raise ConfigError(f'parameter {spec.name}: expected {len(default)} finite numbers, '
+                              f'got {value!r}')
+        value = [float(v) for v in value]
+    if spec.min_value is not None and value < spec.min_value:
+        raise ConfigError(f'parameter {spec.name}: must be >= {spec.min_value}, got {value}')
+    if spec.max_value is not None and value > spec.max_value:
+        raise ConfigError(f'parameter {spec.name}: must be <= {spec.max_value}, got {value}')
+    return value
+
+
+def settings_from_values(values: dict[str, Any]) -> NodeSettings:
+    """Validate parameter values (missing ones take their defaults) into :class:`NodeSettings`."""
+    unknown = sorted(set(values) - set(SPECS))
+    if unknown:
+        raise ConfigError(f'unknown parameters {unknown}')
+    checked = {spec.name: _check_type(spec, values.get(spec.name, spec.default))
+               for spec in PARAMS}
+    for name in ('map_path', 'cameras_file'):
+        if not checked[name]:
+            raise ConfigError(f'parameter {name} is required (set it in the params file)')
+    if checked['renderer'] == 'bevrender' and not checked['model_path']:
+        raise ConfigError("parameter model_path is required when renderer is 'bevrender'")
+    if min(checked['initial_pose_sigma']) <= 0:
+        raise ConfigError('parameter initial_pose_sigma: standard deviations must be > 0, got '
+                          f'{checked["initial_pose_sigma"]}')
+    try:
+        matcher = MatcherConfig(search_m=checked['search_m'], method=checked['ncc_method'],
+                                yaw_search_deg=checked['yaw_search_deg'],
+                                min_score=None if checked['min_score'] < 0
+                                else checked['min_score'],
+                                min_sharpness=checked['min_sharpness'],
+                                max_jump_m=math.inf if checked['max_jump_m'] >= 1e9
+                                else checked['max_jump_m'])
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return NodeSettings(checked, matcher, FilterConfig() if checked['use_filter'] else None)
+
+
+def resolve_path(value: str, base: Path | None = None) -> Path:
+    """A path parameter as a Path (relative to ``base`` when given and not absolute)."""
+    path = Path(value).expanduser()
+    return path if path.is_absolute() or base is None else base / path
+
+
+def _yaml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return f"'{value}'"
+    return str(value)
+
+
+def markdown_table() -> str:
+    """The README's parameter table, generated from :data:`PARAMS`."""
+    rows = ['| parameter | default | description |', '|---|---|---|']
+    rows += [f'| `{p.name}` | `{_yaml_value(p.default)}` | {p.description} |' for p in PARAMS]
+    return '\n'.join(rows)
+
+
+def yaml_template(overrides: dict[str, Any] | None = None) -> str:
+    """A commented ``localizer.yaml`` with every parameter (defaults unless overridden)."""
+    overrides = overrides or {}
+    lines = ['localizer:', '  ros__parameters:']
+    for p in PARAMS:
+        lines.append(f'    # {p.description}')
+        lines.append(f'    {p.name}: {_yaml_value(overrides.get(p.name, p.default))}')
+    return '\n'.join(lines) + '\n'
+
+
+if __name__ == '__main__':
+    import sys
+    print(markdown_table() if '--markdown' in sys.argv else yaml_template())

@@ -1,0 +1,115 @@
+"""The node's ROS-free runtime: settings -> localizer, the frame hand-over, counters, layouts.
+
+Kept apart from :mod:`bevrender_ros.node` (the only rclpy module besides the replayer) so that
+all of it is testable without a ROS graph.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+import threading
+from typing import Any
+
+import numpy as np
+
+from bevrender_ros.calibration import load_cameras
+from bevrender_ros.frames import Frame
+from bevrender_ros.geometry import PinholeCamera, quaternion_from_yaw, SE2
+from bevrender_ros.localizer import Localizer
+from bevrender_ros.maps import load_map
+from bevrender_ros.params import NodeSettings
+from bevrender_ros.renderers import make_renderer
+
+#: A ROS-time step backwards larger than this resets everything (a looping bag).
+BACKWARD_JUMP_NS = 1_000_000_000
+#: Variance published for the axes the fix does not measure (z, roll, pitch); consumers should
+#: not fuse them (robot_localization: set those poseN_config entries false).
+UNMEASURED_VARIANCE = 1e6
+
+
+@dataclass
+class Counters:
+    """Everything counted for /diagnostics; received = processed + dropped (+ in flight)."""
+
+    frames_received: int = 0
+    frames_processed: int = 0
+    dropped_busy: int = 0
+    dropped_decode: int = 0
+    dropped_not_initialized: int = 0
+    dropped_vio_stale: int = 0
+    dropped_error: int = 0
+    fixes: int = 0
+    rejected: int = 0
+    bev_images: int = 0
+    resets: int = 0
+    bad_odom: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+    last_score: float = float('nan')
+    latency_ms: list[float] = field(default_factory=list)
+
+
+class FrameMailbox:
+    """A one-slot hand-over between the executor and the worker: newest frame wins."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._frame: Frame | None = None
+        self._closed = False
+
+    def put(self, frame: Frame) -> bool:
+        """Offer a frame; returns True when it replaced one that was still waiting."""
+        with self._cond:
+            replaced = self._frame is not None
+            self._frame = frame
+            self._cond.notify()
+            return replaced
+
+    def take(self, timeout: float = 0.5) -> Frame | None:
+        """Wait for a frame (None on timeout or after close)."""
+        with self._cond:
+            if self._frame is None and not self._closed:
+                self._cond.wait(timeout)
+            frame, self._frame = self._frame, None
+            return frame
+
+    def clear(self) -> bool:
+        """Drop the waiting frame; returns True when there was one."""
+        with self._cond:
+            had, self._frame = self._frame is not None, None
+            return had
+
+    def close(self) -> None:
+        """Wake the worker for shutdown."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+
+
+def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCamera]]:
+    """Load map, calibration and renderer; raises MapError/CalibrationError/ValueError."""
+    origin = settings['map_origin_utm']
+    geo_map = load_map(settings['map_path'], max_pixels=settings['map_max_pixels'],
+                       origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
+    cameras = load_cameras(settings['cameras_file'])
+    model = Path(settings['model_path']) if settings['model_path'] else None
+    renderer = make_renderer(settings['renderer'], cameras, model,
+                             accumulate_frames=settings['window_frames'])
+    return Localizer(geo_map, renderer, settings.matcher, settings.filter), cameras
+
+
+def pose_msg_fields(pose: SE2) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    """Position and quaternion of a planar pose."""
+    return (pose.x, pose.y, 0.0), quaternion_from_yaw(pose.yaw)
+
+
+def covariance6(cov3: np.ndarray) -> list[float]:
+    """3x3 (x, y, yaw) covariance -> REP-103 row-major 6x6 (x, y, z, roll, pitch, yaw)."""
+    full = np.diag([0.0, 0.0, UNMEASURED_VARIANCE, UNMEASURED_VARIANCE, UNMEASURED_VARIANCE,
+                    0.0])
+    idx = [0, 1, 5]
+    cov3 = np.where(np.isfinite(cov3), cov3, UNMEASURED_VARIANCE)
+    for i, a in enumerate(idx):
+        for j, b in enumerate(idx):
+            full[a, b] = cov3[i, j]
+    return [float(v) for v in full.reshape(-1)]

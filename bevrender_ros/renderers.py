@@ -1,0 +1,39 @@
+"""The BEV renderers by name: what ``renderer:`` (node) and ``--method`` (evaluate) select."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from bevrender_ros.geometry import BevGeometry, PinholeCamera
+from bevrender_ros.ipm import AccumulatingIpm, IpmRenderer
+from bevrender_ros.localizer import BevRenderer
+
+#: Renderer names.
+RENDERERS = ('bevrender', 'ipm', 'ipm-accum')
+
+
+def make_renderer(method: str, cameras: list[PinholeCamera], model_path: Path | None = None,
+                  geometry: BevGeometry | None = None, accumulate_frames: int = 10
+                  ) -> BevRenderer:
+    """The BEV renderer behind a name.
+
+    Args:
+        method: one of :data:`RENDERERS`.
+        cameras: the rig, in image order.
+        model_path: exported TorchScript model (``bevrender``); its metadata carries the
+            geometry, and its cameras must match ``cameras``.
+        geometry: output raster of the IPM renderers (default: :class:`BevGeometry` defaults,
+            224 px at 0.229 m/px like the network's render).
+        accumulate_frames: frames fused by ``ipm-accum``.
+    """
+    geometry = geometry or BevGeometry()
+    if method == 'ipm':
+        return IpmRenderer(geometry, cameras)
+    if method == 'ipm-accum':
+        return AccumulatingIpm(IpmRenderer(geometry, cameras), frames=accumulate_frames)
+    if method == 'bevrender':
+        from bevrender_ros.model.renderer import ModelRenderer  # torch only when needed
+        if model_path is None:
+            raise ValueError('method bevrender needs --model PATH (an exported TorchScript file)')
+        return ModelRenderer.load(model_path, cameras)
+    raise ValueError(f'unknown method {method!r}; expected one of {", ".join(RENDERERS)}')

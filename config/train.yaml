@@ -1,0 +1,47 @@
+# Training config of the shipped offroad model (models/bevrender_offroad.pt).
+# Reproduce: bevrender train --config config/train.yaml   (generates the worlds when missing)
+# Keys and defaults: bevrender_ros/training/config.py. Override with --set key=value.
+seed: 0
+run_dir: checkpoints/offroad
+data:
+  worlds_dir: .cache/worlds
+  # Training worlds: simulator seeds 101-106 (seeds 1-20 are reserved for evaluation).
+  worlds:
+    - {preset: offroad, seed: 101, frames: 450}
+    - {preset: offroad, seed: 102, frames: 450}
+    - {preset: offroad, seed: 103, frames: 450}
+    - {preset: offroad, seed: 104, frames: 450}
+    - {preset: offroad, seed: 105, frames: 450}
+    - {preset: offroad, seed: 106, frames: 450}
+  # Held out as a whole sequence (its own map, appearance and trajectory).
+  val_worlds:
+    - {preset: offroad, seed: 107, frames: 300}
+  cache_dir: .cache/datasets
+sample:
+  history: 5
+  window_s: 5.0
+  history_mode: mixed      # half paper (5 random in 5 s), half node cadence (last 5 frames)
+  recent_prob: 0.5
+  motion_source: truth     # ground-truth relative motions, as the paper trains
+model:
+  attention: local         # measured: see models/bevrender_offroad.md
+  cell_size_m: 1.832       # 28 cells x 1.832 m = 51.3 m grid, the render's extent
+train:
+  batch_size: 4
+  max_steps: 2000
+  lr: 5.0e-4
+  min_lr: 1.0e-5
+  weight_decay: 0.05
+  warmup_steps: 50
+  schedule: cosine
+  grad_clip: 1.0
+  loss: l1
+  threads: 2
+  checkpoint_minutes: 4.0
+  log_every: 10
+val:
+  every_minutes: 10.0
+  loss_samples: 48
+  max_frames: 150
+  match_every: 2
+  search_m: 100.0

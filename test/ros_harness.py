@@ -1,0 +1,140 @@
+"""Helpers for tests that run the real node over DDS: a world, a node process, a test peer.
+
+Each test run uses its own ROS_DOMAIN_ID so parallel runs on one machine do not meet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+from typing import Any, Callable
+
+from bevrender_ros.dds import use_large_image_profile
+from bevrender_ros.params import yaml_template
+
+VENV_BIN = Path(sys.executable).parent
+DOMAIN_ID = str(150 + os.getpid() % 80)
+# The test process is a DDS participant too: give it the same large-image profile as the node.
+use_large_image_profile()
+
+
+def ros_env() -> dict[str, str]:
+    """Environment for node subprocesses on the private domain."""
+    env = dict(os.environ, ROS_DOMAIN_ID=DOMAIN_ID, RMW_IMPLEMENTATION='rmw_fastrtps_cpp',
+               PYTHONUNBUFFERED='1')
+    env.setdefault('AMENT_PREFIX_PATH', str(VENV_BIN.parent))
+    return env
+
+
+def start_node(params_dir: Path, executable: Path | None = None, **overrides: Any
+               ) -> subprocess.Popen[str]:
+    """Start the localizer with a params file holding ``overrides``; output goes to a log."""
+    params = params_dir / 'localizer.yaml'
+    params.write_text(yaml_template(overrides))
+    log = open(params_dir / 'node.log', 'w')  # noqa: SIM115 - closed with the process
+    exe = executable or VENV_BIN / 'localizer'
+    return subprocess.Popen([str(exe), '--ros-args', '--params-file', str(params)],
+                            env=ros_env(), stdout=log, stderr=subprocess.STDOUT, text=True)
+
+
+def stop_node(proc: subprocess.Popen[str]) -> int:
+    """SIGINT, then wait; returns the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+@dataclass
+class Peer:
+    """A test-side rclpy node on the private domain that records what it hears."""
+
+    received: dict[str, list[Any]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        os.environ['ROS_DOMAIN_ID'] = DOMAIN_ID
+        self.rclpy = rclpy
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, domain_id=int(DOMAIN_ID))
+        self.node = rclpy.create_node('test_peer', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._publishers: dict[str, Any] = {}
+
+    def listen(self, topic: str, msg_type: Any, qos: Any = 50) -> None:
+        """Record every message on ``topic``."""
+        self.received.setdefault(topic, [])
+        self.node.create_subscription(msg_type, topic, self.received[topic].append, qos)
+
+    def publisher(self, topic: str, msg_type: Any, qos: Any = 10) -> Any:
+        """A (cached) publisher."""
+        if topic not in self._publishers:
+            self._publishers[topic] = self.node.create_publisher(msg_type, topic, qos)
+        return self._publishers[topic]
+
+    def spin(self, seconds: float) -> None:
+        """Process callbacks for ``seconds``."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float) -> bool:
+        """Spin until ``condition()`` or the timeout; returns the condition."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.02)
+        return condition()
+
+    def close(self) -> None:
+        """Shut the context down."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)
+
+
+def bag_messages(bag: Path, topics: list[str] | None = None) -> list[tuple[str, str, int, bytes]]:
+    """(topic, msgtype, log time ns, raw CDR) of a recording, in order."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if topics is None or c.topic in topics]
+        return [(c.topic, c.msgtype, t, bytes(raw)) for c, t, raw in reader.messages(conns)]
+
+
+def play(peer: Peer, messages: list[tuple[str, str, int, bytes]], rate: float,
+         transform: Callable[[str, bytes, int], tuple[str, Any] | None] | None = None) -> None:
+    """Publish recorded messages with their timing scaled by ``rate``, spinning in between.
+
+    ``transform(topic, raw, log_time_ns)`` may rename a topic, replace the payload (bytes or a
+    message), or drop the message (None).
+    """
+    from rclpy.qos import qos_profile_sensor_data
+    from bevrender_ros.replay import message_class
+    t0_bag, t0 = messages[0][2], time.monotonic()
+    for topic, msgtype, t_ns, raw in messages:
+        payload: Any = raw
+        msg_cls = message_class(msgtype)
+        if transform is not None:
+            out = transform(topic, raw, t_ns)
+            if out is None:
+                continue
+            topic, payload = out
+            if not isinstance(payload, bytes):
+                msg_cls = type(payload)
+        due = t0 + (t_ns - t0_bag) * 1e-9 / rate
+        while time.monotonic() < due:
+            peer.executor.spin_once(timeout_sec=max(0.0, min(0.01, due - time.monotonic())))
+        peer.publisher(topic, msg_cls, qos_profile_sensor_data).publish(payload)

@@ -1,0 +1,188 @@
+"""The localizer node over real DDS: replayed synthetic recordings in, fixes out.
+
+The node runs as its own process (the console script), the test is a second rclpy participant
+on a private ROS_DOMAIN_ID that plays the bag and records the outputs.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bevrender_ros.calibration import load_cameras
+from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
+from bevrender_ros.images import decode_image, jpeg_bytes
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
+from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from test.ros_harness import bag_messages, Peer, play, start_node, stop_node
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped  # noqa: E402
+from sensor_msgs.msg import CompressedImage, Image  # noqa: E402
+from std_msgs.msg import Float32  # noqa: E402
+
+NS = 1_000_000_000
+OUT = '/localizer/'
+
+
+@pytest.fixture(scope='module')
+def world(tiny_world: Path) -> dict[str, Any]:
+    """The tiny world with its frames, truth and the messages to play."""
+    cameras = load_cameras(tiny_world / 'cameras.yaml')
+    topics = RecordingTopics.for_rig(cameras)
+    frames = list(read_frames(tiny_world / 'bag', topics))
+    truth = read_truth(tiny_world / 'bag')
+    return {'path': tiny_world, 'frames': frames, 'truth': truth, 'topics': topics,
+            'messages': bag_messages(tiny_world / 'bag', [*topics.cameras, topics.odom])}
+
+
+def _params(world: dict[str, Any], **extra: Any) -> dict[str, Any]:
+    return {'map_path': str(world['path'] / 'map.tif'),
+            'cameras_file': str(world['path'] / 'cameras.yaml'), **extra}
+
+
+def _initialpose(world: dict[str, Any]) -> PoseWithCovarianceStamped:
+    first = world['frames'][0].stamp_ns
+    gt = world['truth'].lookup(first)
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = 'map'
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(first, NS)
+    msg.pose.pose.position.x, msg.pose.pose.position.y = gt.x, gt.y
+    msg.pose.pose.orientation.z = math.sin(gt.yaw / 2)
+    msg.pose.pose.orientation.w = math.cos(gt.yaw / 2)
+    cov = np.zeros((6, 6))
+    cov[0, 0], cov[1, 1], cov[5, 5] = np.square(DEFAULT_INITIAL_SIGMAS)
+    msg.pose.covariance = cov.reshape(-1).tolist()
+    return msg
+
+
+def _stamp(msg: Any) -> int:
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+def _diag(peer: Peer) -> dict[str, str]:
+    for array in reversed(peer.received.get('/diagnostics', [])):
+        for status in array.status:
+            if 'localizer' in status.name:
+                return {kv.key: kv.value for kv in status.values}
+    return {}
+
+
+def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev: bool = False,
+         transform: Any = None, passes: int = 1, initialpose: bool = True,
+         **params: Any) -> tuple[Peer, dict[str, str], int | None]:
+    """Start a node, play the recording ``passes`` times, return the peer and diagnostics."""
+    node = start_node(tmp_path, **_params(world, **params))
+    peer = Peer()
+    try:
+        for topic, kind in (('pose_fix', PoseStamped), ('pose_fix_cov', PoseWithCovarianceStamped),
+                            ('match_score', Float32), ('filtered_pose', PoseWithCovarianceStamped)):
+            peer.listen(OUT + topic, kind)
+        if listen_bev:
+            peer.listen(OUT + 'bev_image', Image)
+        peer.listen('/diagnostics', DiagnosticArray)
+        assert peer.spin_until(lambda: bool(peer.received['/diagnostics']), 30.0), \
+            (tmp_path / 'node.log').read_text()
+        for _ in range(passes):
+            if initialpose:
+                pub = peer.publisher('/initialpose', PoseWithCovarianceStamped)
+                peer.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
+                pub.publish(_initialpose(world))
+                peer.spin(0.3)
+            play(peer, world['messages'], rate, transform)
+        peer.spin(2.5)  # let the last frame be processed and diagnostics arrive
+        diag = _diag(peer)
+        alive = node.poll()
+    except BaseException:
+        peer.close()
+        stop_node(node)
+        raise
+    code = stop_node(node)
+    peer.close()
+    assert alive is None, f'node died (code {code}):\n' + (tmp_path / 'node.log').read_text()
+    return peer, diag, code
+
+
+def test_fixes_on_every_topic_match_offline_evaluation(world: dict[str, Any],
+                                                       tmp_path: Path) -> None:
+    peer, diag, _ = _run(world, tmp_path)
+    fixes = peer.received[OUT + 'pose_fix']
+    covs = peer.received[OUT + 'pose_fix_cov']
+    scores = peer.received[OUT + 'match_score']
+    filtered = peer.received[OUT + 'filtered_pose']
+    frame_stamps = [f.stamp_ns for f in world['frames']]
+    assert int(diag['frames_processed']) == len(frame_stamps), diag
+    assert int(diag['dropped_busy']) == 0 and int(diag['bev_images_published']) == 0
+    assert len(fixes) == len(covs) == len(scores) == int(diag['fixes_published']) > 0
+    assert [_stamp(m) for m in filtered] == frame_stamps
+    assert [_stamp(m) for m in fixes] == [_stamp(m) for m in covs]
+    assert all(m.header.frame_id == 'map' for m in fixes + covs + filtered)
+    assert all(np.isfinite(m.pose.covariance).all() and m.pose.covariance[0] > 0 for m in covs)
+    # Same core, same frames: the node's fixes are what `bevrender evaluate` computes.
+    runs = evaluate_sequence(EvalSequence.from_world(world['path']), ['ipm'], progress=False)
+    offline = {r.stamp_ns: r for r in runs['ipm'].records}
+    offline_fixes = {s: r.fix for s, r in offline.items() if r.fix is not None}
+    assert sorted(offline_fixes) == [_stamp(m) for m in fixes]
+    for msg, score in zip(fixes, scores):
+        ref = offline[_stamp(msg)]
+        assert msg.pose.position.x == pytest.approx(ref.fix.x, abs=1e-6)
+        assert msg.pose.position.y == pytest.approx(ref.fix.y, abs=1e-6)
+        assert score.data == pytest.approx(ref.score, abs=1e-5)
+    for msg in filtered:
+        ref = offline[_stamp(msg)].filtered
+        assert (msg.pose.pose.position.x, msg.pose.pose.position.y) == pytest.approx(
+            (ref.x, ref.y), abs=1e-6)
+    # Accurate, as evaluate says.
+    errors = [offline[_stamp(m)].truth.distance_to(offline[_stamp(m)].fix) for m in fixes]
+    assert np.median(errors) < 3.0
+
+
+def test_compressed_images_and_bev_image_on_demand(world: dict[str, Any],
+                                                   tmp_path: Path) -> None:
+    def compress(topic: str, raw: bytes, _t_ns: int) -> tuple[str, Any] | None:
+        if 'image_raw' not in topic:
+            return topic, raw
+        from rclpy.serialization import deserialize_message
+        image = deserialize_message(raw, Image)
+        out = CompressedImage(header=image.header, format='jpeg')
+        out.data = jpeg_bytes(decode_image(image), 95)
+        return topic + '/compressed', out
+    peer, diag, _ = _run(world, tmp_path, listen_bev=True, transform=compress,
+                         image_transport='compressed')
+    assert int(diag['frames_processed']) == len(world['frames'])
+    assert len(peer.received[OUT + 'pose_fix']) > 0
+    bevs = peer.received[OUT + 'bev_image']
+    assert bevs and bevs[0].encoding == 'rgb8' and bevs[0].header.frame_id == 'base_link'
+    assert (bevs[0].height, bevs[0].width) == (224, 224)
+    assert int(diag['bev_images_published']) == len(bevs)
+
+
+def test_missing_camera_is_reported_then_recovers_and_loop_resets(world: dict[str, Any],
+                                                                  tmp_path: Path) -> None:
+    half = world['frames'][len(world['frames']) // 2].stamp_ns
+    silent = world['topics'].cameras[2]
+
+    def drop_right_camera_early(topic: str, raw: bytes, t_ns: int) -> tuple[str, Any] | None:
+        return None if topic == silent and t_ns < half else (topic, raw)
+
+    gt = world['truth'].lookup(world['frames'][0].stamp_ns)
+    peer, diag, code = _run(world, tmp_path, transform=drop_right_camera_early, passes=2,
+                            initialpose=False, set_initial_pose=True,
+                            initial_pose=[gt.x, gt.y, gt.yaw])
+    assert int(diag['dropped_unsynchronised']) > 0, diag
+    assert int(diag['resets']) >= 1, diag  # the second pass jumps back in time
+    fixes = peer.received[OUT + 'pose_fix']
+    assert [m for m in fixes if _stamp(m) >= half], 'no fixes after the camera came back'
+    truth = world['truth']
+    errors = [math.hypot(m.pose.position.x - truth.lookup(_stamp(m)).x,
+                         m.pose.position.y - truth.lookup(_stamp(m)).y) for m in fixes]
+    # Both passes localize: the reset after the loop re-applies the configured initial pose.
+    assert np.median(errors) < 3.0
+    assert len(fixes) > int(diag['frames_processed']) // 3
+    assert code == 0
