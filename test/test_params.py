@@ -1,0 +1,54 @@
+"""Node parameters: one table drives the declarations, the shipped YAML and the README."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from bevrender_ros.params import (ConfigError, markdown_table, PARAMS, settings_from_values,
+                                  SPECS)
+
+ROOT = Path(__file__).resolve().parents[1]
+REQUIRED = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
+
+
+def test_shipped_config_sets_exactly_the_declared_parameters() -> None:
+    data = yaml.safe_load((ROOT / 'config' / 'localizer.yaml').read_text())
+    values = data['localizer']['ros__parameters']
+    assert sorted(values) == sorted(SPECS)
+    settings_from_values(values)  # and they validate
+
+
+def test_readme_parameter_table_is_the_generated_one() -> None:
+    assert markdown_table() in (ROOT / 'README.md').read_text()
+
+
+def test_defaults_validate_and_build_the_core_configs() -> None:
+    settings = settings_from_values(dict(REQUIRED))
+    assert settings.matcher.search_m == SPECS['search_m'].default
+    assert settings.filter is not None
+    assert settings_from_values({**REQUIRED, 'use_filter': False}).filter is None
+    assert settings_from_values({**REQUIRED, 'search_m': 100}).matcher.search_m == 100.0
+
+
+@pytest.mark.parametrize('values, message', [
+    ({'search_m': 'far'}, 'parameter search_m: expected a number'),
+    ({'search_m': 5.0}, 'parameter search_m: must be >= 10'),
+    ({'renderer': 'magic'}, "parameter renderer: expected one of"),
+    ({'use_filter': 1}, 'parameter use_filter: expected a bool'),
+    ({'initial_pose': [1.0, 2.0]}, 'parameter initial_pose: expected 3 finite numbers'),
+    ({'sync_queue_size': 2.5}, 'parameter sync_queue_size: expected an integer'),
+    ({'renderer': 'bevrender'}, 'model_path is required'),
+    ({'cameras_file': ''}, 'parameter cameras_file is required'),
+    ({'initial_pose_sigma': [0.0, 1.0, 1.0]}, 'standard deviations must be > 0'),
+    ({'typo_param': 1}, "unknown parameters \\['typo_param'\\]"),
+])
+def test_bad_values_name_the_parameter(values: dict[str, object], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        settings_from_values({**REQUIRED, **values})
+
+
+def test_every_parameter_has_a_description() -> None:
+    assert all(len(p.description) > 15 for p in PARAMS)
