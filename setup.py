@@ -10,7 +10,8 @@ package_name = 'bevrender_ros'
 
 def share(folder: str, pattern: str) -> tuple[str, list[str]]:
     """One data_files entry: files matching ``folder/pattern`` -> ``share/<pkg>/folder``."""
-    return (os.path.join('share', package_name, folder), sorted(glob(os.path.join(folder, pattern))))
+    files = [f for f in sorted(glob(os.path.join(folder, pattern))) if os.path.isfile(f)]
+    return (os.path.join('share', package_name, folder), files)
 
 
 setup(
@@ -20,7 +21,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        share('config', '*.yaml'),
+        share('config', '*'),
         share('launch', '*.launch.py'),
         share('models', '*'),
     ],

@@ -48,13 +48,19 @@ class FrameAssembler:
         queue_size: per-camera sync queue.
         max_pending: synchronised sets waiting for VIO to reach their stamp, at most; older ones
             are dropped (and counted) so a stopped VIO cannot grow a queue.
-        odom_buffer: the VIO buffer (default: 10 s history, 0.1 s extrapolation).
+        odom_buffer: the VIO buffer (default: 10 s history, no extrapolation).
+
+    A frame is released only once VIO has passed its stamp, so its pose is always interpolated
+    between two VIO poses: the result does not depend on the order in which the transport
+    delivers images and odometry (the node and the offline evaluation agree exactly), at the
+    cost of one VIO period of latency.
     """
 
     def __init__(self, n_cameras: int, slop_ns: int, queue_size: int = 5,
                  max_pending: int = 3, odom_buffer: PoseBuffer | None = None) -> None:
         self.sync: ApproximateSync[Any] = ApproximateSync(n_cameras, slop_ns, queue_size)
-        self.odom = odom_buffer if odom_buffer is not None else PoseBuffer()
+        self.odom = odom_buffer if odom_buffer is not None else PoseBuffer(
+            max_extrapolation_ns=0)
         self.max_pending = max_pending
         self._pending: deque[tuple[int, list[Any]]] = deque()
         self.stats = AssemblerStats()

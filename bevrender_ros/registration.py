@@ -101,10 +101,10 @@ class MatcherConfig:
     yaw_search_deg: float = 0.0
     yaw_step_deg: float = 1.0
     min_score: float | None = None
-    min_sharpness: float = 6.0
+    min_sharpness: float = 3.0
     min_peak_ratio: float = 1.0
     exclusion_radius_m: float = 5.0
-    max_jump_m: float = math.inf
+    max_jump_m: float = 25.0
     max_mahalanobis_sq: float = 13.8
     temperature: float = 0.02
     min_sigma_m: float = 0.5

@@ -1,5 +1,5 @@
-# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py; a test
-# checks that every declared parameter is here). The paths point at the demo world that
+# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py by
+# scripts/update_generated_docs.py; a test checks it). The paths point at the demo world that
 # `make demo` creates, relative to the repository; set your own map and calibration.
 #   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml
 localizer:
@@ -39,9 +39,9 @@ localizer:
     # Reject matches whose peak NCC is below this; a negative value selects the method's default (0.3 for ccoeff_normed, 0.95 for ccorr_normed).
     min_score: -1.0
     # Reject matches whose peak-to-sidelobe ratio is below this.
-    min_sharpness: 6.0
+    min_sharpness: 3.0
     # Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate usually decides first.
-    max_jump_m: 1000000000.0
+    max_jump_m: 25.0
     # Keep a filtered map <- odom correction and centre each search on it; false centres every search on VIO alone (the paper).
     use_filter: true
     # x, y (m) and yaw (rad, ROS) of base_link in map to start from; used when set_initial_pose is true. Otherwise the node waits for the initialpose topic.

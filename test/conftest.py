@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
+import shutil
+import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -40,10 +45,42 @@ def rig() -> list[PinholeCamera]:
 
 
 @pytest.fixture(scope='session')
-def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> 'Path':
+def tiny_world(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small offroad world (400 m map, 36 frames = 12 s), made once per test session."""
-    from pathlib import Path
     from bevrender_ros.sim.simulate import simulate
     out = Path(tmp_path_factory.mktemp('tiny_world'))
     simulate(out, preset='offroad', seed=5, frames=36, map_size_m=400.0, progress=False)
     return out
+
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+
+
+@pytest.fixture(scope='session')
+def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Build the package with colcon into a temporary workspace; return the install base."""
+    colcon = VENV_BIN / 'colcon'
+    if not colcon.exists():
+        pytest.fail(f'colcon is not installed in {VENV_BIN}; run `make venv`')
+    ws = tmp_path_factory.mktemp('ws')
+    src = ws / 'src' / 'bevrender_ros'
+    src.parent.mkdir()
+    # Copy the package as a user would check it out (no venv, no caches).
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
+        '.venv', '.git', '.cache', 'build', 'install', 'log', '__pycache__', '*.egg-info'))
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(VENV_BIN.parent))
+    result = subprocess.run(
+        [str(colcon), '--log-base', str(ws / 'log'), 'build', '--base-paths', 'src',
+         '--build-base', str(ws / 'build'), '--install-base', str(ws / 'install')],
+        cwd=ws, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    return ws / 'install'
+
+
+def installed_env(install: Path) -> dict[str, str]:
+    """Environment that makes a colcon install space win over the source tree (like sourcing
+    ``install/setup.bash``)."""
+    site = next((install / 'bevrender_ros' / 'lib').glob('python3*/site-packages'))
+    return {'PYTHONPATH': str(site),
+            'AMENT_PREFIX_PATH': f'{install / "bevrender_ros"}:{VENV_BIN.parent}'}

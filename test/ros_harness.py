@@ -31,15 +31,33 @@ def ros_env() -> dict[str, str]:
     return env
 
 
-def start_node(params_dir: Path, executable: Path | None = None, **overrides: Any
-               ) -> subprocess.Popen[str]:
-    """Start the localizer with a params file holding ``overrides``; output goes to a log."""
-    params = params_dir / 'localizer.yaml'
-    params.write_text(yaml_template(overrides))
+def _ros_arg(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, list):
+        return '[' + ', '.join(repr(float(v)) for v in value) + ']'
+    return str(value)
+
+
+def start_node(params_dir: Path, executable: Path | None = None, params_file: Path | None = None,
+               env: dict[str, str] | None = None, **overrides: Any) -> subprocess.Popen[str]:
+    """Start the localizer; output goes to ``params_dir/node.log``.
+
+    Without ``params_file`` a params file holding ``overrides`` is written; with one, the
+    overrides go on the command line (``-p name:=value``) on top of it, as a user would.
+    """
+    args = []
+    if params_file is None:
+        params_file = params_dir / 'localizer.yaml'
+        params_file.write_text(yaml_template(overrides))
+    else:
+        for name, value in overrides.items():
+            args += ['-p', f'{name}:={_ros_arg(value)}']
     log = open(params_dir / 'node.log', 'w')  # noqa: SIM115 - closed with the process
     exe = executable or VENV_BIN / 'localizer'
-    return subprocess.Popen([str(exe), '--ros-args', '--params-file', str(params)],
-                            env=ros_env(), stdout=log, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen([str(exe), '--ros-args', '--params-file', str(params_file), *args],
+                            env={**ros_env(), **(env or {})}, stdout=log,
+                            stderr=subprocess.STDOUT, text=True)
 
 
 def stop_node(proc: subprocess.Popen[str]) -> int:
@@ -123,6 +141,18 @@ def play(peer: Peer, messages: list[tuple[str, str, int, bytes]], rate: float,
     """
     from rclpy.qos import qos_profile_sensor_data
     from bevrender_ros.replay import message_class
+    # Create every publisher first and wait until the node has matched it: messages sent during
+    # discovery are lost, and the test must not depend on that race.
+    seen: set[str] = set()
+    for topic, msgtype, t_ns, raw in messages:
+        if topic in seen:
+            continue
+        seen.add(topic)
+        out = transform(topic, raw, t_ns) if transform is not None else (topic, raw)
+        if out is not None:
+            cls = message_class(msgtype) if isinstance(out[1], bytes) else type(out[1])
+            pub = peer.publisher(out[0], cls, qos_profile_sensor_data)
+            peer.spin_until(lambda: pub.get_subscription_count() > 0, 10.0)
     t0_bag, t0 = messages[0][2], time.monotonic()
     for topic, msgtype, t_ns, raw in messages:
         payload: Any = raw

@@ -18,6 +18,7 @@ from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.images import decode_image, jpeg_bytes
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from test.conftest import installed_env
 from test.ros_harness import bag_messages, Peer, play, start_node, stop_node
 
 rclpy = pytest.importorskip('rclpy')
@@ -76,9 +77,11 @@ def _diag(peer: Peer) -> dict[str, str]:
 
 def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev: bool = False,
          transform: Any = None, passes: int = 1, initialpose: bool = True,
-         **params: Any) -> tuple[Peer, dict[str, str], int | None]:
+         executable: Path | None = None, params_file: Path | None = None,
+         env: dict[str, str] | None = None, **params: Any
+         ) -> tuple[Peer, dict[str, str], int | None]:
     """Start a node, play the recording ``passes`` times, return the peer and diagnostics."""
-    node = start_node(tmp_path, **_params(world, **params))
+    node = start_node(tmp_path, executable, params_file, env, **_params(world, **params))
     peer = Peer()
     try:
         for topic, kind in (('pose_fix', PoseStamped), ('pose_fix_cov', PoseWithCovarianceStamped),
@@ -155,7 +158,10 @@ def test_compressed_images_and_bev_image_on_demand(world: dict[str, Any],
         return topic + '/compressed', out
     peer, diag, _ = _run(world, tmp_path, listen_bev=True, transform=compress,
                          image_transport='compressed')
-    assert int(diag['frames_processed']) == len(world['frames'])
+    # Every frame is processed or counted (a busy worker may drop one on a loaded machine).
+    processed, busy = int(diag['frames_processed']), int(diag['dropped_busy'])
+    assert processed + busy == int(diag['frames_received']) == len(world['frames'])
+    assert processed >= len(world['frames']) - 2
     assert len(peer.received[OUT + 'pose_fix']) > 0
     bevs = peer.received[OUT + 'bev_image']
     assert bevs and bevs[0].encoding == 'rgb8' and bevs[0].header.frame_id == 'base_link'
@@ -177,12 +183,43 @@ def test_missing_camera_is_reported_then_recovers_and_loop_resets(world: dict[st
                             initial_pose=[gt.x, gt.y, gt.yaw])
     assert int(diag['dropped_unsynchronised']) > 0, diag
     assert int(diag['resets']) >= 1, diag  # the second pass jumps back in time
+    truth = world['truth']
+    filtered = peer.received[OUT + 'filtered_pose']
+    stamps = [_stamp(m) for m in filtered]
+    loop = next(i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1])
+    first, second = filtered[:loop], filtered[loop:]
+    # Until the right camera starts there are no frames; from then on, every frame.
+    assert min(_stamp(m) for m in first) >= half
+    assert len(first) == sum(f.stamp_ns >= half for f in world['frames'])
+    # The loop reset is clean: the second pass reproduces the first exactly.
+    assert [_stamp(m) for m in second] == [_stamp(m) for m in first]
+    for a, b in zip(first, second):
+        assert (a.pose.pose.position.x, a.pose.pose.position.y) == pytest.approx(
+            (b.pose.pose.position.x, b.pose.pose.position.y), abs=1e-6)
     fixes = peer.received[OUT + 'pose_fix']
-    assert [m for m in fixes if _stamp(m) >= half], 'no fixes after the camera came back'
+    assert any(_stamp(m) >= half for m in fixes), 'no fixes after the camera came back'
+
+    def error(m: Any) -> float:
+        gt = truth.lookup(_stamp(m))
+        return math.hypot(m.pose.pose.position.x - gt.x, m.pose.pose.position.y - gt.y)
+    # Still localized (the paper's match threshold); accuracy itself is the first test's job.
+    assert max(error(m) for m in first) < 10.0
+    assert code == 0
+
+
+def test_installed_localizer_with_the_shipped_config_localizes(
+        world: dict[str, Any], colcon_install: Path, tmp_path: Path) -> None:
+    """After colcon build: install/.../lib/bevrender_ros/localizer + share/.../localizer.yaml."""
+    exe = colcon_install / 'bevrender_ros' / 'lib' / 'bevrender_ros' / 'localizer'
+    shipped = colcon_install / 'bevrender_ros' / 'share' / 'bevrender_ros' / 'config' / \
+        'localizer.yaml'
+    peer, diag, code = _run(world, tmp_path, executable=exe, params_file=shipped,
+                            env=installed_env(colcon_install))
+    fixes = peer.received[OUT + 'pose_fix']
+    processed, busy = int(diag['frames_processed']), int(diag['dropped_busy'])
+    assert processed + busy == int(diag['frames_received']) == len(world['frames'])
+    assert len(fixes) > len(world['frames']) // 3
     truth = world['truth']
     errors = [math.hypot(m.pose.position.x - truth.lookup(_stamp(m)).x,
                          m.pose.position.y - truth.lookup(_stamp(m)).y) for m in fixes]
-    # Both passes localize: the reset after the loop re-applies the configured initial pose.
-    assert np.median(errors) < 3.0
-    assert len(fixes) > int(diag['frames_processed']) // 3
-    assert code == 0
+    assert np.median(errors) < 3.0 and code == 0

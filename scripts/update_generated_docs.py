@@ -1,0 +1,35 @@
+"""Regenerate the parts of the docs that come from code: config/localizer.yaml, README table.
+
+    .venv/bin/python scripts/update_generated_docs.py
+
+test/test_params.py fails when they are stale.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+import re
+
+from bevrender_ros.params import markdown_table, yaml_template
+
+ROOT = Path(__file__).resolve().parents[1]
+HEADER = '''# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py by
+# scripts/update_generated_docs.py; a test checks it). The paths point at the demo world that
+# `make demo` creates, relative to the repository; set your own map and calibration.
+#   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml
+'''
+
+
+def main() -> None:
+    """Rewrite the generated files in place."""
+    (ROOT / 'config' / 'localizer.yaml').write_text(HEADER + yaml_template({
+        'map_path': '.cache/demo_world/map.tif',
+        'cameras_file': '.cache/demo_world/cameras.yaml'}))
+    readme = ROOT / 'README.md'
+    text = readme.read_text()
+    table = re.compile(r'\| parameter \| default \| description \|\n(\|.*\|\n)+')
+    readme.write_text(table.sub(lambda _m: markdown_table() + '\n', text, count=1))
+
+
+if __name__ == '__main__':
+    main()

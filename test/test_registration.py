@@ -1,0 +1,329 @@
+"""NCC registration against the aerial map: accuracy, frames, masking, gates, covariance."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.maps import crop_heading_up, GeoMap
+from bevrender_ros.registration import MapMatcher, masked_ncc, MatcherConfig
+from bevrender_ros.registration import UNMEASURED_YAW_VARIANCE
+
+RES = 0.229
+BEV_PX = 224
+
+
+def texture(n: int, seed: int, octaves=(1, 2, 4, 8, 16, 32), blur: float = 0.0) -> np.ndarray:
+    """Multi-octave blurred noise, ``(n, n)`` uint8 with std about 40 gray levels."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((n, n), np.float32)
+    for o in octaves:
+        img += o * cv2.GaussianBlur(rng.standard_normal((n, n)).astype(np.float32), (0, 0),
+                                    o / 2.0)
+    if blur > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur)
+    img = (img - img.mean()) / img.std()
+    return np.clip(128 + 40 * img, 0, 255).astype(np.uint8)
+
+
+def make_map(gray: np.ndarray) -> GeoMap:
+    rgb = np.ascontiguousarray(np.stack([gray, np.roll(gray, 3, axis=0), 255 - gray], axis=-1))
+    return GeoMap.create(rgb, RES, (589000.0, 4477000.0), 'EPSG:32617')
+
+
+@pytest.fixture(scope='module')
+def geo_map() -> GeoMap:
+    return make_map(texture(1200, seed=1))  # 274.8 m square, map x, y in [0, 274.8]
+
+
+@pytest.fixture(scope='module')
+def matcher(geo_map) -> MapMatcher:
+    return MapMatcher(geo_map, MatcherConfig(search_m=100.0))
+
+
+def bev_at(geo_map: GeoMap, pose: SE2, forward_offset: float = 0.0, res: float = RES,
+           size: int = BEV_PX):
+    return crop_heading_up(geo_map, pose, size, res, centre_offset_m=(forward_offset, 0.0))
+
+
+@pytest.mark.parametrize('yaw', [0.0, 0.7, -2.0, 3.1])
+@pytest.mark.parametrize('offset', [(7.3, -4.1), (-5.6, 8.25)])
+def test_recovers_offset_for_several_headings(geo_map, matcher, yaw, offset):
+    true = SE2(137.3, 141.1, yaw)
+    bev, valid = bev_at(geo_map, true)
+    prior = SE2(true.x - offset[0], true.y - offset[1], yaw)
+    r = matcher.register(bev, valid, prior)
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.1
+    assert r.heading == pytest.approx(yaw)
+    assert r.score > 0.95
+    assert r.yaw_sigma is None
+    cov3 = r.covariance3()
+    assert cov3[2, 2] == UNMEASURED_YAW_VARIANCE
+    np.testing.assert_allclose(cov3[:2, :2], r.covariance)
+
+
+def test_offset_in_vehicle_frame_sign(geo_map, matcher):
+    # The truth 6 m ahead of the prior (heading north): the fix must be north, not south.
+    prior = SE2(130.0, 120.0, math.pi / 2)
+    true = prior @ SE2(6.0, -2.0, 0.0)
+    r = matcher.register(*bev_at(geo_map, true), prior)
+    assert r.accepted
+    assert r.pose.y - prior.y == pytest.approx(6.0, abs=0.1)
+    assert r.pose.x - prior.x == pytest.approx(2.0, abs=0.1)
+
+
+def test_forward_offset_geometry(geo_map):
+    geometry = BevGeometry(forward_offset_m=10.0, map_resolution=RES)
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0), geometry)
+    true = SE2(140.0, 130.0, 0.4)
+    bev, valid = bev_at(geo_map, true, forward_offset=10.0)
+    r = m.register(bev, valid, SE2(136.0, 133.0, 0.4))
+    assert r.accepted
+    assert r.pose.distance_to(true) < 0.1
+
+
+def test_bev_at_another_resolution_is_resampled(geo_map, matcher):
+    true = SE2(150.0, 125.0, -0.9)
+    bev, valid = bev_at(geo_map, true, res=2 * RES, size=BEV_PX // 2)  # same 51 m extent
+    r = matcher.register(bev, valid, SE2(146.0, 129.0, -0.9), bev_res=2 * RES)
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.25
+
+
+def test_noise_and_colour_change(geo_map, matcher):
+    rng = np.random.default_rng(3)
+    true = SE2(120.0, 150.0, 1.2)
+    bev, valid = bev_at(geo_map, true)
+    changed = 0.6 * bev[..., ::-1].astype(np.float32) + 40 + rng.normal(0, 12, bev.shape)
+    changed = np.clip(changed, 0, 255).astype(np.uint8)
+    r = matcher.register(changed, valid, SE2(125.0, 146.0, 1.2))
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.3
+
+
+def test_200m_search(geo_map):
+    # 874 px search; at 0 heading the 200 m square fits the 274.8 m map around its centre.
+    m = MapMatcher(geo_map, MatcherConfig(search_m=200.0, max_jump_m=math.inf))  # 42 m off
+    assert m.search_size_px == 873 or m.search_size_px == 874
+    true = SE2(170.0, 110.0, 0.0)
+    prior = SE2(137.4, 137.4, 0.0)
+    r = m.register(*bev_at(geo_map, true), prior)
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.1
+
+
+def test_near_map_edge_still_works(geo_map, matcher):
+    # Prior 25 m from the west edge: a quarter of the 100 m search region is off the map.
+    true = SE2(40.0, 140.0, 0.3)
+    bev, valid = bev_at(geo_map, true)
+    assert valid.all()
+    r = matcher.register(bev, valid, SE2(25.0, 136.0, 0.3))
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.1
+
+
+def test_bev_partly_off_map(geo_map, matcher):
+    # The vehicle 10 m from the edge: part of its BEV is off the map and invalid.
+    true = SE2(10.0, 140.0, 0.0)
+    bev, valid = bev_at(geo_map, true)
+    assert not valid.all()
+    r = matcher.register(bev, valid, SE2(14.0, 137.0, 0.0))
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.15  # integer precision across the map edge
+
+
+@pytest.mark.parametrize('prior', [SE2(-30.0, 140.0, 0.0), SE2(300.0, 300.0, 1.0),
+                                   SE2(1.0, 1.0, 0.785)])
+def test_outside_map_rejects_cleanly(geo_map, matcher, prior):
+    bev, valid = bev_at(geo_map, SE2(137.0, 137.0, 0.0))
+    r = matcher.register(bev, valid, prior)
+    assert not r.accepted
+    assert r.reasons  # never an exception
+
+
+def test_featureless_template_rejected(matcher):
+    bev = np.full((BEV_PX, BEV_PX, 3), 120, np.uint8)
+    r = matcher.register(bev, None, SE2(137.0, 137.0, 0.0))
+    assert not r.accepted
+    assert 'featureless' in r.reasons
+
+
+def test_wrong_place_rejected(geo_map):
+    other = make_map(texture(1200, seed=99))
+    bev, valid = bev_at(other, SE2(137.0, 137.0, 0.5))
+    for config in (MatcherConfig(search_m=100.0), MatcherConfig(search_m=100.0,
+                                                                method='TM_CCORR_NORMED')):
+        r = MapMatcher(geo_map, config).register(bev, valid, SE2(137.0, 137.0, 0.5))
+        assert not r.accepted
+        assert {'low_score', 'not_sharp'} & set(r.reasons)
+
+
+def test_too_few_valid_rejected(geo_map, matcher):
+    bev, valid = bev_at(geo_map, SE2(137.0, 137.0, 0.0))
+    valid = np.zeros_like(valid)
+    valid[:20, :20] = True
+    r = matcher.register(bev, valid, SE2(137.0, 137.0, 0.0))
+    assert r.reasons == ('too_few_valid',)
+
+
+def test_ccorr_normed_method(geo_map):
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0, method='ccorr_normed'))
+    true = SE2(137.3, 141.1, 0.7)
+    r = m.register(*bev_at(geo_map, true), SE2(132.0, 145.0, 0.7))
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.1
+
+
+def test_masked_pixels_do_not_count(geo_map, matcher):
+    rng = np.random.default_rng(5)
+    true = SE2(140.0, 135.0, 2.2)
+    bev, valid = bev_at(geo_map, true)
+    valid = valid.copy()
+    valid[140:] = False          # behind the vehicle
+    valid[:60, :50] = False      # and a corner
+    garbage = bev.copy()
+    garbage[~valid] = rng.integers(0, 256, (int((~valid).sum()), 3))
+    zeros = bev.copy()
+    zeros[~valid] = 0
+    prior = SE2(136.0, 139.0, 2.2)
+    for config in (MatcherConfig(search_m=100.0), MatcherConfig(search_m=100.0, backend='opencv'),
+                   MatcherConfig(search_m=100.0, yaw_search_deg=2.0)):
+        m = MapMatcher(geo_map, config)
+        a = m.register(garbage, valid, prior)
+        b = m.register(zeros, valid, prior)
+        assert a.accepted
+        assert a.pose.distance_to(true) < 0.1
+        assert a.pose.as_tuple() == pytest.approx(b.pose.as_tuple(), abs=1e-6)
+        assert a.score == pytest.approx(b.score, abs=1e-6)
+
+
+def test_yaw_search_recovers_heading_error(geo_map):
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0, yaw_search_deg=3.0, yaw_step_deg=1.0))
+    true = SE2(137.3, 141.1, 0.7)
+    bev, valid = bev_at(geo_map, true)
+    for err in (math.radians(2.0), math.radians(-2.0)):
+        prior = SE2(133.0, 144.0, true.yaw - err)
+        r = m.register(bev, valid, prior)
+        assert r.accepted, r.reasons
+        assert math.degrees(abs(r.heading - true.yaw)) < 0.3
+        assert r.pose.distance_to(true) < 0.3
+        assert r.yaw_sigma is not None and 0 < r.yaw_sigma < math.radians(1.0)
+        assert r.covariance3()[2, 2] == pytest.approx(r.yaw_sigma ** 2)
+    # Without the search the heading stays the prior's and the fix is worse.
+    plain = MapMatcher(geo_map, MatcherConfig(search_m=100.0))
+    r0 = plain.register(bev, valid, SE2(133.0, 144.0, true.yaw - math.radians(2.0)))
+    assert r0.heading == pytest.approx(true.yaw - math.radians(2.0))
+
+
+def test_covariance_grows_on_flat_surface():
+    config = MatcherConfig(search_m=100.0, min_sigma_m=0.01, min_sharpness=0.0, min_score=0.0)
+    sigmas = []
+    for blur in (0.0, 12.0):
+        gmap = make_map(texture(1000, seed=7, octaves=(1, 2, 4, 8, 16) if blur == 0 else (16, 32),
+                                blur=blur))
+        true = SE2(110.0, 115.0, 0.3)
+        r = MapMatcher(gmap, config).register(*bev_at(gmap, true), SE2(106.0, 118.0, 0.3))
+        sigmas.append(math.sqrt(np.linalg.eigvalsh(r.covariance).max()))
+    assert sigmas[1] > 3 * sigmas[0]
+    # The default floor applies to the sharp map.
+    gmap = make_map(texture(1000, seed=7, octaves=(1, 2, 4, 8, 16)))
+    r = MapMatcher(gmap, MatcherConfig(search_m=100.0)).register(
+        *bev_at(gmap, SE2(110.0, 115.0, 0.3)), SE2(106.0, 118.0, 0.3))
+    assert np.linalg.eigvalsh(r.covariance).min() == pytest.approx(0.25)
+
+
+@pytest.mark.parametrize('yaw', [0.0, 0.6, -1.9])
+def test_covariance_is_in_map_frame(yaw):
+    # East-west stripes (texture varies along y only): position along x is unconstrained.
+    rng = np.random.default_rng(11)
+    profile = cv2.GaussianBlur(rng.standard_normal((1000, 1)).astype(np.float32), (0, 0), 3)
+    gray = np.repeat(profile, 1000, axis=1)
+    gray = np.clip(128 + 40 * gray / gray.std() + rng.normal(0, 1.0, gray.shape), 0, 255)
+    gmap = make_map(gray.astype(np.uint8))
+    config = MatcherConfig(search_m=60.0, min_sigma_m=0.01, temperature=0.05)
+    true = SE2(110.0, 115.0, yaw)
+    r = MapMatcher(gmap, config).register(*bev_at(gmap, true), SE2(108.0, 117.0, yaw))
+    assert abs(r.pose.y - true.y) < 0.2
+    vals, vecs = np.linalg.eigh(r.covariance)
+    assert vals[1] > 10 * vals[0]
+    assert abs(vecs[0, 1]) > 0.99  # major axis along map x (east)
+
+
+def test_jump_and_mahalanobis_gates(geo_map):
+    true = SE2(137.3, 141.1, 0.7)
+    bev, valid = bev_at(geo_map, true)
+    prior = SE2(130.0, 141.1, 0.7)
+    r = MapMatcher(geo_map, MatcherConfig(search_m=100.0, max_jump_m=5.0)).register(
+        bev, valid, prior)
+    assert r.reasons == ('jump',)
+    assert r.pose.distance_to(true) < 0.1  # still computed
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0))
+    assert m.register(bev, valid, prior, prior_cov=np.eye(2) * 1.0).reasons == (
+        'inconsistent_with_prior',)
+    assert m.register(bev, valid, prior, prior_cov=np.eye(3) * 25.0).accepted
+
+
+def test_peak_ratio_gate_on_repetitive_terrain():
+    tile = texture(100, seed=4)
+    gmap = make_map(np.tile(tile, (10, 10)))  # repeats every 22.9 m
+    true = SE2(110.0, 115.0, 0.0)
+    r = MapMatcher(gmap, MatcherConfig(search_m=100.0, min_peak_ratio=1.1)).register(
+        *bev_at(gmap, true), SE2(108.0, 117.0, 0.0))
+    assert 'ambiguous' in r.reasons
+    # A competing peak far away inflates the covariance.
+    assert np.linalg.eigvalsh(r.covariance).max() > 10.0
+
+
+def test_keep_surface(geo_map):
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0, keep_surface=True))
+    true = SE2(137.3, 141.1, 0.7)
+    r = m.register(*bev_at(geo_map, true), SE2(133.0, 144.0, 0.7))
+    n = m.search_size_px - BEV_PX + 1
+    assert r.surface.shape == (n, n)
+    assert float(r.surface.max()) == pytest.approx(r.score)
+
+
+@pytest.mark.parametrize('method', ['ccoeff_normed', 'ccorr_normed'])
+def test_masked_ncc_matches_opencv(method):
+    rng = np.random.default_rng(2)
+    image = texture(200, seed=3).astype(np.float32)
+    template = image[40:100, 50:130] + rng.normal(0, 5, (60, 80)).astype(np.float32)
+    mask = np.ones(template.shape, bool)
+    mask[30:, :25] = False
+    flag = cv2.TM_CCOEFF_NORMED if method == 'ccoeff_normed' else cv2.TM_CCORR_NORMED
+    for m in (None, mask):
+        ref = cv2.matchTemplate(image, template, flag,
+                                mask=None if m is None else m.astype(np.float32))
+        ours = masked_ncc(image, template, m, method)
+        assert ours.shape == ref.shape
+        np.testing.assert_allclose(ours, ref, atol=2e-4)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match='search_m'):
+        MatcherConfig(search_m=-1.0)
+    with pytest.raises(ValueError, match='method'):
+        MatcherConfig(method='sqdiff')
+    with pytest.raises(ValueError, match='yaw_step_deg'):
+        MatcherConfig(yaw_step_deg=0.0)
+    with pytest.raises(ValueError, match=r'min_score.*got 2'):
+        MatcherConfig(min_score=2.0)
+    with pytest.raises(ValueError, match='unknown matcher keys'):
+        MatcherConfig.from_dict({'search': 3})
+    assert MatcherConfig(method='TM_CCORR_NORMED').method == 'ccorr_normed'
+    assert list(np.degrees(MatcherConfig(yaw_search_deg=3).yaw_offsets_rad)) == pytest.approx(
+        [-3, -2, -1, 0, 1, 2, 3])
+
+
+def test_input_validation(geo_map, matcher):
+    with pytest.raises(ValueError, match='square'):
+        matcher.register(np.zeros((10, 20, 3), np.uint8), None, SE2(137.0, 137.0, 0.0))
+    with pytest.raises(ValueError, match='mask'):
+        matcher.register(np.zeros((20, 20, 3), np.uint8), np.ones((10, 10), bool),
+                         SE2(137.0, 137.0, 0.0))
+    with pytest.raises(ValueError, match='exceed'):
+        MapMatcher(geo_map, MatcherConfig(search_m=40.0)).register(
+            *bev_at(geo_map, SE2(137.0, 137.0, 0.0)), SE2(137.0, 137.0, 0.0))
