@@ -1,0 +1,459 @@
+"""Orchestration of ``bevrender simulate``: world -> trajectory -> map -> VIO -> rendered bag.
+
+Output directory layout::
+
+    map.tif        georeferenced aerial map (GeoTIFF, UTM); the map frame is its SW corner
+    bag/           rosbag2 (mcap or sqlite3): cameras, camera infos, /vio/odom, ground truth, tf
+    cameras.yaml   the rig (calibration.save_cameras), read by the node and by training
+    world.yaml     everything that was generated, enough to reproduce it
+
+Randomness: one ``numpy.random.SeedSequence(seed)`` spawns independent streams for the world,
+the trajectory, the objects, the appearance, the VIO and the stamps; every image has its own
+stream from ``(seed, frame, camera)``. Same seed and parameters -> byte-identical images,
+whatever the number of render workers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+import multiprocessing
+import os
+from pathlib import Path
+import shutil
+import time
+from typing import Any, Callable, Iterator
+
+import cv2
+import numpy as np
+import yaml
+
+from bevrender_ros.calibration import save_cameras
+from bevrender_ros.geometry import camera_mount, PinholeCamera, rotation_from_rpy, se3
+from bevrender_ros.maps import GeoMap, load_map, MapError, save_geotiff
+from bevrender_ros.sim import bagwriter as bw
+from bevrender_ros.sim import world as sim_world
+from bevrender_ros.sim.appearance import draw_appearance, ground_texture
+from bevrender_ros.sim.noise import noise_1d
+from bevrender_ros.sim.presets import get_preset, Preset, RigParams
+from bevrender_ros.sim.render import Renderer
+from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
+from bevrender_ros.sim.vio import simulate_vio
+
+GENERATOR = 'bevrender_ros.sim'
+#: Files and folders of a world directory (only these are replaced when regenerating).
+WORLD_FILES = ('map.tif', 'bag', 'cameras.yaml', 'world.yaml')
+#: Recording start of every sequence (2024-06-15 16:00:00 UTC), plus the seed in hours.
+BASE_TIME_NS = 1_718_467_200 * 1_000_000_000
+#: Ground height of the map's z = 0 above the WGS84 ellipsoid (m); Pittsburgh is ~300 m.
+BASE_ALTITUDE_M = 300.0
+_LATENCY_NS = {'image': 15_000_000, 'odom': 3_000_000, 'gt': 1_000_000}
+
+
+class SimError(ValueError):
+    """A user error: bad output directory, unusable map image, impossible parameters."""
+
+
+@dataclass
+class SimSummary:
+    """What :func:`simulate` produced."""
+
+    out_dir: Path
+    preset: str
+    seed: int
+    frames: int
+    map_path: Path
+    bag_path: Path
+    cameras_path: Path
+    world_path: Path
+    map_size_m: tuple[float, float]
+    trajectory_length_m: float
+    duration_s: float
+    world_s: float
+    render_s: float
+    total_s: float
+    workers: int
+    message_counts: dict[str, int] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        """Human-readable lines for the CLI."""
+        return '\n'.join([
+            f'world: {self.out_dir} (preset {self.preset}, seed {self.seed})',
+            f'  map     {self.map_path.name}: {self.map_size_m[0]:.0f} x '
+            f'{self.map_size_m[1]:.0f} m',
+            f'  bag     {self.bag_path.name}/: {self.frames} frames, {self.duration_s:.1f} s, '
+            f'{sum(self.message_counts.values())} messages',
+            f'  path    {self.trajectory_length_m:.0f} m',
+            f'  time    world {self.world_s:.1f} s, render {self.render_s:.1f} s '
+            f'({self.workers} workers), total {self.total_s:.1f} s'])
+
+
+# --- the rig -----------------------------------------------------------------------------------
+def build_cameras(rig: RigParams) -> list[PinholeCamera]:
+    """The rig's pinhole cameras (``T_base_cam`` from the mounts; square pixels)."""
+    f = (rig.width / 2.0) / math.tan(math.radians(rig.hfov_deg) / 2.0)
+    k = np.array([[f, 0.0, (rig.width - 1) / 2.0], [0.0, f, (rig.height - 1) / 2.0],
+                  [0.0, 0.0, 1.0]])
+    return [PinholeCamera(m.name, rig.width, rig.height, k.copy(),
+                          camera_mount(m.xyz, math.radians(m.yaw_deg), math.radians(m.pitch_deg)),
+                          f'cam_{m.name}/image_raw', f'cam_{m.name}_optical')
+            for m in rig.mounts]
+
+
+# --- output directory --------------------------------------------------------------------------
+def is_world_dir(path: Path) -> bool:
+    """Whether ``path`` holds a world written by this generator (its world.yaml says so)."""
+    meta = path / 'world.yaml'
+    if not meta.is_file():
+        return False
+    try:
+        data = yaml.safe_load(meta.read_text())
+    except (yaml.YAMLError, OSError, UnicodeDecodeError):
+        return False
+    return isinstance(data, dict) and data.get('generator') == GENERATOR
+
+
+def prepare_output(out_dir: Path) -> None:
+    """Create ``out_dir``, or clear a previous world in it; refuse anything else non-empty."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SimError(f'{out_dir} exists and is not a directory')
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        if not is_world_dir(out_dir):
+            raise SimError(f'{out_dir} is not empty and holds no previous world (no world.yaml '
+                           'from bevrender simulate); choose a new or empty --out directory')
+        for name in WORLD_FILES:
+            target = out_dir / name
+            if target.is_dir():
+                shutil.rmtree(target)
+            elif target.exists():
+                target.unlink()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # Mark the directory at once, so that a rerun may replace an interrupted world.
+    (out_dir / 'world.yaml').write_text(yaml.safe_dump({'generator': GENERATOR,
+                                                        'status': 'incomplete'}))
+
+
+# --- timing ------------------------------------------------------------------------------------
+@dataclass
+class Stamps:
+    """Sequence times in seconds since the start (``t = 0`` is ``start_ns``)."""
+
+    start_ns: int
+    camera: np.ndarray       # (frames, n_cams)
+    odom: np.ndarray         # (K,)
+    camera_offsets_ms: np.ndarray  # (n_cams,) fixed per-camera offsets
+    duration: float
+
+    def ns(self, t: np.ndarray | float) -> np.ndarray:
+        """Absolute nanoseconds of sequence times."""
+        return self.start_ns + np.round(np.asarray(t, float) * 1e9).astype(np.int64)
+
+
+def make_stamps(preset: Preset, frames: int, seed: int, rng: np.random.Generator) -> Stamps:
+    """Camera stamps at the rig rate with per-camera offset + jitter; odometry at the VIO rate."""
+    rig, lead = preset.rig, preset.trajectory.lead_in_s
+    n_cams = len(rig.mounts)
+    offsets = rng.uniform(-rig.stamp_offset_ms, rig.stamp_offset_ms, n_cams)
+    jitter = np.clip(rng.normal(0.0, rig.stamp_jitter_ms, (frames, n_cams)), -2.5, 2.5)
+    nominal = lead + np.arange(frames) / rig.rate_hz
+    camera = nominal[:, None] + 1e-3 * (offsets[None, :] + jitter)
+    duration = lead + (frames - 1) / rig.rate_hz + 1.0
+    k = int(math.floor(duration * preset.vio.rate_hz)) + 1
+    odom = np.arange(k) / preset.vio.rate_hz + np.clip(rng.normal(0.0, 2e-4, k), -5e-4, 5e-4)
+    odom[0] = 0.0
+    start_ns = BASE_TIME_NS + int(seed) % 100_000 * 3_600_000_000_000
+    return Stamps(start_ns, camera, odom, offsets, duration)
+
+
+# --- rendering, possibly in worker processes ---------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _render_frame(task: tuple[int, list[np.ndarray], list[float]]) -> list[np.ndarray]:
+    frame, poses, gains = task
+    renderer: Renderer = _WORKER['renderer']
+    seed: int = _WORKER['seed']
+    return [renderer.render(c, poses[c], gains[c], np.random.default_rng([seed, 99, frame, c]))
+            for c in range(len(poses))]
+
+
+def _frames(renderer: Renderer, seed: int, tasks: list[tuple[int, list[np.ndarray], list[float]]],
+            workers: int) -> Iterator[list[np.ndarray]]:
+    """Rendered images per frame, in order; forked workers share the renderer's memory.
+
+    OpenCV's own threads are limited to one while the workers run: each process then uses one
+    core, and (unlike calling ``cv2.setNumThreads`` in a forked child) it cannot deadlock.
+    """
+    _WORKER['renderer'], _WORKER['seed'] = renderer, seed
+    if workers <= 1 or len(tasks) < 8:
+        for task in tasks:
+            yield _render_frame(task)
+        return
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        ctx = multiprocessing.get_context('fork')
+        with ctx.Pool(workers) as pool:
+            yield from pool.imap(_render_frame, tasks, chunksize=2)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def default_workers() -> int:
+    """Render processes: one per available core, at most 4."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(4, cores))
+
+
+# --- the whole run -----------------------------------------------------------------------------
+def _pose_matrix(s: dict[str, np.ndarray], i: int) -> np.ndarray:
+    rot = rotation_from_rpy(float(s['roll'][i]), float(s['pitch'][i]), float(s['yaw'][i]))
+    return se3(rot, (float(s['x'][i]), float(s['y'][i]), float(s['z'][i])))
+
+
+def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames: int = 600,
+             map_image: str | Path | None = None, storage: str = 'mcap', *,
+             map_size_m: float | None = None, workers: int | None = None,
+             progress: bool = True, log: Callable[[str], None] | None = None) -> SimSummary:
+    """Generate a synthetic world and its camera/odometry bag into ``out_dir``.
+
+    Args:
+        out_dir: new or empty directory, or one holding a previous world (replaced).
+        preset: ``easy``, ``offroad`` or ``hard`` (see :mod:`bevrender_ros.sim.presets`).
+        seed: everything random derives from it.
+        frames: camera frames (each: three images), at the rig rate (3 Hz).
+        map_image: a GeoTIFF or PNG+YAML orthophoto to use as the ground instead of a
+            generated world (no 3D objects, gentle relief).
+        storage: rosbag2 storage plugin, ``mcap`` or ``sqlite3``.
+        map_size_m: side of the generated map (default: the preset's, 700 m); must leave room
+            for the trajectory margin (170 m each side).
+        workers: render processes (default: one per core, at most 4).
+        progress: show a tqdm progress bar while rendering.
+        log: where to report stages (default: nowhere).
+
+    Raises:
+        SimError: bad output directory, map image or parameters (a one-line message).
+    """
+    t_start = time.perf_counter()
+    say = log or (lambda _msg: None)
+    out = Path(out_dir)
+    if frames < 1:
+        raise SimError(f'--frames must be at least 1, got {frames}')
+    if storage not in ('mcap', 'sqlite3'):
+        raise SimError(f'unknown storage {storage!r}; choose mcap or sqlite3')
+    try:
+        overrides = {} if map_size_m is None else {'size_m': float(map_size_m)}
+        params = get_preset(preset, **overrides)
+    except KeyError as exc:
+        raise SimError(str(exc.args[0])) from None
+    margin = params.trajectory.margin_m
+    if map_image is None and params.world.size_m < 2 * margin + 20.0:
+        raise SimError(f'a {params.world.size_m:.0f} m map is too small for the trajectory margin '
+                       f'of {margin:.0f} m; use --map-size {2 * margin + 20:.0f} or more')
+    user_map: GeoMap | None = None
+    if map_image is not None:
+        try:
+            user_map = load_map(map_image)
+        except MapError as exc:
+            raise SimError(f'--map-image: {exc}') from None
+    prepare_output(out)
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
+    rng_world, rng_traj, rng_obj, rng_app, rng_vio, rng_time, rng_aerial = streams
+    cameras = build_cameras(params.rig)
+
+    # World, path, objects, aerial map.
+    say('generating the world')
+    if user_map is None:
+        ground = sim_world.generate_ground(params.world, rng_world)
+    else:
+        ground = sim_world.ground_from_image(user_map, params.world, rng_world)
+    stamps = make_stamps(params, frames, seed, rng_time)
+    bounds = ground.geo_map.bounds_map
+    try:
+        truth = make_trajectory(params.trajectory, ground.terrain, bounds, stamps.duration,
+                                rng_traj)
+    except TrajectoryError as exc:
+        raise SimError(str(exc)) from None
+    objects = sim_world.Objects.empty()
+    if user_map is None and params.world.objects_3d:
+        path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
+        objects = sim_world.place_objects(ground, params.world, rng_obj, path_xy)
+    map_sun = sim_world.sun_vector(params.world.map_sun_yaw_deg,
+                                   params.world.map_sun_elevation_deg)
+    if user_map is None:
+        aerial = sim_world.render_aerial(ground, objects, map_sun, rng_aerial)
+    else:
+        aerial = ground.geo_map.image
+    geo_map = GeoMap.create(aerial, ground.geo_map.resolution, ground.geo_map.corner_utm,
+                            ground.geo_map.crs, source=str(out / 'map.tif'))
+    save_geotiff(out / 'map.tif', geo_map)
+    save_cameras(out / 'cameras.yaml', cameras)
+    app = draw_appearance(params.appearance, params.world.map_sun_yaw_deg,
+                          params.world.map_sun_elevation_deg, len(cameras), rng_app)
+    texture = ground_texture(ground, objects, aerial, app)
+    renderer = Renderer(cameras, texture, geo_map, ground.terrain, objects, app, seed)
+    del texture
+    vio = simulate_vio(truth, stamps.odom, params.vio, rng_vio)
+    world_s = time.perf_counter() - t_start
+
+    # Exposure per camera and frame: fixed offset plus a slow drift.
+    log_gain = np.array(app.camera_log_gain)[None, :] + app.exposure_drift * np.stack(
+        [noise_1d(rng_app, frames, 6.0) if frames > 1 else np.zeros(frames)
+         for _ in cameras], axis=1)
+    cam_samples = [truth.sample(stamps.camera[:, c]) for c in range(len(cameras))]
+    tasks = [(k, [_pose_matrix(cam_samples[c], k) for c in range(len(cameras))],
+              [float(log_gain[k, c]) for c in range(len(cameras))]) for k in range(frames)]
+
+    # Small messages first (serialised up front), merged with the images in log-time order.
+    small = _small_messages(truth, vio, stamps, geo_map, cameras)
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    say(f'rendering {frames} frames x {len(cameras)} cameras')
+    t_render = time.perf_counter()
+    bag_path = out / 'bag'
+    with bw.BagWriter(bag_path, cameras, storage) as writer:
+        pending = iter(small)
+        nxt = next(pending, None)
+        bar = _progress(frames, progress)
+        for k, images in enumerate(_frames(renderer, seed, tasks, n_workers)):
+            image_msgs = []
+            for c, (cam, image) in enumerate(zip(cameras, images)):
+                stamp = int(stamps.ns(stamps.camera[k, c]))
+                log_ns = stamp + _LATENCY_NS['image']
+                image_msgs.append((log_ns, bw.image_topic(cam),
+                                   bw.serialize(bw.image_msg(stamp, cam.frame_id, image),
+                                                bw.IMAGE)))
+                image_msgs.append((log_ns, bw.info_topic(cam),
+                                   bw.serialize(bw.camera_info_msg(stamp, cam), bw.CAMERA_INFO)))
+            image_msgs.sort(key=lambda m: m[0])
+            while nxt is not None and nxt[0] <= image_msgs[0][0]:
+                writer.write(nxt[1], nxt[0], nxt[2])
+                nxt = next(pending, None)
+            for log_ns, topic, data in image_msgs:
+                writer.write(topic, log_ns, data)
+            if bar is not None:
+                bar.update(1)
+        while nxt is not None:
+            writer.write(nxt[1], nxt[0], nxt[2])
+            nxt = next(pending, None)
+        if bar is not None:
+            bar.close()
+    render_s = time.perf_counter() - t_render
+    counts = dict(writer.counts)
+    total_s = time.perf_counter() - t_start
+    x0, y0, x1, y1 = geo_map.bounds_map
+    summary = SimSummary(out, preset, int(seed), int(frames), out / 'map.tif', bag_path,
+                         out / 'cameras.yaml', out / 'world.yaml', (x1 - x0, y1 - y0),
+                         truth.length_m, stamps.duration, world_s, render_s, total_s,
+                         n_workers, counts)
+    _write_world_yaml(summary, params, geo_map, truth, vio, stamps, app, objects, cameras,
+                      map_image, storage)
+    return summary
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=total, unit='frame', desc='rendering', dynamic_ncols=True)
+
+
+def _small_messages(truth: Trajectory, vio: Any, stamps: Stamps, geo_map: GeoMap,
+                    cameras: list[PinholeCamera]) -> list[tuple[int, str, bytes]]:
+    """tf_static, odometry, ground-truth pose and fix, sorted by log time."""
+    import pyproj
+    msgs: list[tuple[int, str, bytes]] = [
+        (stamps.start_ns, bw.TOPIC_TF_STATIC,
+         bw.serialize(bw.tf_static_msg(stamps.start_ns, cameras), bw.TF_MESSAGE))]
+    odom_ns = stamps.ns(stamps.odom)
+    gt = truth.sample(stamps.odom)
+    utm = geo_map.map_to_utm(np.stack([gt['x'], gt['y']], axis=1))
+    to_wgs84 = pyproj.Transformer.from_crs(geo_map.crs, 'EPSG:4326', always_xy=True)
+    lon, lat = to_wgs84.transform(utm[:, 0], utm[:, 1])
+    for i, stamp in enumerate(odom_ns):
+        stamp = int(stamp)
+        msgs.append((stamp + _LATENCY_NS['odom'], bw.TOPIC_ODOM, bw.serialize(bw.odometry_msg(
+            stamp, vio.position[i], vio.rpy[i], vio.linear[i], vio.angular[i], vio.pose_cov[i],
+            vio.twist_cov[i]), bw.ODOMETRY)))
+        xyz = (gt['x'][i], gt['y'][i], gt['z'][i])
+        rpy = (gt['roll'][i], gt['pitch'][i], gt['yaw'][i])
+        msgs.append((stamp + _LATENCY_NS['gt'], bw.TOPIC_GT_POSE,
+                     bw.serialize(bw.pose_stamped_msg(stamp, xyz, rpy), bw.POSE_STAMPED)))
+        msgs.append((stamp + _LATENCY_NS['gt'], bw.TOPIC_GT_FIX, bw.serialize(
+            bw.nav_sat_fix_msg(stamp, lat[i], lon[i], BASE_ALTITUDE_M + gt['z'][i]),
+            bw.NAV_SAT_FIX)))
+    msgs.sort(key=lambda m: m[0])
+    return msgs
+
+
+def _r(v: float, nd: int = 4) -> float:
+    return round(float(v), nd)
+
+
+def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, truth: Trajectory,
+                      vio: Any, stamps: Stamps, app: Any, objects: sim_world.Objects,
+                      cameras: list[PinholeCamera], map_image: str | Path | None,
+                      storage: str) -> None:
+    x0, y0, x1, y1 = geo_map.bounds_map
+    edge = np.minimum.reduce([truth.x - x0, x1 - truth.x, truth.y - y0, y1 - truth.y])
+    data = {
+        'generator': GENERATOR,
+        'status': 'complete',
+        'format_version': 1,
+        'preset': summary.preset,
+        'seed': summary.seed,
+        'frames': summary.frames,
+        'storage': storage,
+        'map_image': None if map_image is None else str(map_image),
+        'files': {'map': 'map.tif', 'bag': 'bag', 'cameras': 'cameras.yaml'},
+        'map': {
+            'crs': geo_map.crs, 'resolution': geo_map.resolution,
+            'corner_utm': [float(v) for v in geo_map.corner_utm],
+            'origin_utm': [float(v) for v in geo_map.origin_utm],
+            'size_px': [geo_map.width_px, geo_map.height_px],
+            'size_m': [_r(x1 - x0, 3), _r(y1 - y0, 3)],
+            'bounds_map': [_r(v, 3) for v in (x0, y0, x1, y1)],
+            'sun_yaw_deg': params.world.map_sun_yaw_deg,
+            'sun_elevation_deg': params.world.map_sun_elevation_deg,
+            'base_altitude_m': BASE_ALTITUDE_M,
+        },
+        'objects': objects.counts(),
+        'trajectory': {
+            'length_m': _r(truth.length_m, 2),
+            'duration_s': _r(stamps.duration, 3),
+            'speed_min': _r(truth.speed.min(), 3), 'speed_max': _r(truth.speed.max(), 3),
+            'speed_mean': _r(truth.speed.mean(), 3),
+            'speed_range': list(params.trajectory.speed_range),
+            'margin_m': params.trajectory.margin_m,
+            'min_distance_to_edge_m': _r(edge.min(), 2),
+            'start_pose_map': [_r(truth.x[0], 3), _r(truth.y[0], 3),
+                               _r(float(np.mod(truth.yaw[0] + math.pi, 2 * math.pi) - math.pi),
+                                  6)],
+        },
+        'vio': {
+            'T_map_odom': {'x': _r(vio.origin_map[0], 4), 'y': _r(vio.origin_map[1], 4),
+                           'z': _r(vio.origin_map[2], 4), 'yaw': 0.0},
+            'scale_error': _r(vio.scale_error, 6),
+            'final_position_error_m': _r(vio.position_error(truth)[-1], 3),
+            'final_yaw_error_deg': _r(math.degrees(vio.yaw_error[-1]), 5),
+            'params': params.to_dict()['vio'],
+        },
+        'timing': {
+            'start_time_ns': int(stamps.start_ns),
+            'camera_rate_hz': params.rig.rate_hz,
+            'odom_rate_hz': params.vio.rate_hz,
+            'camera_offsets_ms': [_r(v, 4) for v in stamps.camera_offsets_ms],
+            'max_camera_spread_ms': _r(1e3 * float(np.ptp(stamps.camera, axis=1).max()), 4),
+            'latency_ns': dict(_LATENCY_NS),
+        },
+        'appearance': app.to_dict(),
+        'rig': [{'name': c.name, 'topic': bw.image_topic(c), 'info_topic': bw.info_topic(c),
+                 'frame_id': c.frame_id} for c in cameras],
+        'params': params.to_dict(),
+        'topics': summary.message_counts,
+        'render': {'world_s': _r(summary.world_s, 2), 'render_s': _r(summary.render_s, 2),
+                   'total_s': _r(summary.total_s, 2), 'workers': summary.workers},
+    }
+    summary.world_path.write_text(yaml.safe_dump(data, sort_keys=False))
