@@ -99,9 +99,10 @@ class FrameAssembler:
                 out.append(Frame(stamp, images, pose))
                 self.stats.frames += 1
                 continue
-            oldest = self.odom.oldest_stamp_ns
-            if oldest is not None and stamp < oldest:
-                # The VIO history starts after this stamp: it will never be covered.
+            oldest, newest = self.odom.oldest_stamp_ns, self.odom.newest_stamp_ns
+            if oldest is not None and (stamp < oldest or stamp <= newest):
+                # VIO history starts after this stamp, or has a gap across it (outage, forward
+                # time jump): it will never be covered.
                 self._pending.popleft()
                 self.stats.dropped_no_odom += 1
                 continue

@@ -108,12 +108,16 @@ class PoseBuffer:
         max_age_ns: poses older than the newest by more than this are discarded.
         max_extrapolation_ns: a query up to this far past the newest pose returns the newest pose
             (cameras and VIO are not perfectly aligned); beyond it, ``None``.
+        max_gap_ns: never interpolate across a gap in the VIO longer than this (a VIO outage or
+            a forward time jump): such stamps get ``None``.
     """
 
     def __init__(self, max_age_ns: int = 10_000_000_000,
-                 max_extrapolation_ns: int = 100_000_000) -> None:
+                 max_extrapolation_ns: int = 100_000_000,
+                 max_gap_ns: int = 1_000_000_000) -> None:
         self.max_age_ns = max_age_ns
         self.max_extrapolation_ns = max_extrapolation_ns
+        self.max_gap_ns = max_gap_ns
         self._stamps: deque[int] = deque()
         self._poses: deque[SE2] = deque()
 
@@ -163,4 +167,6 @@ class PoseBuffer:
         if self._stamps[j] == stamp_ns:
             return self._poses[j]
         t0, t1 = self._stamps[j - 1], self._stamps[j]
+        if t1 - t0 > self.max_gap_ns:
+            return None
         return interpolate_se2(self._poses[j - 1], self._poses[j], (stamp_ns - t0) / (t1 - t0))

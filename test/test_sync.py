@@ -65,3 +65,10 @@ def test_pose_buffer_interpolates_and_bounds_extrapolation() -> None:
     assert not buf.add(50 * MS, SE2())  # not newer: ignored
     buf.add(2000 * MS, SE2())
     assert len(buf) == 1  # the old ones aged out
+
+
+def test_pose_buffer_never_interpolates_across_a_vio_gap() -> None:
+    buf = PoseBuffer(max_gap_ns=1000 * MS)
+    buf.add(0, SE2(0.0, 0.0, 0.0))
+    buf.add(5000 * MS, SE2(10.0, 0.0, 0.0))  # VIO was out (or time jumped) for 5 s
+    assert buf.lookup(2500 * MS) is None
