@@ -70,10 +70,15 @@ def _executable(name: str) -> str:
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender demo``."""
     from bevrender_ros.recording import read_truth
+    from bevrender_ros.sim.simulate import SimError
     world = args.world
+    try:
+        _ensure_world(world, args.frames, args.seed)
+    except SimError as exc:
+        print(f'demo: {exc}', file=sys.stderr)
+        return 2
     out = args.out or world / 'demo_results'
     out.mkdir(parents=True, exist_ok=True)
-    _ensure_world(world, args.frames, args.seed)
     truth = read_truth(world / 'bag')
     first_stamp = truth.oldest_stamp_ns
     start = truth.lookup(first_stamp) if first_stamp is not None else None

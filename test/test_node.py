@@ -223,3 +223,18 @@ def test_installed_localizer_with_the_shipped_config_localizes(
     errors = [math.hypot(m.pose.position.x - truth.lookup(_stamp(m)).x,
                          m.pose.position.y - truth.lookup(_stamp(m)).y) for m in fixes]
     assert np.median(errors) < 3.0 and code == 0
+
+
+@pytest.mark.parametrize('override, message', [
+    ({'map_path': '/nonexistent/map.tif'}, 'map file does not exist'),
+    ({'search_m': 'far'}, 'parameter search_m: expected a number'),
+    ({'renderer': 'bevrender', 'model_path': '/nonexistent/model.pt'}, 'model.pt'),
+])
+def test_bad_configuration_stops_start_up_with_one_line(world: dict[str, Any], tmp_path: Path,
+                                                        override: dict[str, Any],
+                                                        message: str) -> None:
+    node = start_node(tmp_path, **_params(world, **override))
+    code = node.wait(timeout=60)
+    log = (tmp_path / 'node.log').read_text()
+    assert code == 2, log
+    assert message in log and 'Traceback' not in log, log
