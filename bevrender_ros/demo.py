@@ -111,6 +111,9 @@ def run(args: argparse.Namespace) -> int:
                                    '--clock', '--rate', str(args.rate)], env=env)
         while replay.poll() is None:
             recorder.spin(0.2)
+        if replay.returncode != 0:
+            print(f'demo: the replayer failed with code {replay.returncode}', file=sys.stderr)
+            return 2
         recorder.spin(2.0)  # the last frames are still being processed
         wall = time.monotonic() - t0
         diagnostics = recorder.last_diagnostics

@@ -97,11 +97,20 @@ def run(args: argparse.Namespace) -> int:
             conns = [c for c in reader.connections
                      if (not args.topics or c.topic in args.topics) and c.topic not in args.exclude]
             publishers = {}
+            playable = []
             for c in conns:
+                try:
+                    cls = message_class(c.msgtype)
+                except (ImportError, AttributeError, ValueError):
+                    # e.g. tf2_msgs where only the common interfaces are installed
+                    node.get_logger().warning(f'skipping {c.topic}: message type {c.msgtype} '
+                                              'is not installed here')
+                    continue
                 offered = getattr(c.ext, 'offered_qos_profiles', None)
-                publishers[c.id] = node.create_publisher(message_class(c.msgtype),
-                                                         remap.get(c.topic, c.topic),
+                publishers[c.id] = node.create_publisher(cls, remap.get(c.topic, c.topic),
                                                          recorded_qos(offered))
+                playable.append(c)
+            conns = playable
             clock_pub = None
             if args.clock:
                 from rclpy.qos import QoSProfile
