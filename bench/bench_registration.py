@@ -136,13 +136,13 @@ def main(argv: list[str] | None = None) -> int:
             in enumerate(cases)]
     load_after = os.getloadavg()
     header = (f'{"search":>7} {"px":>5} {"backend":>7} {"method":>13} {"mask":>6} {"yaws":>4} '
-              f'{"median":>8} {"p90":>8} {"err":>7}')
+              f'{"median":>8} {"p90":>8} {"min":>8} {"err":>7}')
     print(header)
     for r in rows:
         print(f'{r["search_m"]:>5.0f} m {r["search_px"]:>5} {r["backend"]:>7} '
               f'{r["method"]:>13} {"wedge" if r["masked"] else "full":>6} '
               f'{r["yaw_candidates"]:>4} {r["median_ms"]:>5.1f} ms {r["p90_ms"]:>5.1f} ms '
-              f'{r["median_error_m"]:>5.3f} m')
+              f'{r["min_ms"]:>5.1f} ms {r["median_error_m"]:>5.3f} m')
     print(f'load average before/after: {load_before[0]:.2f} / {load_after[0]:.2f} '
           f'(2 cores; other processes inflate the numbers)')
     today = datetime.date.today().isoformat()

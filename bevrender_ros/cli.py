@@ -16,7 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
     # Imported here so that `bevrender --help` stays fast and a broken optional part (e.g. the
     # network) cannot take the other subcommands down with it.
     from bevrender_ros.evaluation import cli as evaluation_cli
-    from bevrender_ros import demo, replay
+    from bevrender_ros import bench, demo, replay
     from bevrender_ros.sim import cli as sim_cli
     from bevrender_ros.training import cli as training_cli
     sim_cli.register(sub)
@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.register(sub)
     training_cli.register(sub)
     demo.register(sub)
+    bench.register(sub)
     return parser
 
 

@@ -8,6 +8,7 @@ message naming the field and what was expected.
 
 from __future__ import annotations
 
+import io
 from typing import Any
 
 import cv2
@@ -65,6 +66,9 @@ def decode_image(msg: Any) -> np.ndarray:
     if step < row_bytes:
         raise ImageDecodeError(f'step {step} is smaller than width*bytes_per_pixel = {row_bytes}'
                                f' for {encoding}')
+    if channels == 2 and width % 2:
+        # 4:2:2 packs two pixels per 4 bytes: OpenCV raises (cv2.error) on an odd width.
+        raise ImageDecodeError(f'{encoding} needs an even width, got width={width}')
     data = msg.data
     buffer = np.frombuffer(data if isinstance(data, (bytes, bytearray, memoryview))
                            else np.asarray(data, dtype=np.uint8), dtype=np.uint8)
@@ -84,15 +88,41 @@ def decode_image(msg: Any) -> np.ndarray:
     if conversion is None:
         return np.ascontiguousarray(pixels)
     src = pixels[:, :, 0] if channels == 1 else pixels
-    return cv2.cvtColor(np.ascontiguousarray(src), conversion)
+    try:
+        return cv2.cvtColor(np.ascontiguousarray(src), conversion)
+    except cv2.error as exc:  # a size the conversion cannot take: never let cv2.error out
+        raise ImageDecodeError(f'{encoding} image of {width}x{height} px cannot be converted '
+                               f'to RGB ({str(exc).strip().splitlines()[-1]})') from None
+
+
+def _compressed_size(data: bytes, fmt: str) -> tuple[int, int]:
+    """(width, height) from the header of a compressed image, without decoding its pixels."""
+    from PIL import Image
+    try:
+        with Image.open(io.BytesIO(data)) as probe:  # reads the header only
+            return int(probe.size[0]), int(probe.size[1])
+    except Exception as exc:  # UnidentifiedImageError, DecompressionBombError, struct errors
+        raise ImageDecodeError(f'compressed image (format {fmt!r}, {len(data)} bytes) could not '
+                               f'be decoded: no readable header, corrupt or unsupported codec '
+                               f'({type(exc).__name__})') from None
 
 
 def decode_compressed(msg: Any) -> np.ndarray:
     """Decode a ``sensor_msgs/CompressedImage`` (JPEG/PNG/...) into ``(H, W, 3)`` uint8 RGB."""
-    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-    if data.size == 0:
+    raw = bytes(msg.data)
+    if not raw:
         raise ImageDecodeError(f'compressed image (format {msg.format!r}) has no data')
-    decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    # Check the size in the header first: a corrupt header must not make imdecode allocate
+    # gigabytes before the size check below.
+    width, height = _compressed_size(raw, str(msg.format))
+    if width <= 0 or height <= 0 or width * height > MAX_PIXELS:
+        raise ImageDecodeError(f'compressed image header says {width}x{height} px; expected '
+                               f'1..{MAX_PIXELS} pixels')
+    data = np.frombuffer(raw, dtype=np.uint8)
+    try:
+        decoded = cv2.imdecode(data, cv2.IMREAD_COLOR)
+    except cv2.error:
+        decoded = None
     if decoded is None:
         raise ImageDecodeError(f'compressed image (format {msg.format!r}, {data.size} bytes) '
                                'could not be decoded: corrupt or unsupported codec')

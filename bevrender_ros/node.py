@@ -243,6 +243,12 @@ def _build_node_class() -> type:
                     self.get_logger().warning(f'dropping frame: {exc}',
                                               throttle_duration_sec=5.0)
                     return
+                except Exception as exc:  # noqa: BLE001 - an unexpected error must not end
+                    # the worker thread (the node would go silent while looking alive).
+                    self.counters.dropped_error += 1
+                    self.get_logger().error(f'dropping frame: {type(exc).__name__}: {exc}',
+                                            throttle_duration_sec=5.0)
+                    return
             self.counters.frames_processed += 1
             self._publish(result)
             self.counters.latency_ms.append(1e3 * (time.perf_counter() - t0))

@@ -1,5 +1,8 @@
 # Training config of the shipped offroad model (models/bevrender_offroad.pt).
-# Reproduce: bevrender train --config config/train.yaml   (generates the worlds when missing)
+# Reproduce (2 CPU processes, gloo; the worlds are generated when missing):
+#   torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train \
+#       --config config/train.yaml --no-progress
+# Single process: bevrender train --config config/train.yaml (global batch 4 instead of 8).
 # Keys and defaults: bevrender_ros/training/config.py. Override with --set key=value.
 seed: 0
 run_dir: checkpoints/offroad
@@ -27,20 +30,21 @@ model:
   attention: local         # measured: see models/bevrender_offroad.md
   cell_size_m: 1.832       # 28 cells x 1.832 m = 51.3 m grid, the render's extent
 train:
-  batch_size: 4
-  max_steps: 2000
-  lr: 5.0e-4
-  min_lr: 1.0e-5
+  batch_size: 4            # per rank
+  max_steps: 1500
+  max_minutes: 78.0        # safety cap of the CPU budget (the cosine is over max_steps)
+  lr: 1.5e-3               # measured: 4e-5 (paper) is far too slow for a CPU-hour run
+  min_lr: 2.0e-5
   weight_decay: 0.05
   warmup_steps: 50
   schedule: cosine
   grad_clip: 1.0
   loss: l1
-  threads: 2
+  threads: 2               # in total: 1 per rank with 2 ranks
   checkpoint_minutes: 4.0
   log_every: 10
 val:
-  every_minutes: 10.0
+  every_minutes: 12.0
   loss_samples: 48
   max_frames: 150
   match_every: 2
