@@ -40,7 +40,8 @@ def load_cameras(path: str | Path) -> list[PinholeCamera]:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as exc:
         raise CalibrationError(f'{path}: invalid YAML ({exc})') from None
-    if not isinstance(data, dict) or not isinstance(data.get('cameras'), list) or not data['cameras']:
+    cameras = data.get('cameras') if isinstance(data, dict) else None
+    if not isinstance(cameras, list) or not cameras:
         raise CalibrationError(f'{path}: expected a non-empty list under "cameras"')
     return [_camera_from_dict(entry, f'{path}: cameras[{i}]')
             for i, entry in enumerate(data['cameras'])]
@@ -79,7 +80,8 @@ def _camera_from_dict(entry: Any, where: str) -> PinholeCamera:
             raise CalibrationError(f'{where} ({name}): bad mount ({exc})') from None
     else:
         raise CalibrationError(f'{where} ({name}): give T_base_cam or mount')
-    return PinholeCamera(name, width, height, k, t, str(entry.get('topic', f'cam_{name}/image_raw')),
+    topic = str(entry.get('topic', f'cam_{name}/image_raw'))
+    return PinholeCamera(name, width, height, k, t, topic,
                          str(entry.get('frame_id', f'cam_{name}_optical')))
 
 

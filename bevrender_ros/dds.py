@@ -1,4 +1,4 @@
-"""DDS settings for camera images: the packaged Fast DDS profile with a large shared-memory segment.
+"""DDS settings for camera images: the packaged Fast DDS profile with a large SHM segment.
 
 Fast DDS's default 512 KB shared-memory segment cannot hold a burst of three camera images, and
 best-effort subscribers then lose most frames (measured: 61 of 180 640x400 RGB images arrived

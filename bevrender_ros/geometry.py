@@ -210,7 +210,7 @@ class PinholeCamera:
         p_cam = transform_points(se3_inverse(self.T_base_cam), np.asarray(points_base, float))
         depth = p_cam[..., 2]
         safe = np.where(depth > min_depth, depth, 1.0)
-        u = self.K[0, 0] * p_cam[..., 0] / safe + self.K[0, 1] * p_cam[..., 1] / safe + self.K[0, 2]
+        u = (self.K[0, 0] * p_cam[..., 0] + self.K[0, 1] * p_cam[..., 1]) / safe + self.K[0, 2]
         v = self.K[1, 1] * p_cam[..., 1] / safe + self.K[1, 2]
         uv = np.stack([u, v], axis=-1)
         valid = ((depth > min_depth) & (u >= -0.5) & (u <= self.width - 0.5)
@@ -360,7 +360,8 @@ class BevGeometry:
         known = set(BevGeometry.__dataclass_fields__)
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ValueError(f'unknown BEV geometry keys {unknown}; expected some of {sorted(known)}')
+            raise ValueError(f'unknown BEV geometry keys {unknown}; expected some of '
+                             f'{sorted(known)}')
         kwargs: dict[str, object] = {}
         for name, fld in BevGeometry.__dataclass_fields__.items():
             if name in values:

@@ -1,4 +1,4 @@
-"""THE image decoder: ``sensor_msgs/Image`` and ``CompressedImage`` <-> numpy RGB, without cv_bridge.
+"""THE image decoder: ``sensor_msgs/Image`` / ``CompressedImage`` <-> numpy RGB, no cv_bridge.
 
 Works on any object with the message's fields (rclpy messages and rosbags dataclasses alike).
 Honours ``step`` (row padding), ``is_bigendian`` and the common encodings of
@@ -101,7 +101,10 @@ def _compressed_size(data: bytes, fmt: str) -> tuple[int, int]:
     try:
         with Image.open(io.BytesIO(data)) as probe:  # reads the header only
             return int(probe.size[0]), int(probe.size[1])
-    except Exception as exc:  # UnidentifiedImageError, DecompressionBombError, struct errors
+    except Image.DecompressionBombError:
+        raise ImageDecodeError(f'compressed image (format {fmt!r}): header says more than '
+                               f'{MAX_PIXELS} pixels') from None
+    except Exception as exc:  # UnidentifiedImageError, struct errors, ...
         raise ImageDecodeError(f'compressed image (format {fmt!r}, {len(data)} bytes) could not '
                                f'be decoded: no readable header, corrupt or unsupported codec '
                                f'({type(exc).__name__})') from None
@@ -150,7 +153,6 @@ def jpeg_bytes(rgb: np.ndarray, quality: int = 90) -> bytes:
     if not ok:
         raise ValueError('JPEG encoding failed')
     return buf.tobytes()
-
 
 
 def decode_any(msg: Any) -> np.ndarray:

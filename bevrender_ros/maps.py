@@ -132,7 +132,7 @@ class GeoMap:
         return xy + np.asarray(self.origin_utm)
 
     def contains(self, xy: np.ndarray, margin_m: float = 0.0) -> np.ndarray | bool:
-        """Whether ``map`` points (``(..., 2)``) lie inside the raster, ``margin_m`` from its edge."""
+        """Whether ``map`` points ``(..., 2)`` lie in the raster, ``margin_m`` from its edge."""
         x0, y0, x1, y1 = self.bounds_map
         xy = np.asarray(xy, dtype=float)
         return ((xy[..., 0] >= x0 + margin_m) & (xy[..., 0] <= x1 - margin_m)
@@ -273,29 +273,36 @@ def _load_geotiff(path: Path, origin_utm: tuple[float, float] | None,
     except Exception as exc:  # tifffile raises TiffFileError, ValueError, struct errors...
         raise MapError(f'{path}: not a readable TIFF ({type(exc).__name__}: {exc})') from None
     image = _to_rgb8(image, path)
-    crs = _geotiff_crs(tags, path)
-    if _TAG_TRANSFORMATION in tags:
-        m = np.asarray(tags[_TAG_TRANSFORMATION], dtype=float).reshape(4, 4)
-        if abs(m[0, 1]) > 1e-9 or abs(m[1, 0]) > 1e-9:
-            raise MapError(f'{path}: rotated or sheared geotransform is not supported; '
-                           'warp the map north-up first (e.g. gdalwarp)')
-        scale_x, scale_y, corner = m[0, 0], -m[1, 1], (m[0, 3], m[1, 3])
-    elif _TAG_PIXEL_SCALE in tags and _TAG_TIEPOINT in tags:
-        scale = np.asarray(tags[_TAG_PIXEL_SCALE], dtype=float)
-        tie = np.asarray(tags[_TAG_TIEPOINT], dtype=float)
-        if tie.size < 6:
-            raise MapError(f'{path}: ModelTiepointTag has {tie.size} values, expected 6')
-        scale_x, scale_y = scale[0], scale[1]
-        corner = (tie[3] - tie[0] * scale_x, tie[4] + tie[1] * scale_y)
-    else:
-        raise MapError(f'{path}: no georeference (ModelPixelScale/ModelTiepoint or '
-                       'ModelTransformation tags); is this a GeoTIFF?')
-    if scale_x <= 0 or not math.isclose(scale_x, scale_y, rel_tol=1e-6):
-        raise MapError(f'{path}: pixels must be square and north-up, got scale '
-                       f'({scale_x}, {scale_y})')
-    keys = _geokeys(tags)
-    if keys.get(_KEY_RASTER_TYPE) == _RASTER_PIXEL_IS_POINT:
-        corner = (corner[0] - scale_x / 2.0, corner[1] + scale_x / 2.0)
+    try:
+        crs = _geotiff_crs(tags, path)
+        if _TAG_TRANSFORMATION in tags:
+            m = np.asarray(tags[_TAG_TRANSFORMATION], dtype=float).reshape(4, 4)
+            if abs(m[0, 1]) > 1e-9 or abs(m[1, 0]) > 1e-9:
+                raise MapError(f'{path}: rotated or sheared geotransform is not supported; '
+                               'warp the map north-up first (e.g. gdalwarp)')
+            scale_x, scale_y, corner = m[0, 0], -m[1, 1], (m[0, 3], m[1, 3])
+        elif _TAG_PIXEL_SCALE in tags and _TAG_TIEPOINT in tags:
+            scale = np.asarray(tags[_TAG_PIXEL_SCALE], dtype=float)
+            tie = np.asarray(tags[_TAG_TIEPOINT], dtype=float)
+            if tie.size < 6:
+                raise MapError(f'{path}: ModelTiepointTag has {tie.size} values, expected 6')
+            scale_x, scale_y = scale[0], scale[1]
+            corner = (tie[3] - tie[0] * scale_x, tie[4] + tie[1] * scale_y)
+        else:
+            raise MapError(f'{path}: no georeference (ModelPixelScale/ModelTiepoint or '
+                           'ModelTransformation tags); is this a GeoTIFF?')
+        if scale_x <= 0 or not math.isclose(scale_x, scale_y, rel_tol=1e-6):
+            raise MapError(f'{path}: pixels must be square and north-up, got scale '
+                           f'({scale_x}, {scale_y})')
+        keys = _geokeys(tags)
+        if keys.get(_KEY_RASTER_TYPE) == _RASTER_PIXEL_IS_POINT:
+            corner = (corner[0] - scale_x / 2.0, corner[1] + scale_x / 2.0)
+    except MapError:
+        raise
+    except (TypeError, ValueError, IndexError, KeyError) as exc:
+        # Tags of the wrong length or type (a corrupt or hand-made file): one clear error.
+        raise MapError(f'{path}: malformed GeoTIFF georeference tags ({type(exc).__name__}: '
+                       f'{exc})') from None
     return GeoMap.create(image, float(scale_x), corner, crs, origin_utm, str(path))
 
 
@@ -376,7 +383,7 @@ def _to_rgb8(image: np.ndarray, path: Path) -> np.ndarray:
 
 # --- saving ------------------------------------------------------------------------------------
 def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
-    """Write the map as a tiled, deflate-compressed GeoTIFF readable by GDAL and :func:`load_map`."""
+    """Write the map as a tiled, deflate-compressed GeoTIFF (GDAL and :func:`load_map` read it)."""
     import tifffile
     epsg = int(geo_map.crs.split(':')[1])
     scale = (geo_map.resolution, geo_map.resolution, 0.0)

@@ -76,9 +76,6 @@ def _build_node_class() -> type:
                                                       '~/filtered_pose', reliable)
             self.pub_bev = self.create_publisher(Image, '~/bev_image', reliable)
             self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-            self._msg = {'PoseStamped': PoseStamped, 'PoseCov': PoseWithCovarianceStamped,
-                         'Float32': Float32, 'Image': Image, 'DiagnosticArray': DiagnosticArray,
-                         'DiagnosticStatus': DiagnosticStatus, 'KeyValue': KeyValue}
             compressed = self.settings['image_transport'] == 'compressed'
             for index, cam in enumerate(self.cameras):
                 topic = cam.topic + ('/compressed' if compressed else '')
@@ -91,10 +88,7 @@ def _build_node_class() -> type:
                                      self._on_initialpose, reliable)
             self.create_timer(self.settings['diagnostics_period_s'], self._publish_diagnostics)
             self._last_wait_log = 0.0
-            if self.settings['set_initial_pose']:
-                x, y, yaw = self.settings['initial_pose']
-                sig = np.asarray(self.settings['initial_pose_sigma'])
-                self._pending_initial = (SE2(x, y, yaw), np.diag(sig ** 2), 0)
+            self._pending_initial = self._configured_initial_pose()
             self._running = True
             self._worker = threading.Thread(target=self._work, name='localizer-worker',
                                             daemon=True)
@@ -104,6 +98,14 @@ def _build_node_class() -> type:
                 f'({self.localizer.geo_map.width_px}x{self.localizer.geo_map.height_px} px), '
                 f'renderer {self.settings["renderer"]}, cameras '
                 f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
+
+        def _configured_initial_pose(self) -> tuple[SE2, np.ndarray, int] | None:
+            """(pose, covariance, stamp 0 = "at the first VIO pose") from the parameters."""
+            if not self.settings['set_initial_pose']:
+                return None
+            x, y, yaw = self.settings['initial_pose']
+            sigma = np.asarray(self.settings['initial_pose_sigma'])
+            return (SE2(x, y, yaw), np.diag(sigma ** 2), 0)
 
         # --- input (executor thread) -------------------------------------------------------------
         def _check_time(self, stamp_ns: int) -> None:
@@ -121,17 +123,12 @@ def _build_node_class() -> type:
             with self._lock:
                 self.assembler.reset()
                 if self.mailbox.clear():
-                    self.counters.dropped_busy += 1
-                keep_initial = self._pending_initial
-                had_pose = self.localizer.initialized
+                    self.counters.dropped_reset += 1
                 self.localizer.reset()
                 self.counters.resets += 1
                 # A looping bag restarts at the initial pose: start over from the configured
                 # one if there is one; else wait for initialpose again.
-                if self.settings['set_initial_pose'] and (had_pose or keep_initial):
-                    x, y, yaw = self.settings['initial_pose']
-                    sig = np.asarray(self.settings['initial_pose_sigma'])
-                    self._pending_initial = (SE2(x, y, yaw), np.diag(sig ** 2), 0)
+                self._pending_initial = self._configured_initial_pose()
 
         def _on_image(self, index: int, msg: Any) -> None:
             stamp = stamp_to_ns(msg.header.stamp)
@@ -266,17 +263,16 @@ def _build_node_class() -> type:
             o.x, o.y, o.z, o.w = qx, qy, qz, qw
 
         def _publish(self, result: FrameResult) -> None:
-            m = self._msg
             if result.fix is not None and result.fix_covariance is not None:
                 self.counters.fixes += 1
-                fix = m['PoseStamped']()
+                fix = PoseStamped()
                 self._header(fix, result.stamp_ns)
                 self._fill_pose(fix.pose, result.fix)
-                cov = m['PoseCov']()
+                cov = PoseWithCovarianceStamped()
                 self._header(cov, result.stamp_ns)
                 self._fill_pose(cov.pose.pose, result.fix)
                 cov.pose.covariance = covariance6(result.fix_covariance)
-                score = m['Float32']()
+                score = Float32()
                 score.data = float(result.score)
                 self.pub_fix.publish(fix)
                 self.pub_cov.publish(cov)
@@ -286,7 +282,7 @@ def _build_node_class() -> type:
                 reason = result.match.reason if result.match is not None else 'no match'
                 self.counters.reasons[reason] = self.counters.reasons.get(reason, 0) + 1
             self.counters.last_score = result.score
-            filtered = m['PoseCov']()
+            filtered = PoseWithCovarianceStamped()
             self._header(filtered, result.stamp_ns)
             self._fill_pose(filtered.pose.pose, result.filtered)
             filtered.pose.covariance = covariance6(result.filtered_covariance)
@@ -294,15 +290,15 @@ def _build_node_class() -> type:
             if self.pub_bev.get_subscription_count() > 0:
                 bev = result.bev.copy()
                 bev[~result.bev_valid] = 0
-                image = m['Image'](**image_fields(bev))
+                image = Image(**image_fields(bev))
                 self._header(image, result.stamp_ns)
                 image.header.frame_id = self.settings['base_frame']
                 self.pub_bev.publish(image)
                 self.counters.bev_images += 1
 
         def _publish_diagnostics(self) -> None:
-            m, c = self._msg, self.counters
-            status = m['DiagnosticStatus']()
+            c = self.counters
+            status = DiagnosticStatus()
             status.name = f'{self.get_name()}: localization'
             status.hardware_id = 'bevrender_ros'
             lat = sorted(c.latency_ms)
@@ -317,6 +313,7 @@ def _build_node_class() -> type:
                 'dropped_busy': c.dropped_busy, 'dropped_decode': c.dropped_decode,
                 'dropped_not_initialized': c.dropped_not_initialized,
                 'dropped_vio_stale': c.dropped_vio_stale, 'dropped_error': c.dropped_error,
+                'dropped_reset': c.dropped_reset,
                 'dropped_unsynchronised': self.assembler.sync.stats.dropped_unmatched,
                 'dropped_no_odom': self.assembler.stats.dropped_no_odom,
                 'bad_odometry': c.bad_odom, 'fixes_published': c.fixes,
@@ -326,8 +323,8 @@ def _build_node_class() -> type:
                 'latency_ms_median': f'{lat[len(lat) // 2]:.1f}' if lat else 'n/a',
                 'rejection_reasons': ', '.join(f'{k}: {v}' for k, v in c.reasons.items()),
             }
-            status.values = [m['KeyValue'](key=k, value=str(v)) for k, v in values.items()]
-            array = m['DiagnosticArray']()
+            status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+            array = DiagnosticArray()
             array.header.stamp = self.get_clock().now().to_msg()
             array.status = [status]
             self.pub_diag.publish(array)
@@ -349,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
             prog='localizer', formatter_class=argparse.RawDescriptionHelpFormatter,
             description='BEVRender localizer node. Subscribes to the camera topics of '
                         'cameras_file (sensor_msgs/Image, or CompressedImage) and vio/odom '
-                        '(nav_msgs/Odometry), renders a bird\'s-eye view, matches it against '
+                        "(nav_msgs/Odometry), renders a bird's-eye view, matches it against "
                         'the aerial map and publishes ~/pose_fix (PoseStamped), ~/pose_fix_cov '
                         '(PoseWithCovarianceStamped), ~/match_score (Float32), ~/filtered_pose '
                         '(PoseWithCovarianceStamped), ~/bev_image (Image, only when subscribed) '

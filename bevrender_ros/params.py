@@ -80,7 +80,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('min_sharpness', _MATCHER.min_sharpness, 'Reject matches whose '
               'peak-to-sidelobe ratio is below this.', min_value=0.0),
     ParamSpec('max_jump_m', 1e9 if math.isinf(_MATCHER.max_jump_m) else _MATCHER.max_jump_m,
-              'Reject fixes farther than this from the prior (m); the filter\'s Mahalanobis '
+              "Reject fixes farther than this from the prior (m); the filter's Mahalanobis "
               'gate usually decides first.', min_value=0.0),
     # --- temporal filter ------------------------------------------------------------------------
     ParamSpec('use_filter', True, 'Keep a filtered map <- odom correction and centre each '

@@ -9,8 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 import threading
-from typing import Any
-
 import numpy as np
 
 from bevrender_ros.calibration import load_cameras
@@ -39,6 +37,7 @@ class Counters:
     dropped_not_initialized: int = 0
     dropped_vio_stale: int = 0
     dropped_error: int = 0
+    dropped_reset: int = 0
     fixes: int = 0
     rejected: int = 0
     bev_images: int = 0

@@ -1,4 +1,4 @@
-"""``bevrender replay``: play a rosbag2 recording into the ROS graph (for machines without ros2 bag).
+"""``bevrender replay``: play a rosbag2 recording into the ROS graph (where ros2 bag is missing).
 
 Reads with rosbags, publishes the recorded CDR bytes unchanged through rclpy (no
 deserialisation), keeps the recorded timing (scaled by ``--rate``), offers each topic with its
@@ -94,8 +94,8 @@ def run(args: argparse.Namespace) -> int:
     played = 0
     try:
         with AnyReader([args.bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-            conns = [c for c in reader.connections
-                     if (not args.topics or c.topic in args.topics) and c.topic not in args.exclude]
+            conns = [c for c in reader.connections if (not args.topics or c.topic in args.topics)
+                     and c.topic not in args.exclude]
             publishers = {}
             playable = []
             for c in conns:

@@ -1,6 +1,7 @@
-# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py by
-# scripts/update_generated_docs.py; a test checks it). The paths point at the demo world that
-# `make demo` creates, relative to the repository; set your own map and calibration.
+# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py
+# by scripts/update_generated_docs.py; a test checks it). The paths point at the demo
+# world that `make demo` creates, relative to the repository; set your own map and
+# calibration.
 #   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml
 localizer:
   ros__parameters:

@@ -13,11 +13,12 @@ import re
 from bevrender_ros.params import markdown_table, yaml_template
 
 ROOT = Path(__file__).resolve().parents[1]
-HEADER = '''# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py by
-# scripts/update_generated_docs.py; a test checks it). The paths point at the demo world that
-# `make demo` creates, relative to the repository; set your own map and calibration.
-#   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml
-'''
+HEADER = (
+    '# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py\n'
+    '# by scripts/update_generated_docs.py; a test checks it). The paths point at the demo\n'
+    '# world that `make demo` creates, relative to the repository; set your own map and\n'
+    '# calibration.\n'
+    '#   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml\n')
 
 
 def main() -> None:

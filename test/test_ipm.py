@@ -1,4 +1,4 @@
-"""IPM: ground points take the colour of the camera pixel they project to; the warp follows motion."""
+"""IPM: ground points take the colour of the camera pixel they see; the warp follows motion."""
 
 from __future__ import annotations
 

@@ -84,8 +84,9 @@ def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev
     node = start_node(tmp_path, executable, params_file, env, **_params(world, **params))
     peer = Peer()
     try:
-        for topic, kind in (('pose_fix', PoseStamped), ('pose_fix_cov', PoseWithCovarianceStamped),
-                            ('match_score', Float32), ('filtered_pose', PoseWithCovarianceStamped)):
+        for topic, kind in (('pose_fix', PoseStamped), ('match_score', Float32),
+                            ('pose_fix_cov', PoseWithCovarianceStamped),
+                            ('filtered_pose', PoseWithCovarianceStamped)):
             peer.listen(OUT + topic, kind)
         if listen_bev:
             peer.listen(OUT + 'bev_image', Image)

@@ -7,6 +7,8 @@ from pathlib import Path
 import subprocess
 import sys
 
+import pytest
+
 from test.conftest import installed_env
 
 ROOT = Path(__file__).resolve().parents[1]

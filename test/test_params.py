@@ -36,7 +36,7 @@ def test_defaults_validate_and_build_the_core_configs() -> None:
 @pytest.mark.parametrize('values, message', [
     ({'search_m': 'far'}, 'parameter search_m: expected a number'),
     ({'search_m': 5.0}, 'parameter search_m: must be >= 10'),
-    ({'renderer': 'magic'}, "parameter renderer: expected one of"),
+    ({'renderer': 'magic'}, 'parameter renderer: expected one of'),
     ({'use_filter': 1}, 'parameter use_filter: expected a bool'),
     ({'initial_pose': [1.0, 2.0]}, 'parameter initial_pose: expected 3 finite numbers'),
     ({'sync_queue_size': 2.5}, 'parameter sync_queue_size: expected an integer'),

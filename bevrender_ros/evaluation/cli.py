@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--search-m', type=float, default=200.0,
                    help='side of the square search region around the prior, m (default 200)')
     p.add_argument('--ncc', choices=('ccoeff_normed', 'ccorr_normed'), default='ccoeff_normed',
-                   help='NCC variant: zero-mean TM_CCOEFF_NORMED (default) or the paper\'s '
+                   help="NCC variant: zero-mean TM_CCOEFF_NORMED (default) or the paper's "
                         'TM_CCORR_NORMED')
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '

@@ -104,9 +104,8 @@ def plot_panels(path: Path, run: MethodRun, geo_map: GeoMap, max_rows: int = 4) 
         return
     geometry = run.geometry
     n_cams = len(examples[0][0])
-    fig, axes = plt.subplots(len(examples), n_cams + 2, figsize=(3.2 * (n_cams + 2),
-                                                                  3.0 * len(examples)),
-                             squeeze=False)
+    size_in = (3.2 * (n_cams + 2), 3.0 * len(examples))
+    fig, axes = plt.subplots(len(examples), n_cams + 2, figsize=size_in, squeeze=False)
     records = {r.stamp_ns: r for r in run.records}
     size, res = geometry.render_size, geometry.map_resolution
     for row, (images, result) in zip(axes, examples):

@@ -109,9 +109,9 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
                       geo_map: GeoMap | None = None) -> dict[str, MethodRun]:
     """Run the methods over one recording; returns a :class:`MethodRun` per method.
 
-    The initial pose of every method is the ground truth at the first frame with the
-    uncertainty :data:`DEFAULT_INITIAL_SIGMAS` (the node's default), as an operator's initial pose would be; afterwards only
-    VIO and the map are used.
+    The initial pose of every method is the ground truth at the first frame with the node's
+    default uncertainty :data:`DEFAULT_INITIAL_SIGMAS`, as an operator's initial pose would be;
+    afterwards only VIO and the map are used.
     """
     cameras = load_cameras(seq.cameras_path)
     geo_map = geo_map or load_map(seq.map_path)
@@ -158,4 +158,3 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
             if example_every and i % example_every == 0:
                 runs[method].examples.append((images, result))
     return runs
-

@@ -1,0 +1,554 @@
+"""``bevrender bench``: per-frame cost of the node's localization path, by stage, on this machine.
+
+What is timed (wall clock, ms): :meth:`bevrender_ros.localizer.Localizer.process` on recorded
+frames of a world, exactly as the node's worker thread calls it (decode the raw
+``sensor_msgs/Image`` messages, render the BEV, NCC search around the prior, gate + correction
+filter), with the node's default parameters (:func:`bevrender_ros.params.settings_from_values`)
+apart from the renderer, the search size and the cameras of each case. Publishing is not part
+of the core; ``bench/bench_node.py`` measures the running node, publish included.
+
+Cases, all timed round-robin (each round gives every case the same next frame, one call each),
+so that noise from other processes on shared cores hits them alike and ratios between cases
+hold on a loaded machine:
+
+* ``ipm`` with 3 cameras at 100 / 200 / 400 m search, and 1 / 2 cameras at 200 m;
+* ``bevrender`` (the exported model, ``--model`` or ``models/bevrender_offroad.pt``) the same;
+  with 1 / 2 cameras an untrained network of the model's configuration stands in (an exported
+  model takes exactly its rig's views; the cost does not depend on the weights);
+* ``naive-window``: the paper's formulation, which recomputes the whole 6-frame window (6
+  network steps from an empty state) every frame, against the node's incremental path (one
+  recurrent step per frame); the naive renderer keeps the already preprocessed input tensors
+  of the window, so only the network is repeated and its ratio is a lower bound;
+* ``matcher-only``: one ``MapMatcher.register`` call at 200 m on the incremental case's BEV,
+  the floor of any per-frame cost.
+
+Without a model the network cases use an untrained network of the default configuration
+(marked ``weights: untrained``): timings only. Training throughput is not measured here:
+:mod:`bevrender_ros.training` has no function for one training step (it is inline in
+``train()``); ``bench/bench_training.py`` times the step's parts.
+
+Results: a table on stdout, JSON with provenance in ``bench/results/bench-<date>.json`` (and
+``--json PATH``). Statistics per stage: median and 95th percentile over the timed rounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import deque
+from dataclasses import dataclass, field
+import datetime
+import json
+import os
+from pathlib import Path
+import resource
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from bevrender_ros.calibration import load_cameras
+from bevrender_ros.frames import Frame
+from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
+from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.params import NodeSettings, settings_from_values
+from bevrender_ros.provenance import provenance
+from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from bevrender_ros.registration import MapMatcher
+from bevrender_ros.renderers import make_renderer
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_WORLD = ROOT / '.cache' / 'worlds' / 'offroad-11'
+DEFAULT_MODEL = ROOT / 'models' / 'bevrender_offroad.pt'
+RESULTS_DIR = ROOT / 'bench' / 'results'
+#: Frames of the paper's window: 5 history frames + the current one.
+NAIVE_WINDOW = 6
+#: Stage names of the timing table, in order (ms).
+STAGES = ('decode', 'preprocess', 'network', 'render', 'match', 'filter', 'total')
+#: Camera subsets (indices into the 3-camera rig left, front, right) for the scaling cases.
+CAMERA_SUBSETS = {1: (1,), 2: (0, 1), 3: (0, 1, 2)}
+#: Targets of issue 6 (2 cores, 3 cameras, 200 m).
+TARGET_TOTAL_MS = 50.0
+TARGET_NAIVE_RATIO = 20.0
+
+
+# --- renderers with stage timers ----------------------------------------------------------------
+class TimedModelRenderer:
+    """A :class:`~bevrender_ros.model.renderer.ModelRenderer` whose ``render`` also records
+    its sub-stages (ms) in :attr:`last`: ``preprocess`` (resize + normalise the views) and
+    ``network`` (one recurrent step + render head, tensor out).
+
+    The calls are those of ``ModelRenderer.render``: ``prepare_images``, ``render_tensor``,
+    ``_to_numpy``.
+    """
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.geometry = inner.geometry
+        self.last: dict[str, float] = {}
+
+    def reset(self) -> None:
+        """Forget the recurrent state."""
+        self.inner.reset()
+
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Render one frame; see ``ModelRenderer.render``."""
+        from bevrender_ros.model.preprocess import prepare_images
+        inner = self.inner
+        if len(images) != inner.num_views:
+            raise ValueError(f'model takes {inner.num_views} camera images, got {len(images)}')
+        t0 = time.perf_counter()
+        x = prepare_images(images, inner.input_size[0], inner.input_size[1], inner.num_views)
+        t1 = time.perf_counter()
+        out = inner.render_tensor(x, odom_pose)
+        t2 = time.perf_counter()
+        self.last = {'preprocess': 1e3 * (t1 - t0), 'network': 1e3 * (t2 - t1)}
+        return inner._to_numpy(out)
+
+
+class NaiveWindowRenderer:
+    """The paper's formulation: every frame, run the whole window from an empty state.
+
+    Keeps the last ``window`` preprocessed frames (``(1, V, 3, H, W)`` tensors) and their VIO
+    poses; per frame: preprocess the new views once, then ``init_state``, ``window`` network
+    steps with the relative motions between consecutive window frames, and the render head.
+
+    Args:
+        module: the network (``init_state``, ``step``, ``render``), e.g. a TorchScript module.
+        geometry: its BEV geometry; input_size: ``(width, height)`` per view (px);
+        num_views: cameras per frame; window: frames per window (6 = 5 history + current).
+    """
+
+    name = 'naive-window'
+
+    def __init__(self, module: Any, geometry: BevGeometry, input_size: tuple[int, int],
+                 num_views: int, window: int = NAIVE_WINDOW) -> None:
+        self.module = module
+        self.geometry = geometry
+        self.input_size = input_size
+        self.num_views = num_views
+        self.window: deque[tuple[Any, SE2 | None]] = deque(maxlen=window)
+        self.last: dict[str, float] = {}
+
+    def reset(self) -> None:
+        """Empty the window."""
+        self.window.clear()
+
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Recompute the window ending at this frame; returns the BEV and its validity."""
+        import torch
+        from bevrender_ros.model.preprocess import prepare_images
+        from bevrender_ros.model.renderer import ModelRenderer
+        t0 = time.perf_counter()
+        x = prepare_images(images, self.input_size[0], self.input_size[1], self.num_views)
+        self.window.append((x, odom_pose))
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            state = self.module.init_state(1)
+            prev: SE2 | None = None
+            for xi, pose in self.window:
+                rel = (0.0, 0.0, 0.0) if prev is None or pose is None else \
+                    prev.between(pose).as_tuple()
+                state = self.module.step(xi, state, torch.tensor([rel], dtype=torch.float32))
+                prev = pose
+            out = self.module.render(state)
+        t2 = time.perf_counter()
+        self.last = {'preprocess': 1e3 * (t1 - t0), 'network': 1e3 * (t2 - t1),
+                     'window_frames': float(len(self.window))}
+        return ModelRenderer._to_numpy(out)
+
+
+# --- cases --------------------------------------------------------------------------------------
+@dataclass
+class Case:
+    """One timed configuration: a localizer (or the bare matcher) and its samples (ms)."""
+
+    name: str
+    renderer: str
+    cameras: tuple[int, ...]
+    search_m: float
+    weights: str
+    localizer: Localizer | None = None
+    matcher: MapMatcher | None = None
+    samples: dict[str, list[float]] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def add(self, timings: dict[str, float]) -> None:
+        """Record one frame's stage timings (ms)."""
+        for key, value in timings.items():
+            self.samples.setdefault(key, []).append(float(value))
+
+    def summary(self) -> dict[str, Any]:
+        """JSON row: the case and, per stage, the median and p95 (ms) of the timed frames."""
+        stages = {k: {'median_ms': float(np.median(v)), 'p95_ms': float(np.percentile(v, 95)),
+                      'min_ms': float(np.min(v)), 'n': len(v)}
+                  for k, v in self.samples.items() if v}
+        return {'name': self.name, 'renderer': self.renderer, 'cameras': len(self.cameras),
+                'camera_indices': list(self.cameras), 'search_m': self.search_m,
+                'weights': self.weights, 'stages': stages, **self.extra}
+
+
+def node_settings(world: Path, search_m: float, renderer: str = 'ipm',
+                  model: Path | None = None) -> NodeSettings:
+    """The node's default settings for ``world`` with a renderer and search size."""
+    values: dict[str, Any] = {'map_path': str(world / 'map.tif'),
+                              'cameras_file': str(world / 'cameras.yaml'),
+                              'search_m': float(search_m), 'renderer': renderer}
+    if model is not None:
+        values['model_path'] = str(model)
+    return settings_from_values(values)
+
+
+def _untrained_module(cameras: Sequence[PinholeCamera], meta: dict[str, Any] | None) -> tuple[
+        Any, BevGeometry, tuple[int, int]]:
+    """A TorchScript network with random weights (timing only) of the model's configuration
+    (``meta``: export metadata) or the defaults; returns module, geometry, input size."""
+    import torch
+    from bevrender_ros.model import BevRenderConfig, BevRenderNet
+    from bevrender_ros.model.export import script_model
+    torch.manual_seed(0)
+    geometry = BevGeometry.from_dict(meta['geometry']) if meta else BevGeometry()
+    config = BevRenderConfig.from_dict(meta['model_config']) if meta else BevRenderConfig()
+    net = BevRenderNet(geometry, list(cameras), config).eval()
+    return script_model(net), geometry, (config.input_width, config.input_height)
+
+
+def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
+                model: Path | None, quick: bool, network: bool,
+                log: Callable[[str], None]) -> list[Case]:
+    """Every case of the run (see the module docstring), with its own localizer."""
+    cases: list[Case] = []
+    searches = (200.0,) if quick else (100.0, 200.0, 400.0)
+
+    def localizer(renderer: Any, search_m: float) -> Localizer:
+        s = node_settings(world, search_m)
+        return Localizer(geo_map, renderer, s.matcher, s.filter)
+
+    ipm_geometry = BevGeometry()
+    for search in (100.0, 200.0) if quick else (100.0, 200.0, 400.0):
+        cases.append(Case(f'ipm 3cam {search:.0f}m', 'ipm', CAMERA_SUBSETS[3], search, '-',
+                          localizer(make_renderer('ipm', cameras, geometry=ipm_geometry),
+                                    search)))
+    for k in (1, 2):
+        rig = [cameras[i] for i in CAMERA_SUBSETS[k]]
+        cases.append(Case(f'ipm {k}cam 200m', 'ipm', CAMERA_SUBSETS[k], 200.0, '-',
+                          localizer(make_renderer('ipm', rig, geometry=ipm_geometry), 200.0)))
+    if not network:
+        return cases
+    from bevrender_ros.model.renderer import ModelRenderer
+    meta: dict[str, Any] | None = None
+    if model is not None:
+        log(f'loading model {model}')
+        loaded = ModelRenderer.load(model, cameras)
+        meta, weights = loaded.metadata, 'trained'
+
+        def full_rig() -> Any:
+            return ModelRenderer.load(model, cameras)
+    else:
+        log('no model: an untrained network of the default configuration stands in (timing)')
+        module, geometry, size = _untrained_module(cameras, None)
+        weights = 'untrained'
+
+        def full_rig() -> Any:
+            return ModelRenderer(module, geometry, size, len(cameras))
+    for search in searches:
+        cases.append(Case(f'bevrender 3cam {search:.0f}m', 'bevrender', CAMERA_SUBSETS[3],
+                          search, weights, localizer(TimedModelRenderer(full_rig()), search)))
+    if not quick:
+        for k in (1, 2):
+            rig = [cameras[i] for i in CAMERA_SUBSETS[k]]
+            log(f'scripting an untrained {k}-camera network (timing only)')
+            module, geometry, size = _untrained_module(rig, meta)
+            cases.append(Case(f'bevrender {k}cam 200m', 'bevrender', CAMERA_SUBSETS[k], 200.0,
+                              'untrained', localizer(TimedModelRenderer(
+                                  ModelRenderer(module, geometry, size, k)), 200.0)))
+    inner = full_rig()
+    cases.append(Case(f'naive-window x{NAIVE_WINDOW} 200m', 'naive-window', CAMERA_SUBSETS[3],
+                      200.0, weights, localizer(NaiveWindowRenderer(
+                          inner.module, inner.geometry, inner.input_size, inner.num_views),
+                          200.0)))
+    return cases
+
+
+def _matcher_case(world: Path, geo_map: GeoMap, geometry: BevGeometry, source: str) -> Case:
+    s = node_settings(world, 200.0)
+    return Case('matcher-only 200m', 'matcher', (), 200.0, '-',
+                matcher=MapMatcher(geo_map, s.matcher, geometry), extra={'bev_from': source})
+
+
+def load_frames(world: Path, cameras: list[PinholeCamera], count: int
+                ) -> tuple[list[Frame], list[SE2]]:
+    """The first ``count`` frames of the world's bag with ground truth, and that truth."""
+    truth = read_truth(world / 'bag')
+    frames, poses = [], []
+    for frame in read_frames(world / 'bag', RecordingTopics.for_rig(cameras)):
+        gt = truth.lookup(frame.stamp_ns)
+        if gt is None:
+            continue
+        frames.append(frame)
+        poses.append(gt)
+        if len(frames) >= count:
+            break
+    if not frames:
+        raise ValueError(f'{world}: no frames with ground truth')
+    return frames, poses
+
+
+# --- the run ------------------------------------------------------------------------------------
+def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
+              network: bool = True, warmup: int | None = None, rounds: int | None = None,
+              progress: bool = True, log: Callable[[str], None] | None = None
+              ) -> dict[str, Any]:
+    """Time every case over ``rounds`` frames after ``warmup`` frames; returns the JSON record.
+
+    Args:
+        world: a ``bevrender simulate`` folder (bag/, map.tif, cameras.yaml).
+        model: exported TorchScript model, or None (untrained stand-in for the network cases).
+        quick: few rounds, no 400 m case, only the 3-camera 200 m network case (smoke test,
+            not a measurement).
+        network: include the network cases (bevrender, naive window).
+        warmup: untimed rounds (default 6 = a full naive window, and past TorchScript's
+            profiling runs, which make the first 2-3 calls several times slower; 3 with
+            ``quick``).
+        rounds: timed rounds (default 40; 4 with ``quick``).
+        progress: tqdm bar on stderr; log: line logger (default: stderr).
+    """
+    from tqdm import tqdm
+    say = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    warmup = (3 if quick else NAIVE_WINDOW) if warmup is None else warmup
+    rounds = (4 if quick else 40) if rounds is None else rounds
+    world = Path(world)
+    t_setup = time.perf_counter()
+    settings = node_settings(world, 200.0)
+    cameras = load_cameras(world / 'cameras.yaml')
+    if len(cameras) != 3:
+        raise ValueError(f'{world}: the bench expects a 3-camera rig, got {len(cameras)}')
+    origin = settings['map_origin_utm']
+    geo_map = load_map(world / 'map.tif', max_pixels=settings['map_max_pixels'],
+                       origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
+    cases = build_cases(world, cameras, geo_map, model, quick, network, say)
+    # The matcher's floor on a real BEV: the trained network's, else IPM's (an untrained
+    # network renders a near-constant image, which the matcher rejects at once).
+    source = next((c for c in cases if c.name == 'bevrender 3cam 200m'
+                   and c.weights == 'trained'),
+                  next(c for c in cases if c.name == 'ipm 3cam 200m'))
+    assert source.localizer is not None
+    matcher_case = _matcher_case(world, geo_map, source.localizer.geometry, source.name)
+    frames, truth = load_frames(world, cameras, warmup + rounds)
+    setup_s = time.perf_counter() - t_setup
+    cov0 = np.diag(np.square(DEFAULT_INITIAL_SIGMAS))
+    load_before = os.getloadavg()
+    say(f'{len(cases) + 1} cases, {warmup} warm-up + {rounds} timed rounds over '
+        f'{len(frames)} frames of {world.name} (set-up {setup_s:.1f} s)')
+    bar = tqdm(total=warmup + rounds, desc='bench', unit='round', disable=not progress,
+               file=sys.stderr, dynamic_ncols=True)
+    accepted: dict[str, int] = {c.name: 0 for c in cases}
+    for r in range(warmup + rounds):
+        i = r % len(frames)
+        frame, gt = frames[i], truth[i]
+        timed = r >= warmup
+        for case in cases:
+            loc = case.localizer
+            assert loc is not None
+            if i == 0:  # start (or a wrap-around of a short world): initial pose at the truth
+                loc.set_pose(gt, frame.odom_pose, cov0)
+            sub = Frame(frame.stamp_ns, [frame.images[k] for k in case.cameras],
+                        frame.odom_pose)
+            t0 = time.perf_counter()
+            result = loc.process(sub)
+            total = 1e3 * (time.perf_counter() - t0)
+            if case is source:
+                bev, valid, prior = result.bev, result.bev_valid, result.prior
+            if timed:
+                timings = dict(result.timings_ms, total=total)
+                timings.update(getattr(loc.renderer, 'last', {}))
+                case.add(timings)
+                accepted[case.name] += int(result.fix is not None)
+        assert matcher_case.matcher is not None
+        t0 = time.perf_counter()
+        matcher_case.matcher.register(bev, valid, prior)
+        if timed:
+            matcher_case.add({'match': 1e3 * (time.perf_counter() - t0),
+                              'total': 1e3 * (time.perf_counter() - t0)})
+        bar.update(1)
+        if not progress and (r + 1) % 10 == 0:
+            say(f'bench: round {r + 1}/{warmup + rounds}')
+    bar.close()
+    load_after = os.getloadavg()
+    rows = []
+    for case in cases:
+        row = case.summary()
+        row['fixes_accepted'] = accepted[case.name]
+        rows.append(row)
+    rows.append(matcher_case.summary())
+    record = {
+        'benchmark': 'bench', 'provenance': provenance(),
+        'loadavg_before': load_before, 'loadavg_after': load_after,
+        'setup': {'world': str(world), 'model': str(model) if model else None,
+                  'frames': len(frames), 'warmup_rounds': warmup, 'timed_rounds': rounds,
+                  'quick': quick, 'torch_threads': _torch_threads(),
+                  'map_px': [geo_map.width_px, geo_map.height_px],
+                  'map_resolution_m': geo_map.resolution,
+                  'note': 'per-frame Localizer.process (the node worker path without '
+                          'publishing); round-robin over cases; ms wall clock'},
+        'cases': rows,
+        'ratios': ratios(cases, matcher_case),
+        'training': {'skipped': 'bevrender_ros.training exposes no training-step function '
+                                '(the step is inline in train()); see bench/bench_training.py'},
+        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+    record['targets'] = targets(record)
+    return record
+
+
+def _torch_threads() -> int | None:
+    if 'torch' not in sys.modules:
+        return None
+    return int(sys.modules['torch'].get_num_threads())
+
+
+def _paired(a: Case, b: Case, key_a: str, key_b: str) -> float:
+    """Median over rounds of ``a[key_a] / b[key_b]`` (same-round pairs: robust to load)."""
+    xa, xb = a.samples.get(key_a, []), b.samples.get(key_b, [])
+    n = min(len(xa), len(xb))
+    if n == 0:
+        return float('nan')
+    return float(np.median(np.asarray(xa[:n]) / np.maximum(np.asarray(xb[:n]), 1e-9)))
+
+
+def ratios(cases: list[Case], matcher: Case) -> dict[str, float]:
+    """Same-round ratios: naive window vs incremental, incremental vs the matcher alone."""
+    by = {c.name: c for c in cases}
+    out: dict[str, float] = {}
+    naive = by.get(f'naive-window x{NAIVE_WINDOW} 200m')
+    inc = by.get('bevrender 3cam 200m')
+    if naive is not None and inc is not None:
+        out['naive_over_incremental_total'] = _paired(naive, inc, 'total', 'total')
+        out['naive_over_incremental_network'] = _paired(naive, inc, 'network', 'network')
+        out['incremental_over_matcher_only'] = _paired(inc, matcher, 'total', 'total')
+    ipm = by.get('ipm 3cam 200m')
+    if ipm is not None:
+        out['ipm_over_matcher_only'] = _paired(ipm, matcher, 'total', 'total')
+        for search in (100, 400):
+            other = by.get(f'ipm 3cam {search}m')
+            if other is not None:
+                out[f'ipm_{search}m_over_200m'] = _paired(other, ipm, 'total', 'total')
+    return out
+
+
+def targets(record: dict[str, Any]) -> dict[str, Any]:
+    """The issue's per-frame targets against this run (the node bench covers the others)."""
+    rows = {r['name']: r for r in record['cases']}
+    out: dict[str, Any] = {}
+    for name in ('bevrender 3cam 200m', 'ipm 3cam 200m'):
+        if name in rows:
+            med = rows[name]['stages']['total']['median_ms']
+            out[f'{name}: total <= {TARGET_TOTAL_MS:.0f} ms'] = {
+                'value_ms': med, 'met': bool(med <= TARGET_TOTAL_MS),
+                'weights': rows[name]['weights']}
+    ratio = record['ratios'].get('naive_over_incremental_total')
+    if ratio is not None:
+        out[f'naive / incremental >= {TARGET_NAIVE_RATIO:.0f}x'] = {
+            'value': ratio, 'met': bool(ratio >= TARGET_NAIVE_RATIO)}
+    return out
+
+
+def format_table(record: dict[str, Any]) -> str:
+    """The human-readable table: median (p95) ms per stage per case, ratios, targets."""
+    cols = ('decode', 'preprocess', 'network', 'render', 'match', 'filter', 'total')
+    lines = [f'{"case":24s} {"weights":9s} ' + ' '.join(f'{c:>10s}' for c in cols)
+             + f' {"p95 total":>10s}']
+    for row in record['cases']:
+        st = row['stages']
+        cells = [f'{st[c]["median_ms"]:10.1f}' if c in st else f'{"-":>10s}' for c in cols]
+        lines.append(f'{row["name"]:24s} {row["weights"]:9s} ' + ' '.join(cells)
+                     + f' {st["total"]["p95_ms"]:10.1f}')
+    lines.append('(median ms per frame; p95 of the total in the last column)')
+    for key, value in record['ratios'].items():
+        lines.append(f'ratio {key}: {value:.2f}')
+    for key, value in record['targets'].items():
+        shown = value.get('value_ms', value.get('value'))
+        lines.append(f'target {key}: {shown:.1f} -> {"met" if value["met"] else "NOT met"}')
+    lines.append(f'training throughput: skipped ({record["training"]["skipped"]})')
+    la, lb = record['loadavg_before'], record['loadavg_after']
+    prov = record['provenance']
+    lines.append(f'{prov["cpu"]}, {prov["cores"]} cores, load average {la[0]:.2f} -> '
+                 f'{lb[0]:.2f}, git {prov["git_revision"]}, peak RSS '
+                 f'{record["peak_rss_mb"]:.0f} MB')
+    return '\n'.join(lines)
+
+
+def write_record(record: dict[str, Any], json_out: Path | None,
+                 results_dir: Path = RESULTS_DIR) -> list[Path]:
+    """Write ``bench-<date>.json`` (unless ``results_dir`` is None) and ``json_out``."""
+    text = json.dumps(record, indent=2, default=float) + '\n'
+    paths = []
+    if results_dir is not None:
+        today = datetime.datetime.now(datetime.timezone.utc).date().isoformat()
+        paths.append(Path(results_dir) / f'bench-{today}.json')
+    if json_out is not None:
+        paths.append(Path(json_out))
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    return paths
+
+
+# --- command line -------------------------------------------------------------------------------
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``bench`` subcommand."""
+    p = sub.add_parser(
+        'bench', help='time the node\'s per-frame path by stage (ipm, network, naive window)',
+        description='Time Localizer.process (decode, preprocess, network, NCC, gate/filter) '
+                    'on recorded frames: ipm and bevrender at 100/200/400 m search and with '
+                    '1/2/3 cameras, the naive 6-frame window recompute against the incremental '
+                    'step, and one matcher call at 200 m, round-robin so that ratios hold on a '
+                    'loaded machine. Writes bench/results/bench-<date>.json with provenance.')
+    p.add_argument('--world', type=Path, default=DEFAULT_WORLD,
+                   help='simulated world folder (default: %(default)s)')
+    p.add_argument('--model', type=Path, default=None,
+                   help=f'exported TorchScript model (default: {DEFAULT_MODEL} if it exists; '
+                        'else an untrained network stands in for timing)')
+    p.add_argument('--json', type=Path, default=None, help='also write the JSON here')
+    p.add_argument('--quick', action='store_true', help='few rounds, fewer cases (smoke test)')
+    p.add_argument('--rounds', type=int, default=None, help='timed rounds (default 40; quick 4)')
+    p.add_argument('--warmup', type=int, default=None, help='warm-up rounds (default 6)')
+    p.add_argument('--no-network', action='store_true', help='IPM and matcher cases only')
+    p.add_argument('--no-results', action='store_true',
+                   help='do not write bench/results/bench-<date>.json (only --json)')
+    p.set_defaults(func=run_cli)
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    """Run the bench from parsed arguments; returns the exit code."""
+    model = args.model
+    if model is None and DEFAULT_MODEL.is_file():
+        model = DEFAULT_MODEL
+    if model is not None and not Path(model).is_file():
+        print(f'bevrender bench: model {model} does not exist', file=sys.stderr)
+        return 2
+    if not (Path(args.world) / 'bag').exists():
+        print(f'bevrender bench: {args.world} is not a world folder (bevrender simulate --out '
+              'DIR)', file=sys.stderr)
+        return 2
+    record = run_bench(args.world, model, quick=args.quick, network=not args.no_network,
+                       warmup=args.warmup, rounds=args.rounds, progress=sys.stderr.isatty())
+    print(format_table(record))
+    for path in write_record(record, args.json, None if args.no_results else RESULTS_DIR):
+        print(f'wrote {path}')
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bevrender_ros.bench``."""
+    parser = argparse.ArgumentParser(prog='bevrender-bench')
+    register(parser.add_subparsers(dest='command', required=True))
+    return run_cli(parser.parse_args(['bench', *(argv if argv is not None else sys.argv[1:])]))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
