@@ -64,8 +64,10 @@ DEFAULT_MODEL = ROOT / 'models' / 'bevrender_offroad.pt'
 RESULTS_DIR = ROOT / 'bench' / 'results'
 #: Frames of the paper's window: 5 history frames + the current one.
 NAIVE_WINDOW = 6
-#: Stage names of the timing table, in order (ms).
-STAGES = ('decode', 'preprocess', 'network', 'render', 'match', 'filter', 'total')
+#: Columns of the timing table, in order (ms): wall time per stage, the total wall time of
+#: ``Localizer.process``, and ``cpu``: the process's CPU time (all threads) during it, which a
+#: loaded machine inflates far less than the wall time (it does not count waiting for a core).
+STAGES = ('decode', 'preprocess', 'network', 'render', 'match', 'filter', 'total', 'cpu')
 #: Camera subsets (indices into the 3-camera rig left, front, right) for the scaling cases.
 CAMERA_SUBSETS = {1: (1,), 2: (0, 1), 3: (0, 1, 2)}
 #: Targets of issue 6 (2 cores, 3 cameras, 200 m).
@@ -358,22 +360,23 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
                 loc.set_pose(gt, frame.odom_pose, cov0)
             sub = Frame(frame.stamp_ns, [frame.images[k] for k in case.cameras],
                         frame.odom_pose)
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             result = loc.process(sub)
             total = 1e3 * (time.perf_counter() - t0)
+            cpu = 1e3 * (time.process_time() - c0)
             if case is source:
                 bev, valid, prior = result.bev, result.bev_valid, result.prior
             if timed:
-                timings = dict(result.timings_ms, total=total)
+                timings = dict(result.timings_ms, total=total, cpu=cpu)
                 timings.update(getattr(loc.renderer, 'last', {}))
                 case.add(timings)
                 accepted[case.name] += int(result.fix is not None)
         assert matcher_case.matcher is not None
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         matcher_case.matcher.register(bev, valid, prior)
+        wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
         if timed:
-            matcher_case.add({'match': 1e3 * (time.perf_counter() - t0),
-                              'total': 1e3 * (time.perf_counter() - t0)})
+            matcher_case.add({'match': wall, 'total': wall, 'cpu': cpu})
         bar.update(1)
         if not progress and (r + 1) % 10 == 0:
             say(f'bench: round {r + 1}/{warmup + rounds}')
@@ -459,7 +462,7 @@ def targets(record: dict[str, Any]) -> dict[str, Any]:
 
 def format_table(record: dict[str, Any]) -> str:
     """The human-readable table: median (p95) ms per stage per case, ratios, targets."""
-    cols = ('decode', 'preprocess', 'network', 'render', 'match', 'filter', 'total')
+    cols = STAGES
     lines = [f'{"case":24s} {"weights":9s} ' + ' '.join(f'{c:>10s}' for c in cols)
              + f' {"p95 total":>10s}']
     for row in record['cases']:
@@ -467,7 +470,8 @@ def format_table(record: dict[str, Any]) -> str:
         cells = [f'{st[c]["median_ms"]:10.1f}' if c in st else f'{"-":>10s}' for c in cols]
         lines.append(f'{row["name"]:24s} {row["weights"]:9s} ' + ' '.join(cells)
                      + f' {st["total"]["p95_ms"]:10.1f}')
-    lines.append('(median ms per frame; p95 of the total in the last column)')
+    lines.append('(median ms per frame, wall clock; cpu: CPU time of all threads; p95 of the '
+                 'total in the last column)')
     for key, value in record['ratios'].items():
         lines.append(f'ratio {key}: {value:.2f}')
     for key, value in record['targets'].items():

@@ -65,6 +65,11 @@ class FrameAssembler:
         self._pending: deque[tuple[int, list[Any]]] = deque()
         self.stats = AssemblerStats()
 
+    @property
+    def pending(self) -> int:
+        """Synchronised sets waiting for VIO to pass their stamp (at most ``max_pending``)."""
+        return len(self._pending)
+
     def reset(self) -> None:
         """Forget queued messages and VIO history (time jump); queued sets count as dropped."""
         self.sync.reset()

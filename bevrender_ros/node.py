@@ -308,7 +308,15 @@ def _build_node_class() -> type:
                 status.level, status.message = status.WARN, 'VIO stale'
             else:
                 status.level, status.message = status.OK, 'localizing'
+            sync = self.assembler.sync
             values = {
+                # Inputs: images_received = 3 * frames_synchronised + dropped_unsynchronised +
+                # images_queued; frames_synchronised = frames_received + dropped_no_odom +
+                # frames_waiting_for_vio; frames_received = frames_processed + dropped_*.
+                'images_received': sync.stats.received,
+                'frames_synchronised': sync.stats.matched_sets,
+                'images_queued': sync.queued,
+                'frames_waiting_for_vio': self.assembler.pending,
                 'frames_received': c.frames_received, 'frames_processed': c.frames_processed,
                 'dropped_busy': c.dropped_busy, 'dropped_decode': c.dropped_decode,
                 'dropped_not_initialized': c.dropped_not_initialized,

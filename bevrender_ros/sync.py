@@ -54,6 +54,11 @@ class ApproximateSync(Generic[T]):
         self.queue_size = queue_size
         self.stats = SyncStats()
 
+    @property
+    def queued(self) -> int:
+        """Messages waiting for partners, all streams together (at most n * queue_size)."""
+        return sum(len(queue) for queue in self._queues)
+
     def reset(self) -> None:
         """Drop everything queued (counted as dropped), e.g. after a time jump."""
         for queue in self._queues:
