@@ -1,0 +1,109 @@
+"""The model card (``models/NAME.md``) written by ``bevrender export --card``.
+
+Generated from the checkpoint (data, steps, wall time, hardware, validation curve) and, when
+given, a ``bevrender evaluate --json`` result; hand-written notes go below the marker line and
+are kept when the card is regenerated.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+MARKER = '<!-- notes below this line are kept when the card is regenerated -->'
+
+
+def _fmt(value: Any, spec: str = '.2f') -> str:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return '-'
+    return '-' if v != v else format(v, spec)
+
+
+def validation_table(history: list[dict[str, Any]]) -> list[str]:
+    """Markdown table of the validation curve."""
+    lines = ['| step | wall time (min) | val loss | NCC match < 10 m | mean APE (m) | '
+             'median APE (m) | refused |', '|---|---|---|---|---|---|---|']
+    for e in history:
+        n = e.get('ncc', {})
+        lines.append(f'| {e["step"]} | {_fmt(e.get("elapsed_s", 0) / 60, ".1f")} | '
+                     f'{_fmt(e.get("val_loss"), ".4f")} | '
+                     f'{_fmt(100 * n["match_rate"], ".1f") if "match_rate" in n else "-"} % | '
+                     f'{_fmt(n.get("mean_m"), ".1f")} | {_fmt(n.get("median_m"), ".1f")} | '
+                     f'{n.get("refused", "-")}/{n.get("frames", "-")} |')
+    return lines
+
+
+def evaluation_table(evaluation: dict[str, Any]) -> list[str]:
+    """Markdown table from ``bevrender evaluate --json`` output (per sequence and method)."""
+    lines = ['| sequence | method | frames | fixes | fix APE mean ± std (m) | match % (fix) | '
+             'peak match % | filtered APE (m) | ms/frame |',
+             '|---|---|---|---|---|---|---|---|---|']
+    seqs = evaluation.get('sequences', evaluation)
+    for seq, methods in seqs.items():
+        if not isinstance(methods, dict):
+            continue
+        for method, s in methods.items():
+            if not isinstance(s, dict) or 'fix' not in s:
+                continue
+            fix, peak, filt = s['fix'], s.get('peak', {}), s.get('filtered', {})
+            lines.append(
+                f'| {seq} | {method} | {s.get("frames")} | {s.get("fixes")} | '
+                f'{_fmt(fix.get("mean_m"))} ± {_fmt(fix.get("std_m"))} | '
+                f'{_fmt(100 * fix.get("match_rate", float("nan")), ".1f")} | '
+                f'{_fmt(100 * peak.get("match_rate", float("nan")), ".1f")} | '
+                f'{_fmt(filt.get("mean_m"))} | {_fmt(s.get("ms_per_frame_median"), ".1f")} |')
+    return lines
+
+
+def write_card(card: Path, model_path: Path, meta: dict[str, Any], ckpt: dict[str, Any],
+               evaluation: dict[str, Any] | None = None, command: str | None = None) -> None:
+    """Write (or regenerate) the model card, keeping the notes below :data:`MARKER`."""
+    training = meta.get('training', {})
+    data = ckpt.get('data', {})
+    hw = ckpt.get('hardware', {})
+    geo = meta['geometry']
+    mc = meta['model_config']
+    lines = [
+        f'# Model card: `{model_path.name}`', '',
+        'BEVRender network (paper structure, reference bugs fixed) exported by '
+        '`bevrender export`; loaded by the node and `bevrender evaluate --method bevrender`.', '',
+        '## Model', '',
+        f'- parameters: {meta["parameters"]:,}; file {model_path.stat().st_size / 1e6:.1f} MB; '
+        f'git {meta.get("git_revision")}',
+        f'- attention: `{mc["attention"]}`; BEV grid {geo["cells_l"]} x {geo["cells_w"]} x '
+        f'{geo["cells_h"]} cells of {geo["cell_size_m"]} m '
+        f'({geo["cells_l"] * geo["cell_size_m"]:.1f} m); render {geo["render_size"]} px at '
+        f'{geo["map_resolution"]} m/px ({geo["render_size"] * geo["map_resolution"]:.1f} m)',
+        f'- input: {meta["input"]["views"]} views of {meta["input"]["width"]} x '
+        f'{meta["input"]["height"]} px, RGB, ImageNet normalisation; rig: '
+        + ', '.join(f'{c["name"]} {c["width"]}x{c["height"]}' for c in meta['cameras']), '',
+        '## Training', '',
+    ]
+    if command:
+        lines += ['Reproduce with:', '', '```', command, '```', '']
+    seqs = data.get('sequences', [])
+    lines += [
+        f'- steps: {training.get("steps")}, batch {training.get("batch_size")} x '
+        f'{training.get("world_size")} rank(s); wall time '
+        f'{_fmt(float(training.get("wall_time_s", 0)) / 60, ".1f")} min',
+        f'- optimiser: AdamW {training.get("optimizer")}',
+        f'- hardware: {hw.get("cpu")}, {hw.get("cores")} cores (shared), torch {hw.get("torch")}, '
+        f'{hw.get("threads")} thread(s)',
+        f'- samples: {data.get("train_samples")} training windows, {data.get("val_samples")} '
+        f'validation windows; sampling {data.get("sample")}',
+        '', '| sequence | frames | duration (s) | train frames | val frames |',
+        '|---|---|---|---|---|']
+    lines += [f'| {s["name"]} | {s["frames"]} | {_fmt(s["duration_s"], ".0f")} | '
+              f'{s["train_frames"]} | {s["val_frames"]} |' for s in seqs]
+    lines += ['', '## Validation curve (held-out sequences, recurrent node loop, NCC around the '
+              'VIO prior, peak error)', '']
+    lines += validation_table(ckpt.get('history', []))
+    if evaluation:
+        lines += ['', '## Held-out evaluation (`bevrender evaluate`)', '']
+        lines += evaluation_table(evaluation)
+    text = '\n'.join(lines) + '\n\n' + MARKER + '\n'
+    if card.is_file() and MARKER in card.read_text():
+        text += card.read_text().split(MARKER, 1)[1].lstrip('\n')
+    card.write_text(text)

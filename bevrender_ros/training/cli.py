@@ -1,0 +1,99 @@
+"""``bevrender train`` and ``bevrender export`` (registered by :func:`register`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import sys
+from typing import Any
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``train`` and ``export`` subcommands."""
+    p = sub.add_parser(
+        'train', help='train the BEVRender network on recordings + an aerial map',
+        description='Train from rosbag2 recordings (or simulated worlds, generated when '
+                    'missing) and their georeferenced maps. Labels are heading-up map crops at '
+                    'the ground-truth pose; validation reports the NCC position error and match '
+                    'rate on held-out sequences. For several CPU processes: torchrun '
+                    '--nproc-per-node N -m bevrender_ros.training.train --config ...',
+        epilog='example: bevrender train --config config/train.yaml --set train.lr=5e-4')
+    add_train_arguments(p)
+    p.set_defaults(func=run_train)
+
+    e = sub.add_parser(
+        'export', help='export a training checkpoint as a TorchScript model with metadata',
+        description='Write the TorchScript model the node loads, with metadata.json (BEV '
+                    'geometry, camera calibration, input normalisation, training summary, git '
+                    'revision).')
+    e.add_argument('--checkpoint', type=Path, required=True, help='checkpoint (best.pt/last.pt)')
+    e.add_argument('--out', type=Path, required=True, help='output model, e.g. models/NAME.pt')
+    e.add_argument('--card', action='store_true',
+                   help='also write the model card NAME.md next to the model')
+    e.add_argument('--eval-json', type=Path,
+                   help='`bevrender evaluate --json` output to include in the card')
+    e.add_argument('--command', help='the command that produced the checkpoint (for the card)')
+    e.set_defaults(func=run_export)
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments shared by ``bevrender train`` and the torchrun entry point (no torch import)."""
+    p.add_argument('--config', type=Path, help='training config YAML (default: built-in)')
+    p.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',
+                   help='override a config value, e.g. --set train.lr=5e-4 (repeatable)')
+    p.add_argument('--run-dir', help='output folder (= --set run_dir=...)')
+    p.add_argument('--max-steps', type=int, help='= --set train.max_steps=N')
+    p.add_argument('--max-minutes', type=float, help='= --set train.max_minutes=M')
+    p.add_argument('--resume', nargs='?', const='auto',
+                   help='resume from CKPT, or from <run_dir>/last.pt when given without a path')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """``bevrender train``: torch is imported only now."""
+    from bevrender_ros.training.train import run_train as _run
+    return _run(args)
+
+
+def training_summary(ckpt: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
+    """What the model card and the metadata say about the training run."""
+    hist = ckpt.get('history', [])
+    last = hist[-1] if hist else {}
+    return {
+        'checkpoint': str(checkpoint), 'steps': int(ckpt['step']),
+        'wall_time_s': round(float(ckpt['elapsed_s']), 1),
+        'batch_size': ckpt['config']['train']['batch_size'],
+        'world_size': ckpt.get('world_size', 1),
+        'optimizer': {k: ckpt['config']['train'][k] for k in
+                      ('lr', 'min_lr', 'weight_decay', 'warmup_steps', 'schedule', 'grad_clip',
+                       'loss')},
+        'data': ckpt.get('data', {}), 'hardware': ckpt.get('hardware', {}),
+        'final_validation': {'val_loss': last.get('val_loss'),
+                             'ncc': {k: v for k, v in last.get('ncc', {}).items()
+                                     if k != 'sequences'}},
+    }
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Export; returns the exit code."""
+    from bevrender_ros.model.export import export_torchscript
+    from bevrender_ros.training.train import load_checkpoint, model_from_checkpoint
+    try:
+        ckpt = load_checkpoint(args.checkpoint)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        print(f'bevrender export: {exc}', file=sys.stderr)
+        return 2
+    net = model_from_checkpoint(ckpt).eval()
+    summary = training_summary(ckpt, args.checkpoint)
+    meta = export_torchscript(net, args.out, {'training': summary})
+    size_mb = args.out.stat().st_size / 1e6
+    print(f'wrote {args.out} ({size_mb:.1f} MB, {meta["parameters"]} parameters, '
+          f'step {summary["steps"]}, git {meta["git_revision"]})')
+    if args.card:
+        from bevrender_ros.training.card import write_card
+        evaluation = json.loads(args.eval_json.read_text()) if args.eval_json else None
+        card = args.out.with_suffix('.md')
+        write_card(card, args.out, meta, ckpt, evaluation, args.command)
+        print(f'wrote {card}')
+    return 0

@@ -1,0 +1,96 @@
+"""A tiny training run on a tiny recorded world; resume; export; the model renderer."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from conftest import tiny_config
+import numpy as np
+import pytest
+import torch
+
+from bevrender_ros.calibration import load_cameras
+from bevrender_ros.geometry import SE2
+from bevrender_ros.model import ModelLoadError
+from bevrender_ros.model.renderer import ModelRenderer
+from bevrender_ros.training.config import ConfigError, load_config
+from bevrender_ros.training.train import load_checkpoint, lr_factor, train
+
+
+@pytest.fixture(scope='module')
+def trained(tiny_world: Path, tmp_path_factory: pytest.TempPathFactory):
+    tmp = tmp_path_factory.mktemp('train')
+    cfg = tiny_config(tmp, tiny_world, max_steps=30)
+    return cfg, train(cfg, progress=False, log=lambda _m: None)
+
+
+def test_tiny_training_run_lowers_the_loss(trained) -> None:
+    cfg, _summary = trained
+    lines = [json.loads(x) for x in (Path(cfg['run_dir']) / 'metrics.jsonl').read_text()
+             .splitlines()]
+    losses = [e['loss'] for e in lines if e['type'] == 'train']
+    assert len(losses) == 6
+    assert losses[-1] < 0.8 * losses[0], losses
+
+
+def test_checkpoint_loads_with_weights_only_and_resumes_exactly(tiny_world: Path,
+                                                                tmp_path: Path) -> None:
+    straight = train(tiny_config(tmp_path / 'a', tiny_world, max_steps=4), progress=False,
+                     log=lambda _m: None)
+    cfg = tiny_config(tmp_path / 'b', tiny_world, max_steps=2)
+    train(cfg, progress=False, log=lambda _m: None)
+    ckpt = load_checkpoint(Path(cfg['run_dir']) / 'last.pt')      # weights_only=True inside
+    assert ckpt['step'] == 2
+    cfg['train']['max_steps'] = 4
+    resumed = train(cfg, resume='auto', progress=False, log=lambda _m: None)
+    assert resumed['step'] == 4
+    for name, value in straight['weights'].items():
+        assert torch.equal(value, resumed['weights'][name]), name
+
+
+def test_export_and_model_renderer(trained, tiny_world: Path, tmp_path: Path) -> None:
+    from bevrender_ros.cli import main
+    cfg, _ = trained
+    out = tmp_path / 'tiny.pt'
+    assert main(['export', '--checkpoint', str(Path(cfg['run_dir']) / 'best.pt'),
+                 '--out', str(out), '--card']) == 0
+    assert out.is_file() and out.with_suffix('.md').is_file()
+    cameras = load_cameras(tiny_world / 'cameras.yaml')
+    renderer = ModelRenderer.load(out, cameras, threads=1)
+    assert renderer.name == 'bevrender' and renderer.geometry.render_size == 40
+    assert renderer.metadata['training']['steps'] == 30
+    images = [np.full((400, 640, 3), 90, np.uint8) for _ in cameras]
+    bev, valid = renderer.render(images, SE2(0.0, 0.0, 0.0), stamp_ns=0)
+    assert bev.shape == (40, 40, 3) and bev.dtype == np.uint8 and valid.all()
+    renderer.render(images, SE2(1.0, 0.0, 0.0), stamp_ns=333_000_000)
+    assert renderer.steps_since_reset == 2
+    renderer.render(images, SE2(2.0, 0.0, 0.0), stamp_ns=6_000_000_000)    # gap > 5 s
+    assert renderer.steps_since_reset == 1
+    renderer.render(images, SE2(3.0, 0.0, 0.0), stamp_ns=1_000_000_000)    # time went back
+    assert renderer.steps_since_reset == 1
+    renderer.reset()
+    assert renderer.steps_since_reset == 0
+    # Another rig: the error names the field.
+    moved = [cameras[0].scaled(320, 200)] + cameras[1:]
+    with pytest.raises(ModelLoadError, match="camera 'left' size"):
+        ModelRenderer.load(out, moved)
+
+
+def test_lr_schedule_warms_up_and_is_clamped() -> None:
+    f = [lr_factor(s, 10, 100, 0.1, 'cosine') for s in range(200)]
+    assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
+    assert all(a >= b - 1e-12 for a, b in zip(f[10:], f[11:]))
+    assert f[100] == pytest.approx(0.1) and f[199] == pytest.approx(0.1)
+
+
+def test_config_overrides_and_errors(tmp_path: Path) -> None:
+    cfg = load_config(None, ['train.lr=1e-3', 'model.attention=global'])
+    assert cfg['train']['lr'] == 1e-3 and cfg['model']['attention'] == 'global'
+    with pytest.raises(ConfigError, match='train.lrr'):
+        load_config(None, ['train.lrr=1'])
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('data: {worlds: [{preset: offroad, seed: 11}]}\n')
+    from bevrender_ros.training.data import ensure_world
+    with pytest.raises(ConfigError, match='reserved for evaluation'):
+        ensure_world(tmp_path, {'preset': 'offroad', 'seed': 11})
