@@ -19,8 +19,14 @@ hold on a loaded machine:
   network steps from an empty state) every frame, against the node's incremental path (one
   recurrent step per frame); the naive renderer keeps the already preprocessed input tensors
   of the window, so only the network is repeated and its ratio is a lower bound;
-* ``matcher-only``: one ``MapMatcher.register`` call at 200 m on the incremental case's BEV,
-  the floor of any per-frame cost.
+* ``matcher-only``: one ``MapMatcher.register`` call at 200 m on an ideal BEV (the all-valid
+  map crop at the true pose) around the IPM case's prior: the floor of the network path,
+  whose BEV is all valid (IPM's masked BEV is matched on the bounding box of its valid
+  pixels, a smaller template, so its NCC can be cheaper than this).
+
+A near-constant BEV (an untrained network, or one early in training) is rejected by the
+matcher as ``featureless`` before any NCC, so such a case's ``match`` stage is ~0 ms; the
+``match_outcomes`` of each row say so, and the matcher-only row gives the NCC cost to add.
 
 Without a model the network cases use an untrained network of the default configuration
 (marked ``weights: untrained``): timings only. Training throughput is not measured here:
@@ -51,7 +57,7 @@ from bevrender_ros.calibration import load_cameras
 from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
-from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.maps import crop_heading_up, GeoMap, load_map
 from bevrender_ros.params import NodeSettings, settings_from_values
 from bevrender_ros.provenance import provenance
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
@@ -333,14 +339,16 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
     geo_map = load_map(world / 'map.tif', max_pixels=settings['map_max_pixels'],
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
     cases = build_cases(world, cameras, geo_map, model, quick, network, say)
-    # The matcher's floor on a real BEV: the trained network's, else IPM's (an untrained
-    # network renders a near-constant image, which the matcher rejects at once).
-    source = next((c for c in cases if c.name == 'bevrender 3cam 200m'
-                   and c.weights == 'trained'),
-                  next(c for c in cases if c.name == 'ipm 3cam 200m'))
+    # The matcher's floor: the full NCC path on an ideal, all-valid BEV (the map crop at the
+    # true pose) around the IPM case's prior. A network BEV is no good here: one that is
+    # near-constant (untrained, or early in training) is rejected as featureless at once.
+    source = next(c for c in cases if c.name == 'ipm 3cam 200m')
     assert source.localizer is not None
-    matcher_case = _matcher_case(world, geo_map, source.localizer.geometry, source.name)
+    matcher_case = _matcher_case(world, geo_map, source.localizer.geometry,
+                                 'map crop at the true pose (ideal BEV, all valid)')
     frames, truth = load_frames(world, cameras, warmup + rounds)
+    g = source.localizer.geometry
+    ideal = [crop_heading_up(geo_map, gt, g.render_size, g.map_resolution) for gt in truth]
     setup_s = time.perf_counter() - t_setup
     cov0 = np.diag(np.square(DEFAULT_INITIAL_SIGMAS))
     load_before = os.getloadavg()
@@ -349,6 +357,7 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
     bar = tqdm(total=warmup + rounds, desc='bench', unit='round', disable=not progress,
                file=sys.stderr, dynamic_ncols=True)
     accepted: dict[str, int] = {c.name: 0 for c in cases}
+    reasons: dict[str, dict[str, int]] = {c.name: {} for c in cases}
     for r in range(warmup + rounds):
         i = r % len(frames)
         frame, gt = frames[i], truth[i]
@@ -365,15 +374,17 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
             total = 1e3 * (time.perf_counter() - t0)
             cpu = 1e3 * (time.process_time() - c0)
             if case is source:
-                bev, valid, prior = result.bev, result.bev_valid, result.prior
+                prior = result.prior
             if timed:
                 timings = dict(result.timings_ms, total=total, cpu=cpu)
                 timings.update(getattr(loc.renderer, 'last', {}))
                 case.add(timings)
                 accepted[case.name] += int(result.fix is not None)
+                reason = result.match.reason if result.match is not None else 'no match'
+                reasons[case.name][reason] = reasons[case.name].get(reason, 0) + 1
         assert matcher_case.matcher is not None
         c0, t0 = time.process_time(), time.perf_counter()
-        matcher_case.matcher.register(bev, valid, prior)
+        matcher_case.matcher.register(ideal[i][0], ideal[i][1], prior)
         wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
         if timed:
             matcher_case.add({'match': wall, 'total': wall, 'cpu': cpu})
@@ -386,6 +397,7 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
     for case in cases:
         row = case.summary()
         row['fixes_accepted'] = accepted[case.name]
+        row['match_outcomes'] = reasons[case.name]  # '' = accepted, else the gate's reasons
         rows.append(row)
     rows.append(matcher_case.summary())
     record = {
@@ -464,14 +476,14 @@ def format_table(record: dict[str, Any]) -> str:
     """The human-readable table: median (p95) ms per stage per case, ratios, targets."""
     cols = STAGES
     lines = [f'{"case":24s} {"weights":9s} ' + ' '.join(f'{c:>10s}' for c in cols)
-             + f' {"p95 total":>10s}']
+             + f' {"p95 total":>10s} {"fixes":>6s}']
     for row in record['cases']:
         st = row['stages']
         cells = [f'{st[c]["median_ms"]:10.1f}' if c in st else f'{"-":>10s}' for c in cols]
         lines.append(f'{row["name"]:24s} {row["weights"]:9s} ' + ' '.join(cells)
-                     + f' {st["total"]["p95_ms"]:10.1f}')
+                     + f' {st["total"]["p95_ms"]:10.1f} {row.get("fixes_accepted", "-"):>6}')
     lines.append('(median ms per frame, wall clock; cpu: CPU time of all threads; p95 of the '
-                 'total in the last column)')
+                 'total; fixes: accepted matches of the timed frames)')
     for key, value in record['ratios'].items():
         lines.append(f'ratio {key}: {value:.2f}')
     for key, value in record['targets'].items():

@@ -208,6 +208,10 @@ def crop_heading_up(geo_map: GeoMap, pose: SE2, size_px: int, resolution: float,
                            flags=interpolation | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
     # Valid where the source point lies inside the raster (analytic, no mask raster needed).
+    # The crop is a convex quadrilateral in the raster: all four corners inside = all inside.
+    if ((corners[:, 0] >= 0) & (corners[:, 0] <= w - 1) & (corners[:, 1] >= 0)
+            & (corners[:, 1] <= h - 1)).all():
+        return image, np.ones((size_px, size_px), bool)
     grid = np.arange(size_px, dtype=np.float32)
     src_u = a[0, 0] * grid[None, :] + a[0, 1] * grid[:, None] + np.float32(a[0, 2])
     src_v = a[1, 0] * grid[None, :] + a[1, 1] * grid[:, None] + np.float32(a[1, 2])
