@@ -406,6 +406,8 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
         'setup': {'world': str(world), 'model': str(model) if model else None,
                   'frames': len(frames), 'warmup_rounds': warmup, 'timed_rounds': rounds,
                   'quick': quick, 'torch_threads': _torch_threads(),
+                  'env': {k: os.environ.get(k) for k in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS',
+                                                         'KMP_BLOCKTIME')},
                   'map_px': [geo_map.width_px, geo_map.height_px],
                   'map_resolution_m': geo_map.resolution,
                   'note': 'per-frame Localizer.process (the node worker path without '
