@@ -7,9 +7,9 @@ filter), with the node's default parameters (:func:`bevrender_ros.params.setting
 apart from the renderer, the search size and the cameras of each case. Publishing is not part
 of the core; ``bench/bench_node.py`` measures the running node, publish included.
 
-Cases, all timed round-robin (each round gives every case the same next frame, one call each),
-so that noise from other processes on shared cores hits them alike and ratios between cases
-hold on a loaded machine:
+Cases, all timed round-robin (each round gives every case the same next frame, one call each,
+in a new seeded random order every round), so that noise from other processes on shared cores
+hits them alike and ratios between cases hold on a loaded machine:
 
 * ``ipm`` with 3 cameras at 100 / 200 / 400 m search, and 1 / 2 cameras at 200 m;
 * ``bevrender`` (the exported model, ``--model`` or ``models/bevrender_offroad.pt``) the same;
@@ -18,7 +18,10 @@ hold on a loaded machine:
 * ``naive-window``: the paper's formulation, which recomputes the whole 6-frame window (6
   network steps from an empty state) every frame, against the node's incremental path (one
   recurrent step per frame); the naive renderer keeps the already preprocessed input tensors
-  of the window, so only the network is repeated and its ratio is a lower bound;
+  of the window, so only the network is repeated and its ratio is a lower bound (by
+  construction at most 6x for the network, less end to end, where decode and NCC are shared:
+  the issue's 20x is out of reach of this comparison; it compares with the reference code's
+  2.3 s per window, not with a re-run of this network);
 * ``matcher-only``: one ``MapMatcher.register`` call at 200 m on an ideal BEV (the all-valid
   map crop at the true pose) around the IPM case's prior: the floor of the network path,
   whose BEV is all valid (IPM's masked BEV is matched on the bounding box of its valid
@@ -358,11 +361,14 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
                file=sys.stderr, dynamic_ncols=True)
     accepted: dict[str, int] = {c.name: 0 for c in cases}
     reasons: dict[str, dict[str, int]] = {c.name: {} for c in cases}
+    order_rng = np.random.default_rng(0)
     for r in range(warmup + rounds):
         i = r % len(frames)
         frame, gt = frames[i], truth[i]
         timed = r >= warmup
-        for case in cases:
+        # A new (seeded) order every round: the case after a heavy one finds cold caches and
+        # sleeping worker threads; shuffling spreads that over all cases.
+        for case in [cases[k] for k in order_rng.permutation(len(cases))]:
             loc = case.localizer
             assert loc is not None
             if i == 0:  # start (or a wrap-around of a short world): initial pose at the truth
@@ -378,6 +384,10 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
             if timed:
                 timings = dict(result.timings_ms, total=total, cpu=cpu)
                 timings.update(getattr(loc.renderer, 'last', {}))
+                window = timings.pop('window_frames', None)  # a count, not a time
+                if window is not None:
+                    case.extra['min_window_frames'] = int(min(
+                        window, case.extra.get('min_window_frames', window)))
                 case.add(timings)
                 accepted[case.name] += int(result.fix is not None)
                 reason = result.match.reason if result.match is not None else 'no match'

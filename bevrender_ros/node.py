@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import threading
 import time
@@ -349,6 +350,9 @@ def _build_node_class() -> type:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``localizer`` executable."""
     argv = sys.argv[1:] if argv is None else argv
+    # torch's OpenMP threads busy-wait between calls by default; beside the executor and the
+    # matcher on 2 cores that made the network step ~6x slower (bench: 948 -> 57 ms per frame).
+    os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
     if any(a in ('-h', '--help') for a in argv):
         argparse.ArgumentParser(
             prog='localizer', formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -1,0 +1,89 @@
+"""``bevrender bench --quick`` on the tiny world: the JSON holds every stage, with sane numbers.
+
+No timing thresholds here (targets are the benchmark's job, on a quiet machine); only that the
+bench runs, measures what it says and writes what it prints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bevrender_ros import cli
+from bevrender_ros.geometry import BevGeometry, SE2
+
+
+def test_quick_bench_writes_stages_and_sane_numbers(tiny_world: Path, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / 'bench.json'
+    code = cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-network',
+                     '--no-results', '--json', str(out), '--warmup', '1', '--rounds', '3'])
+    assert code == 0
+    printed = capsys.readouterr().out
+    record = json.loads(out.read_text())
+    assert {'command', 'git_revision', 'cpu', 'date'} <= set(record['provenance'])
+    rows = {r['name']: r for r in record['cases']}
+    assert {'ipm 3cam 100m', 'ipm 3cam 200m', 'ipm 1cam 200m', 'ipm 2cam 200m',
+            'matcher-only 200m'} <= set(rows)
+    for name, row in rows.items():
+        assert name in printed
+        stages = row['stages']
+        expected = {'match', 'total'} if row['renderer'] == 'matcher' else \
+            {'decode', 'render', 'match', 'filter', 'total'}
+        assert expected <= set(stages), (name, stages)
+        for stage, s in stages.items():
+            assert s['n'] == 3, (name, stage)
+            assert 0.0 <= s['min_ms'] <= s['median_ms'] <= s['p95_ms'] < 60_000.0, (name, s)
+        parts = sum(stages[k]['min_ms'] for k in expected - {'total'})
+        assert stages['total']['median_ms'] >= 0.5 * parts  # total covers its stages
+    assert rows['ipm 1cam 200m']['cameras'] == 1 and rows['ipm 3cam 200m']['cameras'] == 3
+    assert rows['ipm 3cam 200m']['fixes_accepted'] >= 1  # it really localized
+    ratios = record['ratios']
+    # (IPM's masked BEV matches a smaller bounding box than the ideal all-valid one: no order.)
+    assert ratios['ipm_over_matcher_only'] > 0.0 and math.isfinite(ratios['ipm_100m_over_200m'])
+    assert rows['matcher-only 200m']['stages']['match']['median_ms'] > 0.5  # a real NCC ran
+    assert 'skipped' in record['training']
+    assert record['peak_rss_mb'] > 0
+
+
+class _StubNet:
+    """Counts network calls; the state is a (1, 3, 4, 4) tensor, the render its sigmoid."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+
+    def init_state(self, batch: int) -> Any:
+        import torch
+        return torch.zeros(batch, 3, 4, 4)
+
+    def step(self, images: Any, state: Any, motion: Any) -> Any:
+        self.steps += 1
+        return state + images.mean() + motion.sum()
+
+    def render(self, state: Any) -> Any:
+        return state.sigmoid()
+
+
+def test_naive_window_runs_six_steps_per_frame_and_incremental_one() -> None:
+    pytest.importorskip('torch')
+    from bevrender_ros.bench import NAIVE_WINDOW, NaiveWindowRenderer, TimedModelRenderer
+    from bevrender_ros.model.renderer import ModelRenderer
+    geometry = BevGeometry()
+    images = [np.full((20, 30, 3), 100, np.uint8)] * 3
+    naive_net, inc_net = _StubNet(), _StubNet()
+    naive = NaiveWindowRenderer(naive_net, geometry, (8, 8), 3)
+    inc = TimedModelRenderer(ModelRenderer(inc_net, geometry, (8, 8), 3, threads=None))
+    for i in range(NAIVE_WINDOW + 2):
+        for renderer in (naive, inc):
+            bev, valid = renderer.render(images, SE2(0.5 * i, 0.0, 0.0))
+            assert bev.dtype == np.uint8 and bev.shape == (4, 4, 3) and valid.all()
+            assert {'preprocess', 'network'} <= set(renderer.last)
+    frames = NAIVE_WINDOW + 2
+    assert inc_net.steps == frames
+    assert naive_net.steps == sum(min(i + 1, NAIVE_WINDOW) for i in range(frames))
+    assert naive.last['window_frames'] == NAIVE_WINDOW
