@@ -66,14 +66,14 @@ class IpmRenderer:
     def reset(self) -> None:
         """Nothing to forget: a single-frame renderer."""
 
-    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
+               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Project the images onto the ground.
 
         Args:
             images: one ``(H, W, 3)`` uint8 RGB image per camera, in rig order, each of the
                 camera's calibrated size.
-            odom_pose: unused (the renderer keeps no history); part of the renderer interface.
+            odom_pose, stamp_ns: unused (no history); part of the renderer interface.
 
         Returns:
             ``bev`` ``(N, N, 3)`` uint8 heading-up, and ``valid`` ``(N, N)`` bool (a ground point
@@ -156,9 +156,12 @@ class AccumulatingIpm:
         """Forget the history (e.g. after a time jump)."""
         self._history.clear()
 
-    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """Render the fused BEV for the current frame at ``odom_pose`` (``T_odom_base``)."""
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
+               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Render the fused BEV for the current frame at ``odom_pose`` (``T_odom_base``).
+
+        The history is the last ``frames`` frames; ``stamp_ns`` is not needed for that.
+        """
         if odom_pose is None:
             raise ValueError('AccumulatingIpm needs the odom pose of every frame')
         bev, valid = self.renderer.render(images)

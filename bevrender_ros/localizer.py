@@ -35,9 +35,13 @@ class BevRenderer(Protocol):
     name: str
     geometry: BevGeometry  # the output raster: render_size px at map_resolution m/px
 
-    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
-        """Return a heading-up ``(N, N, 3)`` uint8 BEV and its ``(N, N)`` bool validity."""
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
+               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Return a heading-up ``(N, N, 3)`` uint8 BEV and its ``(N, N)`` bool validity.
+
+        ``odom_pose`` (``T_odom_base``) and ``stamp_ns`` let temporal renderers move their state
+        and age out frames older than their window.
+        """
 
     def reset(self) -> None:
         """Forget any temporal state (window, history)."""
@@ -159,7 +163,7 @@ class Localizer:
             prior_cov = self.filter.pose_covariance(odom_pose)
         self._last_stamp_ns = stamp_ns
         t0 = time.perf_counter()
-        bev, valid = self.renderer.render(images, odom_pose)
+        bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
         t1 = time.perf_counter()
         match = self.matcher.register(bev, valid, prior, self.geometry.map_resolution,
                                       prior_cov=None if prior_cov is None else prior_cov[:2, :2])
