@@ -19,7 +19,6 @@ import math
 import os
 from pathlib import Path
 import platform
-import subprocess
 import sys
 import time
 
@@ -29,6 +28,7 @@ import scipy
 
 from bevrender_ros.geometry import SE2
 from bevrender_ros.maps import crop_heading_up, GeoMap
+from bevrender_ros.provenance import cpu_model, git_revision
 from bevrender_ros.registration import MapMatcher, MatcherConfig
 
 RES = 0.229
@@ -52,27 +52,6 @@ def wedge_mask(n: int) -> np.ndarray:
     v, u = np.mgrid[0:n, 0:n]
     ang = np.degrees(np.arctan2(c - u, c - v))  # 0 = straight ahead (row 0), + = left
     return (np.abs(ang) <= 70.0) & (v <= c)
-
-
-def cpu_model() -> str:
-    """Return the CPU model name from /proc/cpuinfo."""
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or 'unknown'
-
-
-def git_revision() -> str:
-    """Return ``git rev-parse --short HEAD`` of the repository, or 'unknown'."""
-    try:
-        return subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], capture_output=True,
-                              text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return 'unknown'
 
 
 def run_case(geo_map: GeoMap, config: MatcherConfig, masked: bool, runs: int, seed: int

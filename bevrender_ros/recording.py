@@ -40,7 +40,8 @@ class RecordingTopics:
         return RecordingTopics(tuple('/' + c.topic.lstrip('/') for c in cameras), odom, truth)
 
 
-def _open(path: Path) -> AnyReader:
+def open_recording(path: Path) -> AnyReader:
+    """Open a rosbag2 recording with the Jazzy typestore; :class:`RecordingError` if unreadable."""
     if not path.exists():
         raise RecordingError(f'{path}: recording does not exist')
     try:
@@ -54,7 +55,7 @@ def _open(path: Path) -> AnyReader:
 def read_truth(path: str | Path, topic: str = DEFAULT_TRUTH_TOPIC) -> PoseBuffer:
     """All ground-truth poses (``PoseStamped`` in ``map``) of a recording, for lookup by stamp."""
     path = Path(path)
-    reader = _open(path)
+    reader = open_recording(path)
     try:
         conns = [c for c in reader.connections if c.topic == topic]
         if not conns:
@@ -76,7 +77,7 @@ def read_frames(path: str | Path, topics: RecordingTopics, slop_ns: int = 50_000
     Camera messages stay raw (``sensor_msgs/Image`` or ``CompressedImage`` objects).
     """
     path = Path(path)
-    reader = _open(path)
+    reader = open_recording(path)
     assembler = assembler or FrameAssembler(len(topics.cameras), slop_ns)
     try:
         by_topic = {c.topic: c for c in reader.connections}

@@ -16,13 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import get_typestore, Stores
 
 from bevrender_ros.geometry import SE2
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.messages import MessageError, pose_to_se2
-from bevrender_ros.recording import RecordingError
+from bevrender_ros.recording import open_recording, RecordingError
 from bevrender_ros.sync import PoseBuffer, stamp_to_ns
 
 POSE_TYPES = ('geometry_msgs/msg/PoseStamped', 'geometry_msgs/msg/PoseWithCovarianceStamped',
@@ -32,20 +30,9 @@ FIX_TYPE = 'sensor_msgs/msg/NavSatFix'
 DEFAULT_TRUTH_TOPICS = ('/ground_truth/pose', '/ground_truth/odom', '/ground_truth/fix')
 
 
-def _open(path: Path) -> AnyReader:
-    if not path.exists():
-        raise RecordingError(f'{path}: recording does not exist')
-    try:
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
-        reader.open()
-    except Exception as exc:  # rosbags raises several unrelated error types
-        raise RecordingError(f'{path}: cannot read rosbag2 recording ({exc})') from None
-    return reader
-
-
 def topic_types(path: str | Path) -> dict[str, str]:
     """``{topic: msgtype}`` of a recording."""
-    reader = _open(Path(path))
+    reader = open_recording(Path(path))
     try:
         return {c.topic: c.msgtype for c in reader.connections}
     finally:
@@ -80,7 +67,7 @@ def read_truth_any(path: str | Path, topic: str | None, geo_map: GeoMap | None =
         geo_map: needed for NavSatFix (its CRS and origin).
     """
     path = Path(path)
-    reader = _open(path)
+    reader = open_recording(path)
     try:
         types = {c.topic: c.msgtype for c in reader.connections}
         topic = pick_truth_topic(types, topic, str(path))
