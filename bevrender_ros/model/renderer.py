@@ -107,7 +107,18 @@ class ModelRenderer:
             raise ModelLoadError(f'{path}: incomplete metadata ({exc})') from None
         if cameras is not None and len(cameras) != views:
             raise ModelLoadError(f'{path}: model takes {views} views, rig has {len(cameras)}')
-        return ModelRenderer(module, geometry, size, views, window_seconds, threads, meta)
+        renderer = ModelRenderer(module, geometry, size, views, window_seconds, threads, meta)
+        renderer.warm_up()
+        return renderer
+
+    def warm_up(self, calls: int = 3) -> None:
+        """Run a few dummy frames: TorchScript's first calls are several times slower (profiling
+        and optimisation passes), which at start-up would drop live frames."""
+        w, h = self.input_size
+        blank = torch.zeros(1, self.num_views, 3, h, w)
+        for _ in range(calls):
+            self.render_tensor(blank, None)
+        self.reset()
 
     def reset(self) -> None:
         """Forget the recurrent state (initial pose, time jump)."""
