@@ -104,8 +104,8 @@ class TimedModelRenderer:
         """Forget the recurrent state."""
         self.inner.reset()
 
-    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
+               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Render one frame; see ``ModelRenderer.render``."""
         from bevrender_ros.model.preprocess import prepare_images
         inner = self.inner
@@ -114,7 +114,7 @@ class TimedModelRenderer:
         t0 = time.perf_counter()
         x = prepare_images(images, inner.input_size[0], inner.input_size[1], inner.num_views)
         t1 = time.perf_counter()
-        out = inner.render_tensor(x, odom_pose)
+        out = inner.render_tensor(x, odom_pose, stamp_ns)
         t2 = time.perf_counter()
         self.last = {'preprocess': 1e3 * (t1 - t0), 'network': 1e3 * (t2 - t1)}
         return inner._to_numpy(out)
@@ -148,8 +148,8 @@ class NaiveWindowRenderer:
         """Empty the window."""
         self.window.clear()
 
-    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
+               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Recompute the window ending at this frame; returns the BEV and its validity."""
         import torch
         from bevrender_ros.model.preprocess import prepare_images

@@ -87,3 +87,16 @@ def test_naive_window_runs_six_steps_per_frame_and_incremental_one() -> None:
     assert inc_net.steps == frames
     assert naive_net.steps == sum(min(i + 1, NAIVE_WINDOW) for i in range(frames))
     assert naive.last['window_frames'] == NAIVE_WINDOW
+
+
+def test_quick_bench_times_the_network_paths(tiny_world: Path, tmp_path: Path) -> None:
+    """The network rows (incremental and the naive window) go through the localizer too."""
+    out = tmp_path / 'bench.json'
+    code = cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-results', '--json',
+                     str(out), '--warmup', '1', '--rounds', '2'])
+    assert code == 0
+    rows = {r['name']: r for r in json.loads(out.read_text())['cases']}
+    network = [r for r in rows.values() if r['renderer'] not in ('ipm', 'matcher')]
+    assert network, sorted(rows)
+    for row in network:
+        assert row['stages']['network']['median_ms'] > 0.0, row['name']
