@@ -1,0 +1,1 @@
+"""bevrender_ros: BEVRender cross-view localization against an aerial map, for ROS 2."""

@@ -13,7 +13,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
 from bevrender_ros.frames import Frame, FrameAssembler
-from bevrender_ros.geometry import PinholeCamera, SE2
+from bevrender_ros.geometry import PinholeCamera
 from bevrender_ros.messages import MessageError, pose_to_se2
 from bevrender_ros.sync import PoseBuffer, stamp_to_ns
 
@@ -101,8 +101,3 @@ def read_frames(path: str | Path, topics: RecordingTopics, slop_ns: int = 50_000
             yield from frames
     finally:
         reader.close()
-
-
-def truth_at(truth: PoseBuffer, stamp_ns: int) -> SE2 | None:
-    """Ground-truth pose at a frame stamp (interpolated), or None outside the recording."""
-    return truth.lookup(stamp_ns)
