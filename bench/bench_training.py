@@ -68,8 +68,8 @@ def main() -> None:
     gen = torch.Generator().manual_seed(0)
     batches = _batches(args, geometry)
     stages = ('data', 'augment', 'history', 'current', 'render', 'backward', 'optimizer')
-    times: dict[int, dict[str, list[float]]] = {n: {s: [] for s in stages}
-                                                 for n in args.threads}
+    times: dict[int, dict[str, list[float]]] = {
+        n: {s: [] for s in stages} for n in args.threads}
     for rep in range(args.repeats + 1):                  # the first round is warm-up
         for n in args.threads:
             torch.set_num_threads(n)

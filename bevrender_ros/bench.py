@@ -530,7 +530,7 @@ def write_record(record: dict[str, Any], json_out: Path | None,
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``bench`` subcommand."""
     p = sub.add_parser(
-        'bench', help='time the node\'s per-frame path by stage (ipm, network, naive window)',
+        'bench', help="time the node's per-frame path by stage (ipm, network, naive window)",
         description='Time Localizer.process (decode, preprocess, network, NCC, gate/filter) '
                     'on recorded frames: ipm and bevrender at 100/200/400 m search and with '
                     '1/2/3 cameras, the naive 6-frame window recompute against the incremental '

@@ -63,9 +63,8 @@ def draw_appearance(params: AppearanceParams, map_sun_yaw_deg: float, map_sun_el
     else:
         sun_yaw = map_sun_yaw_deg + float(rng.uniform(-jitter, jitter))
         sun_el = float(rng.uniform(*params.sun_elevation_range_deg))
-    wb = tuple(tuple(float(v) for v in np.exp(params.white_balance_sigma
-                                             * rng.standard_normal(3)))
-               for _ in range(n_cameras))
+    gains = np.exp(params.white_balance_sigma * rng.standard_normal((n_cameras, 3)))
+    wb = tuple(tuple(float(v) for v in row) for row in gains)
     return SequenceAppearance(
         hue_deg=float(k * rng.uniform(-1, 1) * params.hue_shift_deg),
         saturation=float(1.0 + k * (rng.uniform(*params.saturation_range) - 1.0)),

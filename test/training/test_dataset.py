@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from conftest import synthetic_cache, TINY_GEOMETRY
+from trainingtest_utils import synthetic_cache, TINY_GEOMETRY
 import numpy as np
 import pytest
 
@@ -44,8 +44,8 @@ def test_cache_is_reused(tiny_world: Path, tiny_cache) -> None:
 
 
 @pytest.mark.parametrize('mode', ['random', 'recent', 'mixed'])
-def test_sample_frames_lie_within_the_window_before_the_current_frame(tiny_cache, mode: str
-                                                                       ) -> None:
+def test_sample_frames_lie_within_the_window_before_the_current_frame(
+        tiny_cache, mode: str) -> None:
     sample = SampleConfig(history=5, window_s=5.0, history_mode=mode)
     role, seg = split_frames(tiny_cache)
     ds = WindowDataset([tiny_cache], [role], [seg], TRAIN, sample, seed=3)
@@ -71,11 +71,10 @@ def test_draws_depend_on_seed_epoch_index_only(tiny_cache) -> None:
     sample = SampleConfig(history_mode='random')
     a = WindowDataset([tiny_cache], [role], [seg], TRAIN, sample, seed=1)
     b = WindowDataset([tiny_cache], [role], [seg], TRAIN, sample, seed=1)
-    assert [a.frame_indices(k) for k in range(len(a))] == [b.frame_indices(k)
-                                                            for k in range(len(b))]
+    frames_a = [a.frame_indices(k) for k in range(len(a))]
+    assert frames_a == [b.frame_indices(k) for k in range(len(b))]
     b.set_epoch(1)
-    assert [a.frame_indices(k) for k in range(len(a))] != [b.frame_indices(k)
-                                                            for k in range(len(b))]
+    assert frames_a != [b.frame_indices(k) for k in range(len(b))]
 
 
 def test_block_split_has_no_neighbouring_frames() -> None:

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 import socket
 
-from conftest import synthetic_cache, TINY_MODEL
+from trainingtest_utils import synthetic_cache, TINY_MODEL
 import torch
 import torch.multiprocessing as mp
 

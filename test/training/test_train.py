@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from conftest import tiny_config
+from trainingtest_utils import tiny_config
 import numpy as np
 import pytest
 import torch
