@@ -28,7 +28,7 @@ from bevrender_ros.maps import MapError
 from bevrender_ros.messages import MessageError, pose_to_se2
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
 from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters, covariance6,
-                                    FrameMailbox, pose_msg_fields)
+                                    FrameMailbox, pose_msg_fields, STALE_WINDOW_S)
 from bevrender_ros.sync import stamp_to_ns
 
 HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
@@ -67,6 +67,7 @@ def _build_node_class() -> type:
                 self.settings['sync_queue_size'])
             self.mailbox = FrameMailbox()
             self._newest_stamp_ns = -1
+            self._last_reset_wall = -math.inf
             self._pending_initial: tuple[SE2, np.ndarray, int] | None = None
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             self.pub_fix = self.create_publisher(PoseStamped, '~/pose_fix', reliable)
@@ -109,8 +110,17 @@ def _build_node_class() -> type:
             return (SE2(x, y, yaw), np.diag(sigma ** 2), 0)
 
         # --- input (executor thread) -------------------------------------------------------------
-        def _check_time(self, stamp_ns: int) -> None:
-            """Reset on a backward jump of message time (a looping bag, a restarted source)."""
+        def _check_time(self, stamp_ns: int) -> bool:
+            """Reset on a backward jump of message time (a looping bag, a restarted source).
+
+            Returns False for a stale message from before a jump that arrives just after it
+            (other topics' messages still in flight): it must neither move the clock forward
+            again (a second reset) nor enter the buffers, so it is dropped and counted.
+            """
+            if (stamp_ns - self._newest_stamp_ns > BACKWARD_JUMP_NS
+                    and time.monotonic() - self._last_reset_wall < STALE_WINDOW_S):
+                self.counters.dropped_stale += 1
+                return False
             if self._newest_stamp_ns - stamp_ns > BACKWARD_JUMP_NS:
                 self.get_logger().warning(
                     f'time jumped back by {(self._newest_stamp_ns - stamp_ns) * 1e-9:.1f} s: '
@@ -119,8 +129,10 @@ def _build_node_class() -> type:
                 self._newest_stamp_ns = stamp_ns
             else:
                 self._newest_stamp_ns = max(self._newest_stamp_ns, stamp_ns)
+            return True
 
         def _reset(self) -> None:
+            self._last_reset_wall = time.monotonic()
             with self._lock:
                 self.assembler.reset()
                 if self.mailbox.clear():
@@ -133,7 +145,8 @@ def _build_node_class() -> type:
 
         def _on_image(self, index: int, msg: Any) -> None:
             stamp = stamp_to_ns(msg.header.stamp)
-            self._check_time(stamp)
+            if not self._check_time(stamp):
+                return
             for frame in self.assembler.add_image(index, stamp, msg):
                 self._offer(frame)
 
@@ -146,7 +159,8 @@ def _build_node_class() -> type:
                 self.get_logger().warning(f'dropping odometry: {exc}',
                                           throttle_duration_sec=5.0)
                 return
-            self._check_time(stamp)
+            if not self._check_time(stamp):
+                return
             frames = self.assembler.add_odom(stamp, pose)
             self._apply_pending_initial()
             for frame in frames:
@@ -322,7 +336,7 @@ def _build_node_class() -> type:
                 'dropped_busy': c.dropped_busy, 'dropped_decode': c.dropped_decode,
                 'dropped_not_initialized': c.dropped_not_initialized,
                 'dropped_vio_stale': c.dropped_vio_stale, 'dropped_error': c.dropped_error,
-                'dropped_reset': c.dropped_reset,
+                'dropped_reset': c.dropped_reset, 'dropped_stale': c.dropped_stale,
                 'dropped_unsynchronised': self.assembler.sync.stats.dropped_unmatched,
                 'dropped_no_odom': self.assembler.stats.dropped_no_odom,
                 'bad_odometry': c.bad_odom, 'fixes_published': c.fixes,

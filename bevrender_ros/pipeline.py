@@ -21,6 +21,9 @@ from bevrender_ros.renderers import make_renderer
 
 #: A ROS-time step backwards larger than this resets everything (a looping bag).
 BACKWARD_JUMP_NS = 1_000_000_000
+#: For this long (wall s) after a reset, messages far ahead of the new time are leftovers from
+#: before the jump (still in flight on other topics) and are dropped.
+STALE_WINDOW_S = 2.0
 #: Variance published for the axes the fix does not measure (z, roll, pitch); consumers should
 #: not fuse them (robot_localization: set those poseN_config entries false).
 UNMEASURED_VARIANCE = 1e6
@@ -38,6 +41,7 @@ class Counters:
     dropped_vio_stale: int = 0
     dropped_error: int = 0
     dropped_reset: int = 0
+    dropped_stale: int = 0
     fixes: int = 0
     rejected: int = 0
     bev_images: int = 0
