@@ -43,6 +43,7 @@ if str(ROOT) not in sys.path:
 
 from bevrender_ros.calibration import load_cameras  # noqa: E402
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS  # noqa: E402
+from bevrender_ros.pipeline import localizer_status  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
 from bevrender_ros.recording import read_truth, RecordingTopics  # noqa: E402
 from test.ros_harness import bag_messages, Peer, play, start_node, stop_node  # noqa: E402
@@ -70,11 +71,7 @@ def proc_memory_mb(pid: int) -> dict[str, float]:
 
 
 def _diag(peer: Peer) -> dict[str, str]:
-    for array in reversed(peer.received.get('/diagnostics', [])):
-        for status in array.status:
-            if 'localizer' in status.name:
-                return {kv.key: kv.value for kv in status.values}
-    return {}
+    return localizer_status(peer.received.get('/diagnostics', []))
 
 
 def _initialpose(world: Path, stamp_ns: int) -> Any:

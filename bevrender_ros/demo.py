@@ -24,6 +24,7 @@ import numpy as np
 from bevrender_ros.dds import use_large_image_profile
 from bevrender_ros.evaluation.metrics import error_stats
 from bevrender_ros.geometry import SE2
+from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.params import yaml_template
 
 DEMO_SEED = 7
@@ -155,9 +156,7 @@ class _Recorder:
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
 
     def _on_diag(self, msg: Any) -> None:
-        for status in msg.status:
-            if 'localizer' in status.name:
-                self.last_diagnostics = {kv.key: kv.value for kv in status.values}
+        self.last_diagnostics = localizer_status([msg]) or self.last_diagnostics
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds

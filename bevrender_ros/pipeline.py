@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 import threading
+from typing import Any, Iterable
+
 import numpy as np
 
 from bevrender_ros.calibration import load_cameras
@@ -116,3 +118,13 @@ def covariance6(cov3: np.ndarray) -> list[float]:
         for j, b in enumerate(idx):
             full[a, b] = cov3[i, j]
     return [float(v) for v in full.reshape(-1)]
+
+
+def localizer_status(arrays: Iterable[Any]) -> dict[str, str]:
+    """Key/values of the newest localizer status among ``DiagnosticArray`` messages (oldest
+    first), as the node publishes them; ``{}`` when there is none."""
+    for array in reversed(list(arrays)):
+        for status in array.status:
+            if 'localizer' in status.name:
+                return {kv.key: kv.value for kv in status.values}
+    return {}

@@ -18,6 +18,7 @@ import pytest
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
+from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.replay import message_class
 from test.ros_harness import bag_messages, Peer, play, start_node, stop_node
@@ -101,12 +102,10 @@ class Session:
         play(self.peer, messages or self.world['messages'], RATE, transform)
 
     def latest(self) -> dict[str, int]:
-        for array in reversed(self.peer.received['/diagnostics']):
-            for status in array.status:
-                if 'localizer' in status.name:
-                    return {kv.key: int(kv.value) for kv in status.values
-                            if kv.value.lstrip('-').isdigit()}
-        raise AssertionError('no diagnostics')
+        values = localizer_status(self.peer.received['/diagnostics'])
+        if not values:
+            raise AssertionError('no diagnostics')
+        return {k: int(v) for k, v in values.items() if v.lstrip('-').isdigit()}
 
     def diagnostics(self, settle_s: float = 2.5) -> dict[str, int]:
         """Latest counters once the last frame was processed (none in flight)."""

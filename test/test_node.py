@@ -17,6 +17,7 @@ from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.images import decode_image, jpeg_bytes
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
+from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from test.conftest import installed_env
 from test.ros_harness import bag_messages, Peer, play, start_node, stop_node
@@ -68,11 +69,7 @@ def _stamp(msg: Any) -> int:
 
 
 def _diag(peer: Peer) -> dict[str, str]:
-    for array in reversed(peer.received.get('/diagnostics', [])):
-        for status in array.status:
-            if 'localizer' in status.name:
-                return {kv.key: kv.value for kv in status.values}
-    return {}
+    return localizer_status(peer.received.get('/diagnostics', []))
 
 
 def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev: bool = False,

@@ -21,6 +21,7 @@ from typing import Any
 import pytest
 
 from bevrender_ros.calibration import load_cameras
+from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.recording import read_truth, RecordingTopics
 from bevrender_ros.replay import message_class
 from test.ros_harness import Peer, start_node, stop_node
@@ -45,11 +46,7 @@ def rss_kb(pid: int) -> int:
 
 
 def latest_diag(peer: Peer) -> dict[str, str]:
-    for array in reversed(peer.received['/diagnostics']):
-        for status in array.status:
-            if 'localizer' in status.name:
-                return {kv.key: kv.value for kv in status.values}
-    return {}
+    return localizer_status(peer.received['/diagnostics'])
 
 
 @pytest.fixture(scope='module')
