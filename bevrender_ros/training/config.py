@@ -5,11 +5,12 @@ Sections (every key has a default in :data:`DEFAULTS`; unknown keys are errors):
     seed, run_dir
     data:    worlds (simulated, generated when missing), val_worlds, sequences, val_sequences,
              worlds_dir, cache_dir, block_s, val_every, guard_s
-    sample:  history, window_s, history_mode, recent_prob, motion_source     (SampleConfig)
+    sample:  history, window_s, history_mode, recent_prob, motion_source, supervise
+             (SampleConfig)
     model:   BevGeometry fields (cells_*, cell_size_m, ...) and BevRenderConfig fields
     train:   batch_size, max_steps, max_minutes, lr, min_lr, weight_decay, betas, eps,
-             warmup_steps, grad_clip, loss, threads, num_workers, augment, log_every,
-             checkpoint_minutes
+             warmup_steps, grad_clip, loss, ncc_weight, init_from, threads, num_workers,
+             augment, log_every, checkpoint_minutes
     val:     every_steps, every_minutes, loss_samples, max_frames, match_every, search_m,
              prior_offset_m
 
@@ -42,7 +43,7 @@ DEFAULTS: dict[str, Any] = {
         'odom_topic': '/vio/odom',
     },
     'sample': {'history': 5, 'window_s': 5.0, 'history_mode': 'mixed', 'recent_prob': 0.5,
-               'motion_source': 'truth'},
+               'motion_source': 'truth', 'supervise': 'last'},
     'model': {'attention': 'local', 'cell_size_m': 1.832},
     'train': {
         'batch_size': 4,
@@ -58,6 +59,8 @@ DEFAULTS: dict[str, Any] = {
         'grad_clip': 1.0,
         'init_output_bias': True,  # start the render at the mean label colour
         'loss': 'l1',            # l1 | mse
+        'ncc_weight': 0.0,       # + ncc_weight * (1 - gray NCC of render vs label)
+        'init_from': None,       # checkpoint whose weights start this run (fresh optimiser)
         'threads': 2,
         'num_workers': 0,
         'augment': {'brightness': 0.1, 'contrast': 0.1, 'saturation': 0.1},

@@ -9,6 +9,7 @@ and the label of the current frame::
                                                  (dx m, dy m, dyaw rad); motions[0] = 0
     label    (3, S, S) float32 in [0, 1]         crop_heading_up(map, truth_i, S, res)
     valid    (S, S) bool                         label pixel inside the map
+    labels   (T, 3, S, S), valids (T, S, S)      every frame's label (``supervise='all'``)
 
 History sampling (``history_mode``):
 
@@ -54,6 +55,9 @@ class SampleConfig:
         history_mode: see the module docstring.
         recent_prob: probability of ``'recent'`` in ``'mixed'`` mode.
         motion_source: ``'truth'`` or ``'odom'``.
+        supervise: ``'last'`` (the paper: only the current frame's render is supervised) or
+            ``'all'`` (the render after every recurrent step is: T supervised renders for the
+            cost of T encoder passes; the samples also carry every frame's label).
     """
 
     history: int = 5
@@ -61,6 +65,7 @@ class SampleConfig:
     history_mode: str = 'mixed'
     recent_prob: float = 0.5
     motion_source: str = 'truth'
+    supervise: str = 'last'
 
     def __post_init__(self) -> None:
         if self.history_mode not in HISTORY_MODES:
@@ -69,6 +74,8 @@ class SampleConfig:
         if self.motion_source not in ('truth', 'odom'):
             raise ValueError("motion_source must be 'truth' or 'odom', "
                              f'got {self.motion_source!r}')
+        if self.supervise not in ('last', 'all'):
+            raise ValueError(f"supervise must be 'last' or 'all', got {self.supervise!r}")
         if self.history < 0 or not self.window_s > 0:
             raise ValueError('history must be >= 0 and window_s > 0')
 
@@ -182,12 +189,18 @@ class WindowDataset(Dataset):
                                        for t in range(1, len(poses))]
         images = np.stack([cache.images[j] for j in frames])          # (T, V, H, W, 3)
         label = np.array(cache.labels[frames[-1]])
-        return {
+        item = {
             'images': torch.from_numpy(images).permute(0, 1, 4, 2, 3).contiguous(),
             'motions': torch.tensor(motions, dtype=torch.float32),
             'label': torch.from_numpy(label).permute(2, 0, 1).float().div_(255.0),
             'valid': torch.from_numpy(np.asarray(cache.label_valid[frames[-1]]).copy()),
         }
+        if self.sample.supervise == 'all':
+            labels = np.stack([cache.labels[j] for j in frames])      # (T, S, S, 3)
+            item['labels'] = torch.from_numpy(labels).permute(0, 3, 1, 2).float().div_(255.0)
+            item['valids'] = torch.from_numpy(
+                np.stack([cache.label_valid[j] for j in frames]))
+        return item
 
     def summary(self) -> dict[str, object]:
         """Plain-data description (for logs and the model card)."""

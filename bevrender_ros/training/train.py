@@ -8,8 +8,11 @@ checkpoints, and stop / validate / checkpoint decisions are broadcast from rank 
 never diverge.
 
 Per step: a batch of windows (``(B, T, V, 3, H, W)`` uint8 from the cache), photometric
-augmentation per camera, normalisation, ``BevRenderNet.forward`` (history under ``no_grad``),
-masked L1 (or MSE) against the label, gradient clipping, AdamW, the LR schedule.
+augmentation per camera fused with the normalisation, ``BevRenderNet.forward`` (history under
+``no_grad``; or, with ``sample.supervise: all``, a render after every recurrent step),
+masked L1 (or MSE) against the label(s) plus ``train.ncc_weight`` x (1 - gray NCC), gradient
+clipping, AdamW, the LR schedule. ``train.init_from`` starts a fresh run (new optimiser and
+schedule) from another run's weights.
 
 Checkpoints (``<run_dir>/last.pt``, ``best.pt``; git-ignored) hold only tensors and plain
 types, so they load with ``torch.load(weights_only=True)``: model and optimizer state, the
@@ -110,6 +113,7 @@ def lr_factor(step: int, warmup: int, total: int, min_ratio: float, schedule: st
 
 _MEAN = torch.tensor(IMAGENET_MEAN).view(3, 1, 1) * 255.0
 _STD = torch.tensor(IMAGENET_STD).view(3, 1, 1) * 255.0
+_LUMA = (0.299, 0.587, 0.114)
 
 
 def normalize_uint8(images: torch.Tensor) -> torch.Tensor:
@@ -117,26 +121,63 @@ def normalize_uint8(images: torch.Tensor) -> torch.Tensor:
     return (images.float() - _MEAN) / _STD
 
 
-def augment(images: torch.Tensor, gen: torch.Generator, brightness: float, contrast: float,
-            saturation: float) -> torch.Tensor:
-    """Photometric jitter, one draw per sample and camera (the same over the window's frames).
+def augment_normalized(images: torch.Tensor, gen: torch.Generator, brightness: float,
+                       contrast: float, saturation: float) -> torch.Tensor:
+    """Photometric jitter + normalisation in one pass: ``(B, T, V, 3, H, W)`` uint8 -> float32.
 
-    ``(B, T, V, 3, H, W)`` uint8 -> float in [0, 255].
+    One draw per sample and camera (the same over the window's frames), applied in this order:
+    brightness ``x * b``; contrast ``(x - m) * c + m`` around the frame's mean ``m`` (over
+    channels and pixels); saturation ``(x - g) * s + g`` around the pixel's luma ``g``; clamp
+    to [0, 255]; then the model's input normalisation (:func:`normalize_uint8`). All three are
+    linear in the pixel, so they fold into one 3 x 3 colour matrix and an offset per frame and
+    camera: ``c b S x + (1 - c) b m`` with ``S = s I + (1 - s) 1 luma^T`` (``S 1 = 1`` because
+    the luma weights sum to 1). This is 3-4 passes over the images instead of ~12 (the jitter
+    took a fifth of a CPU training step).
     """
+    b, t, v, ch, h, w = images.shape
     x = images.float()
-    b, _t, v = x.shape[:3]
 
     def draw(amount: float) -> torch.Tensor:
-        return 1.0 + amount * (2.0 * torch.rand(b, 1, v, 1, 1, 1, generator=gen) - 1.0)
-    if brightness > 0:
-        x = x * draw(brightness)
-    if contrast > 0:
-        mean = x.mean(dim=(3, 4, 5), keepdim=True)
-        x = (x - mean) * draw(contrast) + mean
-    if saturation > 0:
-        gray = (0.299 * x[:, :, :, :1] + 0.587 * x[:, :, :, 1:2] + 0.114 * x[:, :, :, 2:])
-        x = (x - gray) * draw(saturation) + gray
-    return x.clamp_(0.0, 255.0)
+        if amount <= 0:
+            return torch.ones(b, 1, v)
+        return 1.0 + amount * (2.0 * torch.rand(b, 1, v, 1, 1, 1, generator=gen) - 1.0
+                               ).view(b, 1, v)
+    gain_b, gain_c, gain_s = draw(brightness), draw(contrast), draw(saturation)
+    luma = torch.tensor(_LUMA)
+    sat = (gain_s[..., None, None] * torch.eye(3)
+           + (1.0 - gain_s)[..., None, None] * luma.view(1, 3))          # (B, 1, V, 3, 3)
+    matrix = (gain_c * gain_b)[..., None, None] * sat
+    offset = (1.0 - gain_c) * gain_b * x.mean(dim=(3, 4, 5))              # (B, T, V)
+    std, mean = _STD.view(3), _MEAN.view(3)
+    matrix = (matrix / std.view(3, 1)).expand(b, t, v, 3, 3).reshape(-1, 3, 3)
+    offset = ((offset[..., None] - mean) / std).reshape(-1, 3, 1)
+    out = torch.baddbmm(offset, matrix, x.view(-1, ch, h * w))
+    lo, hi = (-mean / std).view(3, 1), ((255.0 - mean) / std).view(3, 1)
+    return torch.clamp_(out, lo, hi).view(b, t, v, ch, h, w)
+
+
+class EveryFrameRenders(nn.Module):
+    """Training view of a :class:`BevRenderNet` that renders after every recurrent step.
+
+    ``forward(images (B, T, V, 3, H, W), motions (B, T, 3)) -> (B, T, 3, S, S)``: the node's
+    recurrent loop (warp, encoder step, render per frame), with the state detached between
+    frames (truncated back-propagation, like the history under ``no_grad`` in
+    ``BevRenderNet.forward``) so that every frame's render is supervised for the cost of one
+    encoder pass each (``sample.supervise: all``).
+    """
+
+    def __init__(self, net: BevRenderNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, images: torch.Tensor, motions: torch.Tensor) -> torch.Tensor:
+        state = self.net.init_state(images.shape[0])
+        renders = []
+        for t in range(images.shape[1]):
+            state = self.net.step(images[:, t], (state[0].detach(), state[1].detach()),
+                                  motions[:, t])
+            renders.append(self.net.render(state))
+        return torch.stack(renders, dim=1)
 
 
 def label_mean_rgb(caches: list[Any], every: int = 10) -> list[float]:
@@ -245,14 +286,24 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
     model = BevRenderNet(geometry, data.cameras, net_cfg)
     if ckpt is not None:
         model.load_state_dict(ckpt['model'])
+    elif tc['init_from']:
+        init = load_checkpoint(tc['init_from'])
+        diffs = BevGeometry.from_dict(init['geometry']).differences(geometry)
+        if diffs or BevRenderConfig.from_dict(init['model_config']) != net_cfg:
+            raise ConfigError(f"train.init_from {tc['init_from']}: trained with another model: "
+                              f"geometry {diffs}, model_config {init['model_config']}")
+        model.load_state_dict(init['model'])
+        say(f"initialised from {tc['init_from']} (step {init['step']}); fresh optimiser")
     elif tc['init_output_bias']:
         val_ids = {id(c) for c in data.val_caches}
         train_caches = [c for c in data.caches if id(c) not in val_ids]
         init_output_bias(model, label_mean_rgb(train_caches))
     model.train()
     seed_everything(seed, rank)
-    ddp_model: nn.Module = (nn.parallel.DistributedDataParallel(model) if distributed
-                            else model)
+    every_frame = data.train.sample.supervise == 'all'
+    trained: nn.Module = EveryFrameRenders(model) if every_frame else model
+    ddp_model: nn.Module = (nn.parallel.DistributedDataParallel(trained) if distributed
+                            else trained)
     opt = torch.optim.AdamW(model.parameters(), lr=float(tc['lr']),
                             betas=tuple(float(b) for b in tc['betas']),
                             eps=float(tc['eps']), weight_decay=float(tc['weight_decay']))
@@ -282,6 +333,7 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
     kind = str(tc['loss']).lower()
     if kind not in ('l1', 'mse'):
         raise ConfigError(f"train.loss must be 'l1' or 'mse', got {tc['loss']!r}")
+    ncc_weight = float(tc['ncc_weight'])
     if main:
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / 'config.json').write_text(json.dumps(cfg, indent=1))
@@ -315,7 +367,7 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
             elapsed_before + time.perf_counter() - t_start, 1)}
         t0 = time.perf_counter()
         entry['val_loss'] = val_loss(model, data.val, int(vc['loss_samples']), bs, kind,
-                                     normalize_uint8)
+                                     normalize_uint8, ncc_weight)
         if validator is not None:
             ncc = validator.run(model, input_size)
             entry['ncc'] = ncc
@@ -354,10 +406,14 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
         b = step % steps_per_epoch
         batch = collate([data.train[i] for i in shard[b * bs:(b + 1) * bs]])
         gen = torch.Generator().manual_seed(seed * 1_000_003 + step * 131 + rank)
-        images = augment(batch['images'], gen, float(aug.get('brightness', 0.0)),
-                         float(aug.get('contrast', 0.0)), float(aug.get('saturation', 0.0)))
-        out = ddp_model(normalize_uint8(images), batch['motions'])
-        loss = masked_loss(out, batch['label'], batch['valid'], kind)
+        images = augment_normalized(batch['images'], gen, float(aug.get('brightness', 0.0)),
+                                    float(aug.get('contrast', 0.0)),
+                                    float(aug.get('saturation', 0.0)))
+        out = ddp_model(images, batch['motions'])
+        if every_frame:
+            loss = masked_loss(out, batch['labels'], batch['valids'], kind, ncc_weight)
+        else:
+            loss = masked_loss(out, batch['label'], batch['valid'], kind, ncc_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if float(tc['grad_clip']) > 0:

@@ -30,20 +30,52 @@ from bevrender_ros.training.dataset import WindowDataset
 MATCH_THRESHOLD_M = 10.0
 
 
-def masked_loss(out: torch.Tensor, label: torch.Tensor, valid: torch.Tensor, kind: str
-                ) -> torch.Tensor:
-    """Mean L1 / MSE over valid label pixels.
+def masked_loss(out: torch.Tensor, label: torch.Tensor, valid: torch.Tensor, kind: str,
+                ncc_weight: float = 0.0) -> torch.Tensor:
+    """Mean L1 / MSE over valid label pixels, plus ``ncc_weight * (1 - gray NCC)``.
 
-    ``out``, ``label``: (B, 3, S, S) in [0, 1]; ``valid``: (B, S, S) bool.
+    ``out``, ``label``: (..., 3, S, S) in [0, 1]; ``valid``: (..., S, S) bool (any leading
+    dims, e.g. (B,) or (B, T)).
+
+    The NCC term is the one the matcher scores with (zero-mean normalised correlation of the
+    gray images over the valid pixels, per image, averaged): it is blind to the mean colour and
+    contrast that dominate L1, so it pushes the render towards the map's structure.
     """
+    out = out.reshape(-1, *out.shape[-3:])
+    label = label.reshape(-1, *label.shape[-3:])
+    w = valid.reshape(-1, 1, *valid.shape[-2:]).to(out.dtype)
     diff = out - label
     err = diff.abs() if kind == 'l1' else diff * diff
-    w = valid.unsqueeze(1).to(err.dtype)
-    return (err * w).sum() / (w.sum() * err.shape[1]).clamp_min(1.0)
+    loss = (err * w).sum() / (w.sum() * err.shape[1]).clamp_min(1.0)
+    if ncc_weight > 0:
+        loss = loss + ncc_weight * (1.0 - masked_gray_ncc(out, label, w).mean())
+    return loss
+
+
+_LUMA = (0.299, 0.587, 0.114)
+
+
+def masked_gray_ncc(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """Per-image NCC of the gray versions of ``a``, ``b`` (N, 3, S, S) over weights w (N, 1, S, S).
+
+    Returns (N,) in [-1, 1]; an image with no valid pixel or a constant image scores 0.
+    """
+    luma = torch.tensor(_LUMA, dtype=a.dtype, device=a.device).view(1, 3, 1, 1)
+    ga, gb = (a * luma).sum(1, keepdim=True), (b * luma).sum(1, keepdim=True)
+    n = w.sum(dim=(1, 2, 3)).clamp_min(1.0)
+
+    def centred(g: torch.Tensor) -> torch.Tensor:
+        mean = (g * w).sum(dim=(1, 2, 3)) / n
+        return (g - mean.view(-1, 1, 1, 1)) * w
+    ca, cb = centred(ga), centred(gb)
+    cov = (ca * cb).sum(dim=(1, 2, 3))
+    var = (ca * ca).sum(dim=(1, 2, 3)) * (cb * cb).sum(dim=(1, 2, 3))
+    return cov / (var + 1e-12).sqrt()
 
 
 def val_loss(model: nn.Module, dataset: WindowDataset, samples: int, batch: int, kind: str,
-             normalize: Callable[[torch.Tensor], torch.Tensor]) -> float:
+             normalize: Callable[[torch.Tensor], torch.Tensor], ncc_weight: float = 0.0
+             ) -> float:
     """Mean loss over ``samples`` evenly spaced validation samples (fixed across calls)."""
     if len(dataset) == 0 or samples <= 0:
         return float('nan')
@@ -58,7 +90,7 @@ def val_loss(model: nn.Module, dataset: WindowDataset, samples: int, batch: int,
             motions = torch.stack([it['motions'] for it in items])
             label = torch.stack([it['label'] for it in items])
             valid = torch.stack([it['valid'] for it in items])
-            loss = masked_loss(model(images, motions), label, valid, kind)
+            loss = masked_loss(model(images, motions), label, valid, kind, ncc_weight)
             total += float(loss) * len(items)
             count += len(items)
     model.train(was_training)
