@@ -22,6 +22,9 @@ hits them alike and ratios between cases hold on a loaded machine:
   construction at most 6x for the network, less end to end, where decode and NCC are shared:
   the issue's 20x is out of reach of this comparison; it compares with the reference code's
   2.3 s per window, not with a re-run of this network);
+* ``... serial``: the 200 m cases with the map side of the search run in line after the
+  render instead of in a second thread during it (``Localizer(overlap_search=False)``), the
+  before/after of that optimisation; ``search_prep`` is the overlapped part's own time;
 * ``matcher-only``: one ``MapMatcher.register`` call at 200 m on an ideal BEV (the all-valid
   map crop at the true pose) around the IPM case's prior: the floor of the network path,
   whose BEV is all valid (IPM's masked BEV is matched on the bounding box of its valid
@@ -76,7 +79,8 @@ NAIVE_WINDOW = 6
 #: Columns of the timing table, in order (ms): wall time per stage, the total wall time of
 #: ``Localizer.process``, and ``cpu``: the process's CPU time (all threads) during it, which a
 #: loaded machine inflates far less than the wall time (it does not count waiting for a core).
-STAGES = ('decode', 'preprocess', 'network', 'render', 'match', 'filter', 'total', 'cpu')
+STAGES = ('decode', 'preprocess', 'network', 'render', 'search_prep', 'match', 'filter', 'total',
+          'cpu')
 #: Camera subsets (indices into the 3-camera rig left, front, right) for the scaling cases.
 CAMERA_SUBSETS = {1: (1,), 2: (0, 1), 3: (0, 1, 2)}
 #: Targets of issue 6 (2 cores, 3 cameras, 200 m).
@@ -235,9 +239,9 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     cases: list[Case] = []
     searches = (200.0,) if quick else (100.0, 200.0, 400.0)
 
-    def localizer(renderer: Any, search_m: float) -> Localizer:
+    def localizer(renderer: Any, search_m: float, overlap: bool = True) -> Localizer:
         s = node_settings(world, search_m)
-        return Localizer(geo_map, renderer, s.matcher, s.filter)
+        return Localizer(geo_map, renderer, s.matcher, s.filter, overlap_search=overlap)
 
     ipm_geometry = BevGeometry()
     for search in (100.0, 200.0) if quick else (100.0, 200.0, 400.0):
@@ -248,6 +252,11 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
         rig = [cameras[i] for i in CAMERA_SUBSETS[k]]
         cases.append(Case(f'ipm {k}cam 200m', 'ipm', CAMERA_SUBSETS[k], 200.0, '-',
                           localizer(make_renderer('ipm', rig, geometry=ipm_geometry), 200.0)))
+    if not quick:
+        # Before/after of the overlapped map search, side by side in the same run.
+        cases.append(Case('ipm 3cam 200m serial', 'ipm', CAMERA_SUBSETS[3], 200.0, '-',
+                          localizer(make_renderer('ipm', cameras, geometry=ipm_geometry),
+                                    200.0, overlap=False)))
     if not network:
         return cases
     from bevrender_ros.model.renderer import ModelRenderer
@@ -270,6 +279,9 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
         cases.append(Case(f'bevrender 3cam {search:.0f}m', 'bevrender', CAMERA_SUBSETS[3],
                           search, weights, localizer(TimedModelRenderer(full_rig()), search)))
     if not quick:
+        cases.append(Case('bevrender 3cam 200m serial', 'bevrender', CAMERA_SUBSETS[3], 200.0,
+                          weights, localizer(TimedModelRenderer(full_rig()), 200.0,
+                                             overlap=False)))
         for k in (1, 2):
             rig = [cameras[i] for i in CAMERA_SUBSETS[k]]
             log(f'scripting an untrained {k}-camera network (timing only)')
@@ -416,8 +428,8 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
         'setup': {'world': str(world), 'model': str(model) if model else None,
                   'frames': len(frames), 'warmup_rounds': warmup, 'timed_rounds': rounds,
                   'quick': quick, 'torch_threads': _torch_threads(),
-                  'env': {k: os.environ.get(k) for k in ('OMP_WAIT_POLICY', 'OMP_NUM_THREADS',
-                                                         'KMP_BLOCKTIME')},
+                  'env': {k: os.environ.get(k) for k in ('OMP_WAIT_POLICY', 'GOMP_SPINCOUNT',
+                                                         'OMP_NUM_THREADS')},
                   'map_px': [geo_map.width_px, geo_map.height_px],
                   'map_resolution_m': geo_map.resolution,
                   'note': 'per-frame Localizer.process (the node worker path without '
@@ -457,6 +469,11 @@ def ratios(cases: list[Case], matcher: Case) -> dict[str, float]:
         out['naive_over_incremental_total'] = _paired(naive, inc, 'total', 'total')
         out['naive_over_incremental_network'] = _paired(naive, inc, 'network', 'network')
         out['incremental_over_matcher_only'] = _paired(inc, matcher, 'total', 'total')
+    for name in ('bevrender 3cam 200m', 'ipm 3cam 200m'):
+        serial, overlapped = by.get(name + ' serial'), by.get(name)
+        if serial is not None and overlapped is not None:
+            out[f'{name.split()[0]}_serial_over_overlapped'] = _paired(serial, overlapped,
+                                                                       'total', 'total')
     ipm = by.get('ipm 3cam 200m')
     if ipm is not None:
         out['ipm_over_matcher_only'] = _paired(ipm, matcher, 'total', 'total')
@@ -487,12 +504,12 @@ def targets(record: dict[str, Any]) -> dict[str, Any]:
 def format_table(record: dict[str, Any]) -> str:
     """The human-readable table: median (p95) ms per stage per case, ratios, targets."""
     cols = STAGES
-    lines = [f'{"case":24s} {"weights":9s} ' + ' '.join(f'{c:>10s}' for c in cols)
+    lines = [f'{"case":28s} {"weights":9s} ' + ' '.join(f'{c:>11s}' for c in cols)
              + f' {"p95 total":>10s} {"fixes":>6s}']
     for row in record['cases']:
         st = row['stages']
-        cells = [f'{st[c]["median_ms"]:10.1f}' if c in st else f'{"-":>10s}' for c in cols]
-        lines.append(f'{row["name"]:24s} {row["weights"]:9s} ' + ' '.join(cells)
+        cells = [f'{st[c]["median_ms"]:11.1f}' if c in st else f'{"-":>11s}' for c in cols]
+        lines.append(f'{row["name"]:28s} {row["weights"]:9s} ' + ' '.join(cells)
                      + f' {st["total"]["p95_ms"]:10.1f} {row.get("fixes_accepted", "-"):>6}')
     lines.append('(median ms per frame, wall clock; cpu: CPU time of all threads; p95 of the '
                  'total; fixes: accepted matches of the timed frames)')

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
+
+from bevrender_ros.openmp import configure_openmp_waiting
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,8 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``bevrender`` console script."""
-    # Before torch loads: idle OpenMP threads must sleep, not spin (see node.main).
-    os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
+    configure_openmp_waiting()  # before torch loads
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -4,12 +4,18 @@ Per frame: decode the camera images, render a heading-up BEV (network or IPM), s
 around the prior with NCC, gate the match, update the ``map <- odom`` correction filter. The
 node and ``bevrender evaluate`` both call :meth:`Localizer.process`, so their outputs agree.
 
+The map side of the search (crop around the prior, its FFT and window statistics) does not
+depend on the BEV: it runs in a second thread while the BEV is rendered, which hides most of
+the matcher's cost behind the network's (results are identical; ``overlap_search=False`` runs
+it in line).
+
 Frames: the prior, fixes and filtered poses are ``T_map_base`` (``map``); the VIO pose is
 ``T_odom_base`` (``odom``). Before an initial pose is known the localizer only reports that.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import time
@@ -22,7 +28,7 @@ from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.maps import GeoMap
-from bevrender_ros.registration import MapMatcher, MatcherConfig, MatchResult
+from bevrender_ros.registration import MapMatcher, MatcherConfig, MatchResult, PreparedSearch
 
 
 #: Default standard deviations of an initial pose: x, y (m), yaw (rad).
@@ -65,7 +71,8 @@ class FrameResult:
         filtered: ``T_map_base`` from the correction filter after this frame.
         filtered_covariance: 3x3 covariance of the filtered pose.
         bev: the rendered BEV ``(N, N, 3)`` uint8, and ``bev_valid`` ``(N, N)`` bool.
-        timings_ms: wall time per stage (decode, render, match, filter).
+        timings_ms: wall time per stage (decode, render, match, filter; ``search_prep``: the
+            map side of the match, run during ``render``).
     """
 
     stamp_ns: int
@@ -96,11 +103,14 @@ class Localizer:
         filter_config: correction-filter settings; ``None`` disables the filter, so every
             search is centred on the VIO prior alone (the paper's setting) and the "filtered"
             pose is the VIO-propagated initial pose.
+        overlap_search: prepare the map side of the search in a second thread while the BEV is
+            rendered (see the module docstring).
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
                  matcher_config: MatcherConfig | None = None,
-                 filter_config: FilterConfig | None = None) -> None:
+                 filter_config: FilterConfig | None = None,
+                 overlap_search: bool = True) -> None:
         self.geo_map = geo_map
         self.geometry = renderer.geometry
         self.renderer = renderer
@@ -109,6 +119,9 @@ class Localizer:
         self.use_filter = filter_config is not None
         self._vio_correction: SE2 | None = None  # T_map_odom at initialisation
         self._last_stamp_ns: int | None = None
+        self._search_pool = (ThreadPoolExecutor(1, thread_name_prefix='map-search')
+                             if overlap_search else None)
+        self._full_bev = True  # whether the last BEV was all valid (the network's always is)
 
     @property
     def initialized(self) -> bool:
@@ -163,11 +176,22 @@ class Localizer:
             prior_cov = self.filter.pose_covariance(odom_pose)
         self._last_stamp_ns = stamp_ns
         t0 = time.perf_counter()
-        bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
+        pending: Future[PreparedSearch] | None = None
+        if self._search_pool is not None:
+            pending = self._search_pool.submit(self.matcher.prepare, prior, self._full_bev)
+        try:
+            bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
+        finally:
+            # Never leave the search running into the next frame, whatever the renderer did.
+            prepared = pending.result() if pending is not None else None
         t1 = time.perf_counter()
+        self._full_bev = bool(np.all(valid))
         match = self.matcher.register(bev, valid, prior, self.geometry.map_resolution,
-                                      prior_cov=None if prior_cov is None else prior_cov[:2, :2])
+                                      prior_cov=None if prior_cov is None else prior_cov[:2, :2],
+                                      prepared=prepared)
         t2 = time.perf_counter()
+        if prepared is not None:
+            timings['search_prep'] = 1e3 * prepared.elapsed_s
         fix, fix_cov = None, None
         if match.accepted:
             fix = match.pose

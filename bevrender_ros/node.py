@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import threading
 import time
@@ -26,6 +25,7 @@ from bevrender_ros.images import ImageDecodeError, image_fields
 from bevrender_ros.localizer import FrameResult, NotInitialized
 from bevrender_ros.maps import MapError
 from bevrender_ros.messages import MessageError, pose_to_se2
+from bevrender_ros.openmp import configure_openmp_waiting
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
 from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters, covariance6,
                                     FrameMailbox, pose_msg_fields, STALE_WINDOW_S)
@@ -364,9 +364,7 @@ def _build_node_class() -> type:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``localizer`` executable."""
     argv = sys.argv[1:] if argv is None else argv
-    # torch's OpenMP threads busy-wait between calls by default; beside the executor and the
-    # matcher on 2 cores that made the network step ~6x slower (bench: 948 -> 57 ms per frame).
-    os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
+    configure_openmp_waiting()  # before torch loads
     if any(a in ('-h', '--help') for a in argv):
         argparse.ArgumentParser(
             prog='localizer', formatter_class=argparse.RawDescriptionHelpFormatter,

@@ -270,9 +270,44 @@ class MapMatcher:
         """Side of the search crop in map pixels."""
         return max(1, int(round(self.config.search_m / self.geo_map.resolution)))
 
+    def prepare(self, prior: SE2, full_template: bool = True) -> PreparedSearch:
+        """The map side of a registration around ``prior``, before the BEV exists.
+
+        Crops the search region, computes its spectrum and (``full_template``: for an all-valid
+        BEV at the geometry's resolution, like the network's) the window statistics, else the
+        spectrum of the squared image for masked templates. None of it depends on the BEV, so
+        the localizer runs it in a second thread while the BEV is rendered and passes it to
+        :meth:`register`, which then does only the template side. Results are identical.
+        Thread-safe against a concurrent :meth:`register` (touches no shared cache).
+        """
+        t0 = time.perf_counter()
+        search = self._search_image(prior)
+        if search is not None:
+            search.precompute(self.template_size_px() if full_template else None)
+        return PreparedSearch(prior, search, time.perf_counter() - t0)
+
+    def template_size_px(self, bev_size_px: int | None = None, bev_res: float | None = None
+                         ) -> int:
+        """Side in map pixels of a BEV of ``bev_size_px`` (default the render size) at
+        ``bev_res`` m/px (default the geometry's) once resampled to the map's resolution."""
+        n = self.geometry.render_size if bev_size_px is None else int(bev_size_px)
+        res = self.geometry.map_resolution if bev_res is None else float(bev_res)
+        return max(1, int(round(n * res / self.geo_map.resolution)))
+
+    def _search_image(self, prior: SE2) -> _SearchImage | None:
+        """The prepared heading-up search crop around ``prior``; None when outside the map."""
+        try:
+            search_u8, search_valid = crop_heading_up(
+                self.gray_map, prior, self.search_size_px, self.geo_map.resolution,
+                centre_offset_m=(float(self.geometry.forward_offset_m), 0.0))
+        except MapError:
+            return None
+        search = _SearchImage(search_u8, search_valid, self.config)
+        return None if search.empty else search
+
     def register(self, bev: np.ndarray, valid: np.ndarray | None, prior: SE2,
-                 bev_res: float | None = None, prior_cov: np.ndarray | None = None
-                 ) -> MatchResult:
+                 bev_res: float | None = None, prior_cov: np.ndarray | None = None,
+                 prepared: PreparedSearch | None = None) -> MatchResult:
         """Match one BEV image around ``prior`` and return the fix with its quality.
 
         Args:
@@ -283,6 +318,7 @@ class MapMatcher:
             bev_res: BEV resolution (m/px); default ``geometry.map_resolution``.
             prior_cov: optional ``(2, 2)`` (or ``(3, 3)``, position block used) covariance of the
                 prior position in ``map`` (m^2) for the Mahalanobis gate.
+            prepared: :meth:`prepare` output for this ``prior`` (ignored for another prior).
 
         Raises:
             ValueError: malformed inputs (shapes, non-finite prior) or a search region not
@@ -298,7 +334,7 @@ class MapMatcher:
         if not all(math.isfinite(v) for v in prior.as_tuple()):
             raise ValueError(f'prior pose must be finite, got {prior}')
         n = gray.shape[0]
-        size_t = max(1, int(round(n * res_bev / res_map)))
+        size_t = self.template_size_px(n, res_bev)
         size_s = self.search_size_px
         if size_s < size_t + 2:
             raise ValueError(f'search region of {cfg.search_m} m ({size_s} px) must exceed the '
@@ -319,13 +355,11 @@ class MapMatcher:
         gray = np.where(mask, gray, np.float32(vals.mean())).astype(np.float32)
 
         fwd = float(self.geometry.forward_offset_m)
-        try:
-            search_u8, search_valid = crop_heading_up(self.gray_map, prior, size_s, res_map,
-                                                      centre_offset_m=(fwd, 0.0))
-        except MapError:
-            return failed('outside_map')
-        search = _SearchImage(search_u8, search_valid, cfg)
-        if search.empty:
+        if prepared is not None and prepared.prior == prior:
+            search = prepared.search
+        else:
+            search = self._search_image(prior)
+        if search is None:
             return failed('outside_map')
 
         warped = [_warp_template(gray, mask, res_bev, res_map, size_t, float(dyaw))
@@ -467,6 +501,18 @@ class _Peak:
     reasons: tuple[str, ...]
 
 
+@dataclass(frozen=True, eq=False)
+class PreparedSearch:
+    """:meth:`MapMatcher.prepare`'s result: the search crop around ``prior`` with its spectra.
+
+    ``search`` is None when the region lies outside the map; ``elapsed_s`` is the time it took.
+    """
+
+    prior: SE2
+    search: _SearchImage | None
+    elapsed_s: float
+
+
 class _SearchImage:
     """The search crop prepared once per frame; its spectra are reused for every template."""
 
@@ -498,6 +544,21 @@ class _SearchImage:
         self._spec: np.ndarray | None = None
         self._spec2: np.ndarray | None = None
         self._moments: dict[tuple, tuple[np.ndarray, np.ndarray, float]] = {}
+        self._std: dict[tuple, np.ndarray] = {}
+
+    def precompute(self, full_template_px: int | None) -> None:
+        """Compute now what :meth:`surface` would compute lazily: the image spectrum and the
+        window moments of an all-valid ``full_template_px`` square template (None: the
+        spectrum of the squared image, which masked templates need, instead)."""
+        if self.empty:
+            return
+        self._image_spectrum()
+        h, w = self.image.shape
+        size = full_template_px
+        if size is not None and size <= min(h, w):
+            self._window_std(np.ones((size, size), bool), (h - size + 1, w - size + 1), None)
+        elif self._spec2 is None:
+            self._spec2 = scipy.fft.rfft2(self._buf * self._buf, workers=self.cfg.fft_workers)
 
     def _image_spectrum(self) -> np.ndarray:
         if self._spec is None:
@@ -527,7 +588,7 @@ class _SearchImage:
         """
         h, w = mask.shape
         full = bool(mask.all())
-        key = (h, w, None if full else np.packbits(mask).tobytes())
+        key = _mask_key(mask)
         if key in self._moments:
             return self._moments[key]
         if full:
@@ -549,6 +610,22 @@ class _SearchImage:
             moments = (mean, sqm, count)
         self._moments[key] = moments
         return moments
+
+    def _window_std(self, mask: np.ndarray, out: tuple[int, int], mask_spectrum: Any
+                    ) -> tuple[np.ndarray, float]:
+        """Standard deviation (zero-mean NCC; else root mean square) of I under the mask at
+        every placement, floored at 0.1 gray, and the mask's pixel count; cached per mask."""
+        mean, sqm, count = self._window_moments(mask, out, mask_spectrum)
+        key = _mask_key(mask)
+        if key not in self._std:
+            if self.cfg.method == 'ccoeff_normed':
+                var = np.multiply(mean, mean)
+                np.subtract(sqm, var, out=var)
+                np.maximum(var, np.float32(1e-2), out=var)
+            else:
+                var = np.maximum(sqm, np.float32(1e-2))
+            self._std[key] = np.sqrt(var, out=var)
+        return self._std[key], count
 
     def surface(self, tmpl: np.ndarray, mask: np.ndarray, mask_spectrum: Any) -> np.ndarray:
         """NCC for every placement of ``tmpl`` (h, w) fully inside the search image.
@@ -575,21 +652,20 @@ class _SearchImage:
             np.conj(prod, out=prod)
             np.multiply(prod, self._image_spectrum(), out=prod)
             num = self._corr(prod, out)
-            mean, sqm, count = self._window_moments(mask, out, mask_spectrum)
-            if zero_mean:
-                var = np.multiply(mean, mean)
-                np.subtract(sqm, var, out=var)
-                np.maximum(var, np.float32(1e-2), out=var)
-            else:
-                var = np.maximum(sqm, np.float32(1e-2))
-            np.sqrt(var, out=var)
+            std, count = self._window_std(mask, out, mask_spectrum)
             # NCC = num / (|t| * sqrt(count * var)).
-            surf = cv2.divide(num, var,
+            surf = cv2.divide(num, std,
                               scale=1.0 / (t_norm * math.sqrt(count) + 1e-30))
         np.clip(surf, -1.0, 1.0, out=surf)
         if not self.all_valid:
             surf[_box(self._invalid_sum, h, w) > 0] = -np.inf
         return surf
+
+
+def _mask_key(mask: np.ndarray) -> tuple:
+    """Cache key of a template mask: its shape, plus its bits unless it is all True."""
+    h, w = mask.shape
+    return (h, w, None if mask.all() else np.packbits(mask).tobytes())
 
 
 def masked_ncc(image: np.ndarray, template: np.ndarray, mask: np.ndarray | None = None,

@@ -327,3 +327,37 @@ def test_input_validation(geo_map, matcher):
     with pytest.raises(ValueError, match='exceed'):
         MapMatcher(geo_map, MatcherConfig(search_m=40.0)).register(
             *bev_at(geo_map, SE2(137.0, 137.0, 0.0)), SE2(137.0, 137.0, 0.0))
+
+
+def _same_result(a, b) -> None:
+    assert a.accepted == b.accepted and a.reasons == b.reasons
+    assert a.pose == b.pose
+    for x, y in ((a.score, b.score), (a.psr, b.psr), (a.peak_ratio, b.peak_ratio)):
+        assert x == y or (math.isnan(x) and math.isnan(y))
+    np.testing.assert_array_equal(a.covariance, b.covariance)
+
+
+@pytest.mark.parametrize('case', ['full', 'masked', 'near_edge', 'outside', 'yaw_search',
+                                  'wrong_hint'])
+def test_prepared_search_gives_identical_results(geo_map, case):
+    """The localizer prepares the map side in a second thread: never a different answer."""
+    cfg = MatcherConfig(search_m=100.0, yaw_search_deg=2.0 if case == 'yaw_search' else 0.0)
+    m = MapMatcher(geo_map, cfg)
+    true = SE2(40.0 if case == 'near_edge' else 137.0, 140.0, 0.4)
+    prior = SE2(-30.0, 140.0, 0.0) if case == 'outside' else SE2(true.x + 3, true.y - 2, 0.4)
+    bev, valid = bev_at(geo_map, true)
+    if case == 'masked':
+        valid = valid.copy()
+        valid[:, :60] = False
+    full_hint = case != 'wrong_hint' and case != 'masked'
+    prepared = m.prepare(prior, full_template=full_hint if case != 'wrong_hint' else False)
+    assert (prepared.search is None) == (case == 'outside')
+    _same_result(m.register(bev, valid, prior, prepared=prepared), m.register(bev, valid, prior))
+
+
+def test_prepared_search_for_another_prior_is_not_used(geo_map, matcher):
+    true = SE2(137.0, 140.0, 0.0)
+    bev, valid = bev_at(geo_map, true)
+    stale = matcher.prepare(SE2(60.0, 60.0, 1.0))
+    r = matcher.register(bev, valid, SE2(139.0, 138.0, 0.0), prepared=stale)
+    assert r.accepted and r.pose.distance_to(true) < 0.1

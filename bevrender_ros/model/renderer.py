@@ -29,8 +29,12 @@ still the network's best guess (it is trained against the full label), and the N
 weighs every pixel; a mask from the projection coverage would drop the sides of the 51.3 m
 render that the network learns from context and history.
 
-Threads: ``torch.set_num_threads(threads)`` once at load (default 2, the target machine's
-cores; the matcher runs after the render, not concurrently).
+Threads: ``torch.set_num_threads(threads)`` once at load, default 1. On the 2-core target the
+localizer prepares the map side of the search in a second thread while the network runs, and
+the node's executor needs CPU too: with one torch thread the whole path took 52-53 ms per
+frame, with two 62 ms (the network alone: 40 ms on 1 thread, 36.5 ms on 2 passive-waiting
+threads, whose parallel speed-up is poor on this small network; ``bevrender bench``,
+2026-12-14).
 """
 
 from __future__ import annotations
@@ -65,7 +69,7 @@ class ModelRenderer:
     name = 'bevrender'
 
     def __init__(self, module: Any, geometry: BevGeometry, input_size: tuple[int, int],
-                 num_views: int, window_seconds: float = 5.0, threads: int | None = 2,
+                 num_views: int, window_seconds: float = 5.0, threads: int | None = 1,
                  metadata: dict[str, Any] | None = None) -> None:
         self.module = module
         self.geometry = geometry
@@ -84,7 +88,7 @@ class ModelRenderer:
 
     @staticmethod
     def load(path: str | Path, cameras: Sequence[PinholeCamera] | None = None,
-             expected_geometry: BevGeometry | None = None, threads: int | None = 2,
+             expected_geometry: BevGeometry | None = None, threads: int | None = 1,
              window_seconds: float = 5.0) -> ModelRenderer:
         """Load an exported model (:func:`bevrender_ros.model.export.load_exported`).
 
