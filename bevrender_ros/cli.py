@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bevrender_ros.openmp import configure_openmp_waiting
+from bevrender_ros.runtime import configure_process
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -32,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``bevrender`` console script."""
-    configure_openmp_waiting()  # before torch loads
+    configure_process()  # before torch loads
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -25,7 +25,7 @@ from bevrender_ros.images import ImageDecodeError, image_fields
 from bevrender_ros.localizer import FrameResult, NotInitialized
 from bevrender_ros.maps import MapError
 from bevrender_ros.messages import MessageError, pose_to_se2
-from bevrender_ros.openmp import configure_openmp_waiting
+from bevrender_ros.runtime import configure_process
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
 from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters, covariance6,
                                     FrameMailbox, pose_msg_fields, STALE_WINDOW_S)
@@ -364,7 +364,7 @@ def _build_node_class() -> type:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``localizer`` executable."""
     argv = sys.argv[1:] if argv is None else argv
-    configure_openmp_waiting()  # before torch loads
+    configure_process()  # before torch loads
     if any(a in ('-h', '--help') for a in argv):
         argparse.ArgumentParser(
             prog='localizer', formatter_class=argparse.RawDescriptionHelpFormatter,

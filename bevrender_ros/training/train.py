@@ -45,6 +45,7 @@ from bevrender_ros.geometry import BevGeometry, PinholeCamera
 from bevrender_ros.model.config import BevRenderConfig
 from bevrender_ros.model.network import BevRenderNet
 from bevrender_ros.model.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from bevrender_ros.runtime import keep_freed_memory
 from bevrender_ros.training.config import ConfigError, load_config
 from bevrender_ros.training.validate import masked_loss, NccValidator, val_loss
 
@@ -482,6 +483,7 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
 def main(argv: list[str] | None = None) -> int:
     """``python -m bevrender_ros.training.train`` (what torchrun launches)."""
     from bevrender_ros.training.cli import add_train_arguments
+    keep_freed_memory()  # torch is loaded already: only the allocator setting still applies
     parser = argparse.ArgumentParser(prog='bevrender-train')
     add_train_arguments(parser)
     args = parser.parse_args(argv)
