@@ -7,7 +7,7 @@ DEMO_DIR ?= .cache/demo_world
 # The ROS 2 wheels find message packages through the ament index inside the venv.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH),)
 
-.PHONY: venv test test-all demo clean
+.PHONY: venv test test-all demo model clean
 
 venv: $(STAMP)
 
@@ -25,6 +25,24 @@ test-all: venv
 
 demo: venv
 	$(VENV)/bin/bevrender demo --world $(DEMO_DIR)
+
+# The shipped model, from scratch (about 3 hours on 2 CPU cores): both training stages (the
+# training worlds are generated when missing), the export, the held-out evaluation on worlds
+# 11 and 12 and the model card with its table. Checkpoints go to checkpoints/ (git-ignored).
+EVAL_WORLDS := .cache/worlds/offroad-11 .cache/worlds/offroad-12
+EVAL_JSON := bench/results/evaluate-offroad-11-12.json
+TORCHRUN := $(VENV)/bin/torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train
+model: venv
+	$(TORCHRUN) --config config/train.yaml --no-progress
+	$(TORCHRUN) --config config/train_stage2.yaml --no-progress
+	$(VENV)/bin/bevrender export --checkpoint checkpoints/offroad-stage2/best.pt \
+		--out models/bevrender_offroad.pt
+	for s in 11 12; do test -f .cache/worlds/offroad-$$s/world.yaml || $(VENV)/bin/bevrender \
+		simulate --preset offroad --seed $$s --frames 300 --out .cache/worlds/offroad-$$s; done
+	$(VENV)/bin/bevrender evaluate $(foreach w,$(EVAL_WORLDS),--world $(w)) \
+		--method bevrender,ipm,vio --model models/bevrender_offroad.pt --json $(EVAL_JSON)
+	$(VENV)/bin/bevrender export --checkpoint checkpoints/offroad-stage2/best.pt \
+		--out models/bevrender_offroad.pt --card --eval-json $(EVAL_JSON) --command "make model"
 
 clean:
 	rm -rf $(VENV) build install log .cache

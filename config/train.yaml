@@ -1,5 +1,6 @@
-# Training config of the shipped offroad model (models/bevrender_offroad.pt).
-# Reproduce (2 CPU processes, gloo; the worlds are generated when missing):
+# Stage 1 of the shipped offroad model (models/bevrender_offroad.pt; stage 2:
+# config/train_stage2.yaml starts from this run's best.pt). All of it: `make model`.
+# Stage 1 alone (2 CPU processes, gloo; the worlds are generated when missing):
 #   torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train \
 #       --config config/train.yaml --no-progress
 # Single process: bevrender train --config config/train.yaml (global batch 4 instead of 8).

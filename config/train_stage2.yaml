@@ -2,7 +2,7 @@
 # best weights (config/train.yaml, L1 on the last frame, 1500 steps) and trains with every
 # frame's render supervised and a gray-NCC term that the L1 loss lacks (stage 1's renders
 # stayed near the mean colour: val L1 0.049 = a constant mean-colour render). Four more worlds.
-# Reproduce both stages and the export: `make model` (see the Makefile), or by hand:
+# Reproduce both stages, the export, the evaluation and the card: `make model`, or by hand:
 #   torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train \
 #       --config config/train.yaml --no-progress
 #   torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train \
