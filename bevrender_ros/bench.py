@@ -324,8 +324,8 @@ def load_frames(world: Path, cameras: list[PinholeCamera], count: int
 # --- the run ------------------------------------------------------------------------------------
 def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
               network: bool = True, warmup: int | None = None, rounds: int | None = None,
-              progress: bool = True, log: Callable[[str], None] | None = None
-              ) -> dict[str, Any]:
+              progress: bool = True, log: Callable[[str], None] | None = None,
+              only: Sequence[str] | None = None) -> dict[str, Any]:
     """Time every case over ``rounds`` frames after ``warmup`` frames; returns the JSON record.
 
     Args:
@@ -339,6 +339,10 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
             ``quick``).
         rounds: timed rounds (default 40; 4 with ``quick``).
         progress: tqdm bar on stderr; log: line logger (default: stderr).
+        only: keep just the cases whose name contains one of these strings (the matcher-only
+            case always runs). Fewer interleaved cases give lower absolute times (each case
+            has its own model and map copies, which compete for the CPU caches); the full
+            set is for ratios.
     """
     from tqdm import tqdm
     say = log or (lambda m: print(m, file=sys.stderr, flush=True))
@@ -354,10 +358,14 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
     geo_map = load_map(world / 'map.tif', max_pixels=settings['map_max_pixels'],
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
     cases = build_cases(world, cameras, geo_map, model, quick, network, say)
-    # The matcher's floor: the full NCC path on an ideal, all-valid BEV (the map crop at the
-    # true pose) around the IPM case's prior. A network BEV is no good here: one that is
-    # near-constant (untrained, or early in training) is rejected as featureless at once.
     source = next(c for c in cases if c.name == 'ipm 3cam 200m')
+    if only:
+        cases = [c for c in cases if any(part in c.name for part in only)]
+        if not cases:
+            raise ValueError(f'no bench case matches {list(only)}')
+    # The matcher's floor: the full NCC path on an ideal, all-valid BEV (the map crop at the
+    # true pose) around the prior. A network BEV is no good here: one that is near-constant
+    # (untrained, or early in training) is rejected as featureless at once.
     assert source.localizer is not None
     matcher_case = _matcher_case(world, geo_map, source.localizer.geometry,
                                  'map crop at the true pose (ideal BEV, all valid)')
@@ -378,6 +386,7 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
         i = r % len(frames)
         frame, gt = frames[i], truth[i]
         timed = r >= warmup
+        prior = gt  # the IPM case's prior replaces it when that case runs
         # A new (seeded) order every round: the case after a heavy one finds cold caches and
         # sleeping worker threads; shuffling spreads that over all cases.
         for case in [cases[k] for k in order_rng.permutation(len(cases))]:
@@ -563,6 +572,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--rounds', type=int, default=None, help='timed rounds (default 40; quick 4)')
     p.add_argument('--warmup', type=int, default=None, help='warm-up rounds (default 6)')
     p.add_argument('--no-network', action='store_true', help='IPM and matcher cases only')
+    p.add_argument('--cases', default=None,
+                   help='comma-separated parts of case names to run, e.g. "bevrender 3cam 200m" '
+                        '(also matches its serial twin); the matcher-only case always runs')
     p.add_argument('--no-results', action='store_true',
                    help='do not write bench/results/bench-<date>.json (only --json)')
     p.set_defaults(func=run_cli)
@@ -581,7 +593,8 @@ def run_cli(args: argparse.Namespace) -> int:
               'DIR)', file=sys.stderr)
         return 2
     record = run_bench(args.world, model, quick=args.quick, network=not args.no_network,
-                       warmup=args.warmup, rounds=args.rounds, progress=sys.stderr.isatty())
+                       warmup=args.warmup, rounds=args.rounds, progress=sys.stderr.isatty(),
+                       only=[c.strip() for c in args.cases.split(',')] if args.cases else None)
     print(format_table(record))
     for path in write_record(record, args.json, None if args.no_results else RESULTS_DIR):
         print(f'wrote {path}')

@@ -92,7 +92,10 @@ class MatcherConfig:
         min_template_std: reject templates whose valid gray values have a smaller standard
             deviation (gray levels, 0..255): nothing to match on.
         keep_surface: return the NCC surface of the best yaw candidate in the result (plots).
-        fft_workers: threads for the FFTs (``scipy.fft`` ``workers``; -1 = all cores).
+        fft_workers: threads for the FFTs (``scipy.fft`` ``workers``; -1 = all cores). 1 by
+            default: the localizer already runs the map side in a thread of its own beside the
+            network, and more FFT threads only contend with it (network path 48.4 vs 50.3 ms,
+            IPM path unchanged; paired A/B, 2026-12-14).
     """
 
     search_m: float = 200.0
@@ -111,7 +114,7 @@ class MatcherConfig:
     min_valid_fraction: float = 0.2
     min_template_std: float = 2.0
     keep_surface: bool = False
-    fft_workers: int = -1
+    fft_workers: int = 1
 
     def __post_init__(self) -> None:
         method = str(self.method).lower().removeprefix('tm_')
