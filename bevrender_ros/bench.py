@@ -35,9 +35,8 @@ matcher as ``featureless`` before any NCC, so such a case's ``match`` stage is ~
 ``match_outcomes`` of each row say so, and the matcher-only row gives the NCC cost to add.
 
 Without a model the network cases use an untrained network of the default configuration
-(marked ``weights: untrained``): timings only. Training throughput is not measured here:
-:mod:`bevrender_ros.training` has no function for one training step (it is inline in
-``train()``); ``bench/bench_training.py`` times the step's parts.
+(marked ``weights: untrained``): timings only. Training throughput is measured by
+``bench/bench_training.py`` (one training step by stage), not here.
 
 Results: a table on stdout, JSON with provenance in ``bench/results/bench-<date>.json`` (and
 ``--json PATH``). Statistics per stage: median and 95th percentile over the timed rounds.
@@ -445,8 +444,8 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
                           'publishing); round-robin over cases; ms wall clock'},
         'cases': rows,
         'ratios': ratios(cases, matcher_case),
-        'training': {'skipped': 'bevrender_ros.training exposes no training-step function '
-                                '(the step is inline in train()); see bench/bench_training.py'},
+        'training': {'skipped': 'measured by bench/bench_training.py (one training step by '
+                                'stage, both supervision modes)'},
         'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
     record['targets'] = targets(record)
@@ -592,9 +591,14 @@ def run_cli(args: argparse.Namespace) -> int:
         print(f'bevrender bench: {args.world} is not a world folder (bevrender simulate --out '
               'DIR)', file=sys.stderr)
         return 2
-    record = run_bench(args.world, model, quick=args.quick, network=not args.no_network,
-                       warmup=args.warmup, rounds=args.rounds, progress=sys.stderr.isatty(),
-                       only=[c.strip() for c in args.cases.split(',')] if args.cases else None)
+    only = [c.strip() for c in args.cases.split(',')] if args.cases else None
+    try:
+        record = run_bench(args.world, model, quick=args.quick, network=not args.no_network,
+                           warmup=args.warmup, rounds=args.rounds,
+                           progress=sys.stderr.isatty(), only=only)
+    except ValueError as exc:
+        print(f'bevrender bench: {exc}', file=sys.stderr)
+        return 2
     print(format_table(record))
     for path in write_record(record, args.json, None if args.no_results else RESULTS_DIR):
         print(f'wrote {path}')

@@ -51,6 +51,17 @@ def test_quick_bench_writes_stages_and_sane_numbers(tiny_world: Path, tmp_path: 
     assert record['peak_rss_mb'] > 0
 
 
+def test_cases_filter_runs_only_the_named_cases(tiny_world: Path, tmp_path: Path) -> None:
+    out = tmp_path / 'bench.json'
+    assert cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-network',
+                     '--cases', 'ipm 3cam 200m', '--no-results', '--json', str(out),
+                     '--warmup', '1', '--rounds', '2']) == 0
+    names = {r['name'] for r in json.loads(out.read_text())['cases']}
+    assert names == {'ipm 3cam 200m', 'matcher-only 200m'}
+    assert cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-network',
+                     '--cases', 'no such case', '--no-results']) == 2
+
+
 class _StubNet:
     """Counts network calls; the state is a (1, 3, 4, 4) tensor, the render its sigmoid."""
 
