@@ -40,8 +40,8 @@ model:
 train:
   init_from: checkpoints/offroad/best.pt
   batch_size: 4            # per rank (x 6 supervised renders)
-  max_steps: 1600
-  max_minutes: 110.0
+  max_steps: 2000
+  max_minutes: 150.0        # safety cap per process start
   lr: 1.0e-3
   min_lr: 2.0e-5
   weight_decay: 0.05
