@@ -1,9 +1,13 @@
-"""Example panels of a trained model: camera views, the label (map crop) and the render.
+"""Figures of a trained model: example panels and the validation curve of its training runs.
 
 ``python -m bevrender_ros.training.figures --model models/X.pt --world W --out docs/images/X.png``
 runs the model over the world's frames like the node (recurrent, VIO motions) and writes one row
 per chosen frame: left / front / right camera (network input), the map crop at the true pose
 (the training label) and the network's render, all heading-up.
+
+``python -m bevrender_ros.training.figures --curve RUN_DIR [RUN_DIR ...] --out curve.png`` plots
+the held-out NCC match rate and the validation loss of consecutive training runs (stages; each
+run's ``metrics.jsonl``) against the cumulative optimiser step.
 """
 
 from __future__ import annotations
@@ -42,13 +46,56 @@ def panel(model: Path, world: Path, frames: list[int], cache_dir: str = '.cache/
     return np.concatenate(rows, axis=0)
 
 
+def validation_curve(run_dirs: list[Path], out: Path) -> None:
+    """Plot match rate and val loss of consecutive runs against the cumulative step."""
+    import json
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, (ax_rate, ax_loss) = plt.subplots(1, 2, figsize=(10, 3.6))
+    offset = 0
+    for run in run_dirs:
+        entries = [json.loads(line) for line in (run / 'metrics.jsonl').read_text().splitlines()
+                   if line.strip()]
+        val = [e for e in entries if e.get('type') == 'val']
+        # A resumed run appends to the same file: keep the last entry of each step.
+        by_step = {int(e['step']): e for e in val}
+        steps = sorted(by_step)
+        rate = [100 * by_step[k].get('ncc', {}).get('match_rate', float('nan')) for k in steps]
+        loss = [by_step[k].get('val_loss', float('nan')) for k in steps]
+        x = [offset + k for k in steps]
+        ax_rate.plot(x, rate, 'o-', label=run.name)
+        ax_loss.plot(x, loss, 'o-', label=run.name)
+        last_step = max([int(e['step']) for e in entries if 'step' in e], default=0)
+        offset += last_step
+    ax_rate.set(xlabel='optimiser step (cumulative over stages)',
+                ylabel='held-out NCC match < 10 m (%)', title='validation match rate')
+    ax_loss.set(xlabel='optimiser step (cumulative over stages)', ylabel='validation loss',
+                title='validation loss (each stage its own loss)')
+    for ax in (ax_rate, ax_loss):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
-    parser.add_argument('--model', type=Path, required=True)
-    parser.add_argument('--world', type=Path, required=True)
+    parser.add_argument('--model', type=Path)
+    parser.add_argument('--world', type=Path)
     parser.add_argument('--frames', type=int, nargs='+', default=[60, 150, 240])
+    parser.add_argument('--curve', type=Path, nargs='+', metavar='RUN_DIR',
+                        help='plot the validation curve of these runs instead of panels')
     parser.add_argument('--out', type=Path, required=True)
     args = parser.parse_args()
+    if args.curve:
+        validation_curve(args.curve, args.out)
+        print(f'wrote {args.out}')
+        return
+    if args.model is None or args.world is None:
+        parser.error('--model and --world are needed for panels (or give --curve)')
     image = panel(args.model, args.world, args.frames)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(args.out), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
