@@ -38,6 +38,10 @@ _ENCODINGS: dict[str, tuple[int, str, int | None]] = {
     'yuyv': (2, 'u1', cv2.COLOR_YUV2RGB_YUYV),
 }
 
+#: RGB -> gray weights (ITU-R BT.601), the ones ``cv2.COLOR_RGB2GRAY`` uses: the matcher's gray
+#: image, the training loss's gray NCC, the jitter's saturation and the simulator's luminance.
+LUMA_WEIGHTS = (0.299, 0.587, 0.114)
+
 #: Refuse images larger than this many pixels (a garbage header must not allocate gigabytes).
 MAX_PIXELS = 50_000_000
 

@@ -14,6 +14,7 @@ import math
 import cv2
 import numpy as np
 
+from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.sim.presets import AppearanceParams
 from bevrender_ros.sim.world import Ground, hillshade, Objects, shadow_mask, sun_vector
 
@@ -106,7 +107,7 @@ def season_shift(rgb: np.ndarray, vegetation: np.ndarray | None, app: SequenceAp
         vegetation: ``(...)`` 0..1 share of live vegetation (where grass dries), or None.
     """
     out = rgb.astype(np.float32, copy=True)
-    lum = out @ np.array([0.299, 0.587, 0.114], np.float32)
+    lum = out @ np.array(LUMA_WEIGHTS, np.float32)
     if vegetation is not None and app.dry_grass != 0.0:
         if app.dry_grass > 0:
             target = lum[..., None] * np.array([1.3, 1.12, 0.62], np.float32)
@@ -117,7 +118,7 @@ def season_shift(rgb: np.ndarray, vegetation: np.ndarray | None, app: SequenceAp
     if app.hue_deg != 0.0:
         out = out @ _hue_matrix(app.hue_deg).T
     if app.saturation != 1.0:
-        lum = out @ np.array([0.299, 0.587, 0.114], np.float32)
+        lum = out @ np.array(LUMA_WEIGHTS, np.float32)
         out = lum[..., None] + app.saturation * (out - lum[..., None])
     out *= np.float32(app.brightness)
     return np.clip(out, 0.0, 1.0)

@@ -42,6 +42,7 @@ from tqdm import tqdm
 
 from bevrender_ros.calibration import cameras_to_dict
 from bevrender_ros.geometry import BevGeometry, PinholeCamera
+from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.model.config import BevRenderConfig
 from bevrender_ros.model.network import BevRenderNet
 from bevrender_ros.model.preprocess import IMAGENET_MEAN, IMAGENET_STD
@@ -114,7 +115,6 @@ def lr_factor(step: int, warmup: int, total: int, min_ratio: float, schedule: st
 
 _MEAN = torch.tensor(IMAGENET_MEAN).view(3, 1, 1) * 255.0
 _STD = torch.tensor(IMAGENET_STD).view(3, 1, 1) * 255.0
-_LUMA = (0.299, 0.587, 0.114)
 
 
 def normalize_uint8(images: torch.Tensor) -> torch.Tensor:
@@ -144,7 +144,7 @@ def augment_normalized(images: torch.Tensor, gen: torch.Generator, brightness: f
         return 1.0 + amount * (2.0 * torch.rand(b, 1, v, 1, 1, 1, generator=gen) - 1.0
                                ).view(b, 1, v)
     gain_b, gain_c, gain_s = draw(brightness), draw(contrast), draw(saturation)
-    luma = torch.tensor(_LUMA)
+    luma = torch.tensor(LUMA_WEIGHTS)
     sat = (gain_s[..., None, None] * torch.eye(3)
            + (1.0 - gain_s)[..., None, None] * luma.view(1, 3))          # (B, 1, V, 3, 3)
     matrix = (gain_c * gain_b)[..., None, None] * sat

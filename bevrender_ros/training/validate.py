@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.maps import GeoMap, load_map
 from bevrender_ros.model.renderer import ModelRenderer
 from bevrender_ros.registration import MapMatcher, MatcherConfig
@@ -52,15 +53,12 @@ def masked_loss(out: torch.Tensor, label: torch.Tensor, valid: torch.Tensor, kin
     return loss
 
 
-_LUMA = (0.299, 0.587, 0.114)
-
-
 def masked_gray_ncc(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Per-image NCC of the gray versions of ``a``, ``b`` (N, 3, S, S) over weights w (N, 1, S, S).
 
     Returns (N,) in [-1, 1]; an image with no valid pixel or a constant image scores 0.
     """
-    luma = torch.tensor(_LUMA, dtype=a.dtype, device=a.device).view(1, 3, 1, 1)
+    luma = torch.tensor(LUMA_WEIGHTS, dtype=a.dtype, device=a.device).view(1, 3, 1, 1)
     ga, gb = (a * luma).sum(1, keepdim=True), (b * luma).sum(1, keepdim=True)
     n = w.sum(dim=(1, 2, 3)).clamp_min(1.0)
 
