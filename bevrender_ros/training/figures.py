@@ -69,7 +69,7 @@ def validation_curve(run_dirs: list[Path], out: Path) -> None:
         last_step = max([int(e['step']) for e in entries if 'step' in e], default=0)
         offset += last_step
     ax_rate.set(xlabel='optimiser step (cumulative over stages)',
-                ylabel='held-out NCC match < 10 m (%)', title='validation match rate')
+                ylabel='NCC match < 10 m (%)', title='validation sequence (held out of training)')
     ax_loss.set(xlabel='optimiser step (cumulative over stages)', ylabel='validation loss',
                 title='validation loss (each stage its own loss)')
     for ax in (ax_rate, ax_loss):
