@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--ncc', choices=('ccoeff_normed', 'ccorr_normed'), default='ccoeff_normed',
                    help="NCC variant: zero-mean TM_CCOEFF_NORMED (default) or the paper's "
                         'TM_CCORR_NORMED')
+    p.add_argument('--min-sharpness', type=float, default=MatcherConfig.min_sharpness,
+                   help='gate: reject matches whose peak-to-sidelobe ratio is below this (the '
+                        "node's min_sharpness; default %(default)s, tuned on IPM BEVs)")
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '
                         'filter)')
@@ -90,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     results: dict[str, dict[str, MethodRun]] = {}
     try:
-        matcher = MatcherConfig(search_m=args.search_m, method=args.ncc)
+        matcher = MatcherConfig(search_m=args.search_m, method=args.ncc,
+                                min_sharpness=args.min_sharpness)
         filter_config = None if args.no_filter else FilterConfig()
         for seq in _sequences(args):
             geo_map = load_map(seq.map_path)
@@ -109,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             'provenance': provenance(), 'search_m': args.search_m, 'ncc': args.ncc,
+            'min_sharpness': args.min_sharpness,
             'filter': not args.no_filter,
             'sequences': {seq: {m: r.summary() for m, r in runs.items()}
                           for seq, runs in results.items()}}, indent=2))

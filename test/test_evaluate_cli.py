@@ -1,0 +1,35 @@
+"""``bevrender evaluate`` from the command line: JSON contents and the sharpness gate."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from bevrender_ros import cli
+
+
+def _fixes(world: Path, tmp: Path, sharpness: float) -> dict:
+    out = tmp / f'eval-{sharpness}.json'
+    assert cli.main(['evaluate', '--world', str(world), '--method', 'ipm,vio', '--no-filter',
+                     '--min-sharpness', str(sharpness), '--frames', '12', '--quiet',
+                     '--json', str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert record['min_sharpness'] == sharpness and record['filter'] is False
+    (seq,) = record['sequences'].values()
+    assert set(seq) == {'ipm', 'vio'} and seq['vio']['fixes'] == 12
+    return seq['ipm']
+
+
+def test_a_stricter_sharpness_gate_never_accepts_more_fixes(tiny_world: Path,
+                                                            tmp_path: Path) -> None:
+    # Without the filter every search is centred on VIO, so only the gate differs.
+    loose, default, none = (_fixes(tiny_world, tmp_path, s) for s in (0.0, 3.0, 1e6))
+    assert loose['fixes'] >= default['fixes'] >= none['fixes'] == 0
+    assert loose['fixes'] > 0
+    assert loose['peak'] == default['peak'] == none['peak']  # the same NCC peaks
+
+
+def test_bad_gate_value_is_a_one_line_error(tiny_world: Path, capsys) -> None:
+    assert cli.main(['evaluate', '--world', str(tiny_world), '--method', 'ipm',
+                     '--min-sharpness', '-1', '--quiet']) == 2
+    assert 'min_sharpness' in capsys.readouterr().err
