@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import math
 import os
 from pathlib import Path
 import sys
@@ -42,11 +41,11 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # for test.ros_harness when run as a script
 
 from bevrender_ros.calibration import load_cameras  # noqa: E402
-from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS  # noqa: E402
 from bevrender_ros.pipeline import localizer_status  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
 from bevrender_ros.recording import read_truth, RecordingTopics  # noqa: E402
-from test.ros_harness import bag_messages, Peer, play, start_node, stop_node  # noqa: E402
+from test.ros_harness import (bag_messages, initialpose_msg, Peer, play,  # noqa: E402
+                              start_node, stop_node)
 
 NS = 1_000_000_000
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
@@ -72,21 +71,6 @@ def proc_memory_mb(pid: int) -> dict[str, float]:
 
 def _diag(peer: Peer) -> dict[str, str]:
     return localizer_status(peer.received.get('/diagnostics', []))
-
-
-def _initialpose(world: Path, stamp_ns: int) -> Any:
-    from geometry_msgs.msg import PoseWithCovarianceStamped
-    gt = read_truth(world / 'bag').lookup(stamp_ns)
-    msg = PoseWithCovarianceStamped()
-    msg.header.frame_id = 'map'
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, NS)
-    msg.pose.pose.position.x, msg.pose.pose.position.y = gt.x, gt.y
-    msg.pose.pose.orientation.z = math.sin(gt.yaw / 2)
-    msg.pose.pose.orientation.w = math.cos(gt.yaw / 2)
-    cov = [0.0] * 36
-    cov[0], cov[7], cov[35] = (s * s for s in DEFAULT_INITIAL_SIGMAS)
-    msg.pose.covariance = cov
-    return msg
 
 
 def select_messages(world: Path, frames: int) -> tuple[list[tuple[str, str, int, bytes]],
@@ -122,7 +106,8 @@ def run_rate(world: Path, messages: list[tuple[str, str, int, bytes]], native_hz
         startup_s = time.monotonic() - t_start
         pub = peer.publisher('/initialpose', PoseWithCovarianceStamped)
         peer.spin_until(lambda: pub.get_subscription_count() > 0, 10.0)
-        pub.publish(_initialpose(world, first_stamp))
+        pub.publish(initialpose_msg(read_truth(world / 'bag').lookup(first_stamp),
+                                    first_stamp))
         peer.spin(0.5)
         cpu0, wall0 = proc_cpu_s(node.pid), time.monotonic()
         play(peer, messages, hz / native_hz)

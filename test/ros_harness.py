@@ -6,6 +6,7 @@ Each test run uses its own ROS_DOMAIN_ID so parallel runs on one machine do not 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 import os
 from pathlib import Path
 import signal
@@ -15,6 +16,8 @@ import time
 from typing import Any, Callable
 
 from bevrender_ros.dds import use_large_image_profile
+from bevrender_ros.geometry import SE2
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.params import yaml_template
 
 VENV_BIN = Path(sys.executable).parent
@@ -29,6 +32,21 @@ def ros_env() -> dict[str, str]:
                PYTHONUNBUFFERED='1')
     env.setdefault('AMENT_PREFIX_PATH', str(VENV_BIN.parent))
     return env
+
+
+def initialpose_msg(pose: SE2, stamp_ns: int) -> Any:
+    """An ``/initialpose`` message (``map`` frame) at ``pose`` with the default initial sigmas."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = 'map'
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    msg.pose.pose.position.x, msg.pose.pose.position.y = pose.x, pose.y
+    msg.pose.pose.orientation.z = math.sin(pose.yaw / 2)
+    msg.pose.pose.orientation.w = math.cos(pose.yaw / 2)
+    cov = [0.0] * 36
+    cov[0], cov[7], cov[35] = (s * s for s in DEFAULT_INITIAL_SIGMAS)  # x, y, yaw
+    msg.pose.covariance = cov
+    return msg
 
 
 def _ros_arg(value: Any) -> str:

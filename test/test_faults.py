@@ -13,15 +13,13 @@ from pathlib import Path
 import subprocess
 from typing import Any, Callable
 
-import numpy as np
 import pytest
 
 from bevrender_ros.calibration import load_cameras
-from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.replay import message_class
-from test.ros_harness import bag_messages, Peer, play, start_node, stop_node
+from test.ros_harness import bag_messages, initialpose_msg, Peer, play, start_node, stop_node
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -49,20 +47,6 @@ def world(tiny_world: Path) -> dict[str, Any]:
 
 def stamp_of(msg: Any) -> int:
     return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
-
-
-def initialpose_at(world: dict[str, Any], stamp_ns: int) -> PoseWithCovarianceStamped:
-    gt = world['truth'].lookup(stamp_ns)
-    msg = PoseWithCovarianceStamped()
-    msg.header.frame_id = 'map'
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, NS)
-    msg.pose.pose.position.x, msg.pose.pose.position.y = gt.x, gt.y
-    msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = math.sin(gt.yaw / 2), \
-        math.cos(gt.yaw / 2)
-    cov = np.zeros((6, 6))
-    cov[0, 0], cov[1, 1], cov[5, 5] = np.square(DEFAULT_INITIAL_SIGMAS)
-    msg.pose.covariance = cov.reshape(-1).tolist()
-    return msg
 
 
 class Session:
@@ -94,7 +78,7 @@ class Session:
     def initialpose(self, stamp_ns: int) -> None:
         pub = self.peer.publisher('/initialpose', PoseWithCovarianceStamped)
         self.peer.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
-        pub.publish(initialpose_at(self.world, stamp_ns))
+        pub.publish(initialpose_msg(self.world['truth'].lookup(stamp_ns), stamp_ns))
         self.peer.spin(0.3)
 
     def play(self, transform: Callable[[str, bytes, int], tuple[str, Any] | None] | None = None,
@@ -116,7 +100,14 @@ class Session:
     def stamps(self, topic: str) -> list[int]:
         return [stamp_of(m) for m in self.peer.received[OUT + topic]]
 
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> int:
+        """Stop the node and the peer; the node must have lived and logged no traceback."""
         alive = self.node is not None and self.node.poll() is None
         code = stop_node(self.node) if self.node is not None else 0
         self.peer.close()
@@ -167,13 +158,10 @@ def test_vio_outage_stops_fixes_counts_the_frames_and_fixes_resume(world: dict[s
 
     def vio_outage(topic: str, raw: bytes, t_ns: int) -> tuple[str, Any] | None:
         return None if topic == odom and gap0 <= t_ns < gap1 else (topic, raw)
-    session = Session(world, tmp_path)
-    try:
+    with Session(world, tmp_path) as session:
         session.initialpose(stamps[0])
         session.play(vio_outage)
         diag = session.diagnostics()
-    finally:
-        session.close()
     assert_accounted(diag, images_in(world['messages'], world))
     assert diag['dropped_no_odom'] + diag['dropped_vio_stale'] >= 10, diag
     outputs = session.stamps('filtered_pose') + session.stamps('pose_fix')
@@ -201,13 +189,10 @@ def test_forward_time_jump_drops_the_frames_across_it_and_localizes_again(
         msg = deserialize_message(raw, message_class(types[topic]))
         return (topic, restamp(raw, types[topic], jump)) if stamp_of(msg) >= jump_at \
             else (topic, raw)
-    session = Session(world, tmp_path)
-    try:
+    with Session(world, tmp_path) as session:
         session.initialpose(stamps[0])
         session.play(jump_forward)
         diag = session.diagnostics()
-    finally:
-        session.close()
     assert_accounted(diag, images_in(world['messages'], world))
     assert diag['resets'] == 0, diag                   # forward: no reset, the prior carries on
     assert diag['dropped_no_odom'] >= 1, diag
@@ -226,8 +211,7 @@ def test_sigkill_and_restart_mid_recording_recovers_from_the_next_frames(
     half = stamps[len(stamps) // 2]
     first = [m for m in world['messages'] if m[2] < half]
     second = [m for m in world['messages'] if m[2] >= half]
-    session = Session(world, tmp_path, set_initial_pose=False)
-    try:
+    with Session(world, tmp_path, set_initial_pose=False) as session:
         session.initialpose(stamps[0])
         session.play(messages=first)
         session.peer.spin(1.0)
@@ -242,8 +226,6 @@ def test_sigkill_and_restart_mid_recording_recovers_from_the_next_frames(
         session.initialpose(restart_frame)
         session.play(messages=second)
         diag = session.diagnostics()
-    finally:
-        session.close()
     assert_accounted(diag)
     # Images sent while the new process was still being discovered may be lost in transport.
     assert diag['images_received'] >= images_in(second, world) - 9, diag
@@ -284,15 +266,12 @@ def test_corrupt_images_mid_stream_are_counted_and_publish_nothing(world: dict[s
             msg.data = bytes(300)
         corrupted[stamp_of(msg)] = how
         return topic, msg
-    session = Session(world, tmp_path)
-    try:
+    with Session(world, tmp_path) as session:
         session.initialpose(world['frames'][0].stamp_ns)
         # play() calls the transform once per topic to create the publishers: not an image.
         count['front'] = -1
         session.play(corrupt)
         diag = session.diagnostics()
-    finally:
-        session.close()
     assert_accounted(diag, images_in(world['messages'], world))
     assert len(corrupted) == 4
     # Three undecodable images (dropped_decode) and one of the wrong size (dropped_error), less

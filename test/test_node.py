@@ -16,11 +16,10 @@ import pytest
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.images import decode_image, jpeg_bytes
-from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from test.conftest import installed_env
-from test.ros_harness import bag_messages, Peer, play, start_node, stop_node
+from test.ros_harness import bag_messages, initialpose_msg, Peer, play, start_node, stop_node
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -47,21 +46,6 @@ def world(tiny_world: Path) -> dict[str, Any]:
 def _params(world: dict[str, Any], **extra: Any) -> dict[str, Any]:
     return {'map_path': str(world['path'] / 'map.tif'),
             'cameras_file': str(world['path'] / 'cameras.yaml'), **extra}
-
-
-def _initialpose(world: dict[str, Any]) -> PoseWithCovarianceStamped:
-    first = world['frames'][0].stamp_ns
-    gt = world['truth'].lookup(first)
-    msg = PoseWithCovarianceStamped()
-    msg.header.frame_id = 'map'
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(first, NS)
-    msg.pose.pose.position.x, msg.pose.pose.position.y = gt.x, gt.y
-    msg.pose.pose.orientation.z = math.sin(gt.yaw / 2)
-    msg.pose.pose.orientation.w = math.cos(gt.yaw / 2)
-    cov = np.zeros((6, 6))
-    cov[0, 0], cov[1, 1], cov[5, 5] = np.square(DEFAULT_INITIAL_SIGMAS)
-    msg.pose.covariance = cov.reshape(-1).tolist()
-    return msg
 
 
 def _stamp(msg: Any) -> int:
@@ -94,7 +78,8 @@ def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev
             if initialpose:
                 pub = peer.publisher('/initialpose', PoseWithCovarianceStamped)
                 peer.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
-                pub.publish(_initialpose(world))
+                first = world['frames'][0].stamp_ns
+                pub.publish(initialpose_msg(world['truth'].lookup(first), first))
                 peer.spin(0.3)
             play(peer, world['messages'], rate, transform)
         peer.spin(2.5)  # let the last frame be processed and diagnostics arrive
