@@ -42,6 +42,19 @@ _ENCODINGS: dict[str, tuple[int, str, int | None]] = {
 #: image, the training loss's gray NCC, the jitter's saturation and the simulator's luminance.
 LUMA_WEIGHTS = (0.299, 0.587, 0.114)
 
+def to_gray(rgb: np.ndarray, weights: tuple[float, float, float] = LUMA_WEIGHTS) -> np.ndarray:
+    """``(H, W, 3)`` RGB (uint8, or float in 0..255) -> ``(H, W)`` float32 ``rgb @ weights``.
+
+    With weights that sum to 1 (as :data:`LUMA_WEIGHTS`) the result stays in 0..255.
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f'expected an (H, W, 3) RGB image, got shape {rgb.shape}')
+    src = rgb if rgb.dtype in (np.uint8, np.float32) else rgb.astype(np.float32)
+    kernel = np.asarray(weights, np.float32).reshape(1, 3)
+    return cv2.transform(src.astype(np.float32, copy=False), kernel)
+
+
 #: Refuse images larger than this many pixels (a garbage header must not allocate gigabytes).
 MAX_PIXELS = 50_000_000
 

@@ -25,6 +25,7 @@ import numpy as np
 
 from bevrender_ros.filtering import CorrectionFilter, FilterConfig
 from bevrender_ros.frames import Frame
+from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.maps import GeoMap
@@ -122,6 +123,8 @@ class Localizer:
         self._search_pool = (ThreadPoolExecutor(1, thread_name_prefix='map-search')
                              if overlap_search else None)
         self._full_bev = True  # whether the last BEV was all valid (the network's always is)
+        frames = self.matcher.config.fusion_frames
+        self.fusion = SurfaceFusion(frames) if frames > 1 else None
 
     @property
     def initialized(self) -> bool:
@@ -139,12 +142,17 @@ class Localizer:
         self._vio_correction = map_pose @ odom_pose.inverse()
         self.filter.reset_from_pose(map_pose, np.asarray(covariance, dtype=float), odom_pose)
         self._last_stamp_ns = None
-        self.renderer.reset()
+        self._forget_history()
 
     def reset(self) -> None:
         """Forget the initial pose, the filter and the renderer's window (time jump)."""
         self._vio_correction = None
+        self._forget_history()
+
+    def _forget_history(self) -> None:
         self.renderer.reset()
+        if self.fusion is not None:
+            self.fusion.reset()
 
     def prior(self, odom_pose: SE2) -> SE2:
         """The pose the next search is centred on: filtered, or VIO alone without the filter."""
@@ -188,7 +196,8 @@ class Localizer:
         self._full_bev = bool(np.all(valid))
         match = self.matcher.register(bev, valid, prior, self.geometry.map_resolution,
                                       prior_cov=None if prior_cov is None else prior_cov[:2, :2],
-                                      prepared=prepared)
+                                      prepared=prepared, fusion=self.fusion,
+                                      odom_pose=odom_pose)
         t2 = time.perf_counter()
         if prepared is not None:
             timings['search_prep'] = 1e3 * prepared.elapsed_s

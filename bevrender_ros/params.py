@@ -82,6 +82,16 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('max_jump_m', 1e9 if math.isinf(_MATCHER.max_jump_m) else _MATCHER.max_jump_m,
               "Reject fixes farther than this from the prior (m); the filter's Mahalanobis "
               'gate usually decides first.', min_value=0.0),
+    ParamSpec('gray_weights', list(_MATCHER.gray_weights), 'Weights of red, green, blue in '
+              'the single-channel image that is matched (map and BEV alike); default luma. '
+              'The shipped network matches best on red (config/localizer_bevrender.yaml).'),
+    ParamSpec('map_blur_m', _MATCHER.map_blur_m, 'Gaussian low-pass of the map before '
+              "matching, sigma (m): brings the map to a smooth render's level of detail; 0 = "
+              'none.', min_value=0.0, max_value=50.0),
+    ParamSpec('fusion_frames', _MATCHER.fusion_frames, 'Average the NCC surfaces over this '
+              'effective number of frames, each carried by the VIO motion, before the peak is '
+              'found and gated; 1 = every frame alone (the paper).', min_value=1.0,
+              max_value=1000.0),
     # --- temporal filter ------------------------------------------------------------------------
     ParamSpec('use_filter', True, 'Keep a filtered map <- odom correction and centre each '
               'search on it; false centres every search on VIO alone (the paper).'),
@@ -170,6 +180,9 @@ def settings_from_values(values: dict[str, Any]) -> NodeSettings:
                                 min_score=None if checked['min_score'] < 0
                                 else checked['min_score'],
                                 min_sharpness=checked['min_sharpness'],
+                                gray_weights=tuple(checked['gray_weights']),
+                                map_blur_m=checked['map_blur_m'],
+                                fusion_frames=checked['fusion_frames'],
                                 max_jump_m=math.inf if checked['max_jump_m'] >= 1e9
                                 else checked['max_jump_m'])
     except ValueError as exc:

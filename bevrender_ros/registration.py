@@ -10,7 +10,12 @@ in metres, which is turned back into a pose in ``map``.
 Steps and choices (costs: ``bench/bench_registration.py``; 200 m search, 224 px BEV, 2 cores:
 about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 
-* Grayscale matching on a grayscale copy of the map made once per :class:`MapMatcher`.
+* Single-channel matching on a copy of the map made once per :class:`MapMatcher`: the RGB
+  channels weighted by ``gray_weights`` (luma by default; the same weights for the BEV), then
+  optionally low-passed (``map_blur_m``) to the level of detail of a smooth render.
+* Optional temporal fusion (``fusion_frames``, :mod:`bevrender_ros.fusion`): the best
+  candidate's surface is averaged with the earlier frames' surfaces, carried by the VIO motion,
+  before the peak is found; everything below then applies to the fused surface.
 * The template is resampled to the map's resolution (and rotated by a candidate yaw offset when
   the yaw search is on) in one affine warp; its invalid pixels are filled with the valid mean
   *before* any interpolation, so nothing from them leaks into valid pixels.
@@ -45,7 +50,9 @@ import cv2
 import numpy as np
 import scipy.fft
 
+from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.images import LUMA_WEIGHTS, to_gray
 from bevrender_ros.maps import crop_heading_up, GeoMap, MapError
 
 #: Matching methods: the zero-mean NCC (``TM_CCOEFF_NORMED``) and the paper's ``TM_CCORR_NORMED``.
@@ -91,6 +98,18 @@ class MatcherConfig:
         min_valid_fraction: reject templates with a smaller share of valid pixels (0..1].
         min_template_std: reject templates whose valid gray values have a smaller standard
             deviation (gray levels, 0..255): nothing to match on.
+        gray_weights: weights of (R, G, B) in the single-channel image that is matched, for
+            the map and the BEV alike; non-negative, normalised to sum 1. Default: luma. A
+            renderer whose colours carry the terrain in one channel matches better on it (the
+            offroad network on red: ``models/bevrender_offroad.md``).
+        map_blur_m: standard deviation (m) of a Gaussian low-pass applied to the map (not the
+            BEV) before matching; 0 = none. Matches a smooth render against map content of its
+            own bandwidth: fine texture it cannot show otherwise raises the NCC's window
+            variance where it is and biases the peak towards featureless ground.
+        fusion_frames: average each frame's NCC surface with the earlier frames' (carried by
+            the VIO motion; :mod:`bevrender_ros.fusion`) over this effective number of frames
+            before the peak is found and gated; 1 = each frame alone (the paper). Applies when
+            the caller keeps the fusion state (the localizer does).
         keep_surface: return the NCC surface of the best yaw candidate in the result (plots).
         fft_workers: threads for the FFTs (``scipy.fft`` ``workers``; -1 = all cores). 1 by
             default: the localizer already runs the map side in a thread of its own beside the
@@ -113,6 +132,9 @@ class MatcherConfig:
     min_sigma_m: float = 0.5
     min_valid_fraction: float = 0.2
     min_template_std: float = 2.0
+    gray_weights: tuple[float, float, float] = LUMA_WEIGHTS
+    map_blur_m: float = 0.0
+    fusion_frames: float = 1.0
     keep_surface: bool = False
     fft_workers: int = 1
 
@@ -142,6 +164,18 @@ class MatcherConfig:
         _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
         _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
+        weights = tuple(self.gray_weights) if isinstance(self.gray_weights, (list, tuple)) else ()
+        try:
+            weights = tuple(float(w) for w in weights)
+        except (TypeError, ValueError):
+            weights = ()
+        if not (len(weights) == 3 and all(w >= 0 and math.isfinite(w) for w in weights)
+                and sum(weights) > 0):
+            raise ValueError(f'MatcherConfig.gray_weights: expected three non-negative numbers '
+                             f'(R, G, B) with a positive sum, got {self.gray_weights!r}')
+        object.__setattr__(self, 'gray_weights', tuple(w / sum(weights) for w in weights))
+        _check(self, 'map_blur_m', lambda v: 0 <= v <= 50, 'a number in [0, 50]')
+        _check(self, 'fusion_frames', lambda v: 1 <= v <= 1000, 'a number in [1, 1000]')
         if not isinstance(self.fft_workers, int) or not (self.fft_workers == -1
                                                          or self.fft_workers >= 1):
             raise ValueError(f'MatcherConfig.fft_workers: expected -1 or a positive integer, '
@@ -260,7 +294,10 @@ class MapMatcher:
         self.config = config or MatcherConfig()
         self.geometry = geometry if geometry is not None else BevGeometry(
             map_resolution=geo_map.resolution)
-        gray = cv2.cvtColor(geo_map.image, cv2.COLOR_RGB2GRAY)
+        gray = to_gray(geo_map.image, self.config.gray_weights)
+        if self.config.map_blur_m > 0:
+            gray = cv2.GaussianBlur(gray, (0, 0), self.config.map_blur_m / geo_map.resolution)
+        gray = np.clip(np.rint(gray), 0, 255).astype(np.uint8)
         # crop_heading_up only needs the raster and the georeference, so a single-channel map
         # with the same georeference goes through the one crop function unchanged.
         self.gray_map = GeoMap(gray, geo_map.resolution, geo_map.corner_utm, geo_map.crs,
@@ -310,7 +347,8 @@ class MapMatcher:
 
     def register(self, bev: np.ndarray, valid: np.ndarray | None, prior: SE2,
                  bev_res: float | None = None, prior_cov: np.ndarray | None = None,
-                 prepared: PreparedSearch | None = None) -> MatchResult:
+                 prepared: PreparedSearch | None = None, fusion: SurfaceFusion | None = None,
+                 odom_pose: SE2 | None = None) -> MatchResult:
         """Match one BEV image around ``prior`` and return the fix with its quality.
 
         Args:
@@ -322,6 +360,10 @@ class MapMatcher:
             prior_cov: optional ``(2, 2)`` (or ``(3, 3)``, position block used) covariance of the
                 prior position in ``map`` (m^2) for the Mahalanobis gate.
             prepared: :meth:`prepare` output for this ``prior`` (ignored for another prior).
+            fusion: temporal fusion state: the best candidate's surface is averaged with the
+                earlier frames' (moved by the VIO motion) before the peak is analysed, so the
+                score, sharpness and covariance are the fused surface's.
+            odom_pose: ``T_odom_base`` of this frame; required with ``fusion``.
 
         Raises:
             ValueError: malformed inputs (shapes, non-finite prior) or a search region not
@@ -331,7 +373,7 @@ class MapMatcher:
         cfg = self.config
         res_map = self.geo_map.resolution
         res_bev = float(self.geometry.map_resolution if bev_res is None else bev_res)
-        gray, mask = _template_gray(bev, valid)
+        gray, mask = _template_gray(bev, valid, cfg.gray_weights)
         if not (res_bev > 0 and math.isfinite(res_bev)):
             raise ValueError(f'bev_res must be a positive number, got {bev_res!r}')
         if not all(math.isfinite(v) for v in prior.as_tuple()):
@@ -357,7 +399,6 @@ class MapMatcher:
         # Fill invalid pixels with the valid mean before any interpolation (no leaking).
         gray = np.where(mask, gray, np.float32(vals.mean())).astype(np.float32)
 
-        fwd = float(self.geometry.forward_offset_m)
         if prepared is not None and prepared.prior == prior:
             search = prepared.search
         else:
@@ -381,6 +422,10 @@ class MapMatcher:
                 best = cand
         if best is None:
             return failed('outside_map')
+        if fusion is not None:
+            if odom_pose is None:
+                raise ValueError('register: fusion needs the odom_pose of the frame')
+            best = self._fused(best, fusion, prior, size_t, odom_pose)
         peak = self._analyse(best, search.all_valid)
 
         # --- heading: sub-step parabola over the yaw candidates' peak scores ---
@@ -398,16 +443,7 @@ class MapMatcher:
             var = float(np.sum(w * (offs - dyaw) ** 2) / np.sum(w))
             yaw_sigma = math.sqrt(max(var, step * step / 12.0))
 
-        # --- peak -> pose: template centre in the search crop -> prior frame -> map ---
-        c_t = (size_t - 1) / 2.0
-        u_s = peak.peak[0] + best.offset[0] + c_t
-        v_s = peak.peak[1] + best.offset[1] + c_t
-        p = self.geometry.bev_pixel_to_vehicle(np.array([u_s, v_s]), size=size_s,
-                                               resolution=res_map)
-        # p is where the BEV centre (vehicle-frame (fwd, 0)) lies in the prior's frame.
-        c, s = math.cos(dyaw), math.sin(dyaw)
-        delta = SE2(float(p[0]) - c * fwd, float(p[1]) - s * fwd, dyaw)
-        pose = prior @ delta
+        pose = self._cell_pose(peak.peak, best.offset, dyaw, prior, size_t)
 
         cov = _rotate_cov(peak.cov_px * res_map ** 2, prior.yaw, cfg.min_sigma_m)
 
@@ -431,10 +467,39 @@ class MapMatcher:
             if not m2 <= cfg.max_mahalanobis_sq:
                 reasons.append('inconsistent_with_prior')
         surf = best.surface if cfg.keep_surface else None
+        c_t = (size_t - 1) / 2.0
         offset_px = (best.offset[0] + c_t, best.offset[1] + c_t)
         return MatchResult(not reasons, pose, prior, best.score, peak.psr, peak.peak_ratio,
                            cov, yaw_sigma, tuple(reasons), surf, offset_px,
                            time.perf_counter() - t0)
+
+    def _cell_pose(self, cell: tuple[float, float], offset: tuple[float, float], dyaw: float,
+                   prior: SE2, size_t: int) -> SE2:
+        """``T_map_base`` of the placement at surface ``cell`` ``(col, row)`` (sub-pixel):
+        template centre in the search crop -> the prior's vehicle frame -> ``map``."""
+        c_t = (size_t - 1) / 2.0
+        u_s = cell[0] + offset[0] + c_t
+        v_s = cell[1] + offset[1] + c_t
+        p = self.geometry.bev_pixel_to_vehicle(np.array([u_s, v_s]), size=self.search_size_px,
+                                               resolution=self.geo_map.resolution)
+        # p is where the BEV centre (vehicle-frame (fwd, 0)) lies in the prior's frame.
+        fwd = float(self.geometry.forward_offset_m)
+        c, s = math.cos(dyaw), math.sin(dyaw)
+        return prior @ SE2(float(p[0]) - c * fwd, float(p[1]) - s * fwd, dyaw)
+
+    def _fused(self, cand: _Candidate, fusion: SurfaceFusion, prior: SE2, size_t: int,
+               odom_pose: SE2) -> _Candidate:
+        """The candidate with its surface replaced by the temporally fused one."""
+        corners = [self._cell_pose(cell, cand.offset, cand.dyaw, prior, size_t)
+                   for cell in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0))]
+        origin = np.array([corners[0].x, corners[0].y])
+        cell_to_map = np.column_stack([np.array([corners[1].x, corners[1].y]) - origin,
+                                       np.array([corners[2].x, corners[2].y]) - origin,
+                                       origin])
+        fused = fusion.fuse(cand.surface, cell_to_map, prior.yaw + cand.dyaw, odom_pose)
+        idx = int(np.argmax(fused))
+        iy, ix = divmod(idx, fused.shape[1])
+        return _Candidate(cand.dyaw, float(fused[iy, ix]), iy, ix, cand.offset, fused)
 
     # --- one template against the prepared search image ----------------------------------------
     def _match(self, search: _SearchImage, tmpl: np.ndarray, tmask: np.ndarray,
@@ -705,12 +770,12 @@ def masked_ncc(image: np.ndarray, template: np.ndarray, mask: np.ndarray | None 
 
 
 # --- template preparation ----------------------------------------------------------------------
-def _template_gray(bev: np.ndarray, valid: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def _template_gray(bev: np.ndarray, valid: np.ndarray | None,
+                   weights: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
     """Validate the BEV and return its gray ``(N, N)`` float32 version and bool mask."""
     bev = np.asarray(bev)
     if bev.ndim == 3 and bev.shape[2] == 3:
-        src = bev if bev.dtype == np.uint8 else bev.astype(np.float32)
-        gray = cv2.cvtColor(src, cv2.COLOR_RGB2GRAY).astype(np.float32)
+        gray = to_gray(bev, weights)
     elif bev.ndim == 2:
         gray = bev.astype(np.float32)
     else:

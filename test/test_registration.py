@@ -313,6 +313,15 @@ def test_config_validation():
         MatcherConfig(min_score=2.0)
     with pytest.raises(ValueError, match='unknown matcher keys'):
         MatcherConfig.from_dict({'search': 3})
+    with pytest.raises(ValueError, match=r'gray_weights.*got \(1, -1, 0\)'):
+        MatcherConfig(gray_weights=(1, -1, 0))
+    with pytest.raises(ValueError, match='gray_weights'):
+        MatcherConfig(gray_weights=(1, 1))
+    with pytest.raises(ValueError, match='map_blur_m'):
+        MatcherConfig(map_blur_m=-1.0)
+    with pytest.raises(ValueError, match='fusion_frames'):
+        MatcherConfig(fusion_frames=0.5)
+    assert MatcherConfig(gray_weights=[2, 0, 2]).gray_weights == (0.5, 0.0, 0.5)
     assert MatcherConfig(method='TM_CCORR_NORMED').method == 'ccorr_normed'
     assert list(np.degrees(MatcherConfig(yaw_search_deg=3).yaw_offsets_rad)) == pytest.approx(
         [-3, -2, -1, 0, 1, 2, 3])
@@ -361,3 +370,49 @@ def test_prepared_search_for_another_prior_is_not_used(geo_map, matcher):
     stale = matcher.prepare(SE2(60.0, 60.0, 1.0))
     r = matcher.register(bev, valid, SE2(139.0, 138.0, 0.0), prepared=stale)
     assert r.accepted and r.pose.distance_to(true) < 0.1
+
+
+def test_gray_weights_and_map_blur_define_the_matched_map(geo_map):
+    red = MapMatcher(geo_map, MatcherConfig(search_m=100.0, gray_weights=(1, 0, 0)))
+    np.testing.assert_array_equal(red.gray_map.image, geo_map.image[..., 0])
+    blurred = MapMatcher(geo_map, MatcherConfig(search_m=100.0, gray_weights=(1, 0, 0),
+                                                map_blur_m=2.0))
+    expect = cv2.GaussianBlur(geo_map.image[..., 0], (0, 0), 2.0 / RES)
+    assert np.abs(blurred.gray_map.image.astype(int) - expect).max() <= 1
+    # Matching on red only still recovers the offset (the BEV's red channel is the map's).
+    true = SE2(137.3, 141.1, 0.4)
+    r = red.register(*bev_at(geo_map, true), SE2(true.x - 4.0, true.y + 3.0, true.yaw))
+    assert r.accepted and r.pose.distance_to(true) < 0.1
+
+
+def test_matching_on_the_channel_that_carries_the_terrain():
+    """The terrain is in red; green holds texture that the BEV does not show (like a smooth
+    render). Luma is led astray by the green texture, red is not."""
+    terrain, clutter = texture(900, seed=5), texture(900, seed=6, octaves=(1, 2))
+    rgb = np.ascontiguousarray(np.stack([terrain, clutter, np.full_like(terrain, 90)], -1))
+    geo = GeoMap.create(rgb, RES, (589000.0, 4477000.0), 'EPSG:32617')
+    true = SE2(103.0, 97.0, 0.2)
+    bev, valid = bev_at(geo, true)
+    bev[..., 1] = 128  # the render has no green texture
+    prior = SE2(true.x + 6.0, true.y - 5.0, true.yaw)
+    luma = MapMatcher(geo, MatcherConfig(search_m=100.0)).register(bev, valid, prior)
+    red = MapMatcher(geo, MatcherConfig(search_m=100.0, gray_weights=(1, 0, 0))).register(
+        bev, valid, prior)
+    assert red.pose.distance_to(true) < 0.1
+    assert red.score > luma.score + 0.2
+
+
+def test_fusion_needs_the_odometry_and_repeats_a_steady_match(geo_map):
+    from bevrender_ros.fusion import SurfaceFusion
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0, fusion_frames=5))
+    true = SE2(137.3, 141.1, 0.7)
+    bev, valid = bev_at(geo_map, true)
+    prior = SE2(true.x + 3.0, true.y - 2.0, true.yaw)
+    fusion = SurfaceFusion(5)
+    with pytest.raises(ValueError, match='odom_pose'):
+        m.register(bev, valid, prior, fusion=fusion)
+    single = m.register(bev, valid, prior)
+    for _ in range(3):  # a standing vehicle: the same frame again and again
+        fused = m.register(bev, valid, prior, fusion=fusion, odom_pose=SE2(1.0, 2.0, 0.3))
+        assert fused.accepted and fused.pose.distance_to(single.pose) < 0.02
+        assert fused.score == pytest.approx(single.score, abs=1e-4)

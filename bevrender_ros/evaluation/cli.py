@@ -42,6 +42,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--min-sharpness', type=float, default=MatcherConfig.min_sharpness,
                    help='gate: reject matches whose peak-to-sidelobe ratio is below this (the '
                         "node's min_sharpness; default %(default)s, tuned on IPM BEVs)")
+    p.add_argument('--gray-weights', type=_weights, default=MatcherConfig.gray_weights,
+                   metavar='R,G,B',
+                   help='weights of the red, green and blue channels in the matched image (the '
+                        "node's gray_weights; default: luma 0.299,0.587,0.114)")
+    p.add_argument('--map-blur-m', type=float, default=MatcherConfig.map_blur_m,
+                   help='Gaussian low-pass of the map before matching, sigma in m (the node\'s '
+                        'map_blur_m; default %(default)s = none)')
+    p.add_argument('--fusion-frames', type=float, default=MatcherConfig.fusion_frames,
+                   help='average the NCC surfaces over this effective number of frames, '
+                        'carried by the VIO motion (the node\'s fusion_frames; default '
+                        '%(default)s = every frame alone, as in the paper)')
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '
                         'filter)')
@@ -83,6 +94,18 @@ def format_table(results: dict[str, dict[str, MethodRun]]) -> str:
     return '\n'.join(lines)
 
 
+def _weights(text: str) -> tuple[float, float, float]:
+    """``'R,G,B'`` -> three floats (argparse type)."""
+    try:
+        values = tuple(float(v) for v in text.split(','))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f'expected three comma-separated numbers R,G,B, '
+                                         f'got {text!r}')
+    return values  # type: ignore[return-value]
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender evaluate``."""
     methods = [m.strip() for m in args.method.split(',') if m.strip()]
@@ -94,7 +117,9 @@ def run(args: argparse.Namespace) -> int:
     results: dict[str, dict[str, MethodRun]] = {}
     try:
         matcher = MatcherConfig(search_m=args.search_m, method=args.ncc,
-                                min_sharpness=args.min_sharpness)
+                                min_sharpness=args.min_sharpness,
+                                fusion_frames=args.fusion_frames,
+                                gray_weights=args.gray_weights, map_blur_m=args.map_blur_m)
         filter_config = None if args.no_filter else FilterConfig()
         for seq in _sequences(args):
             geo_map = load_map(seq.map_path)
@@ -113,7 +138,9 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             'provenance': provenance(), 'search_m': args.search_m, 'ncc': args.ncc,
-            'min_sharpness': args.min_sharpness,
+            'matcher': {'min_sharpness': args.min_sharpness, 'fusion_frames': args.fusion_frames,
+                        'gray_weights': list(matcher.gray_weights),
+                        'map_blur_m': args.map_blur_m},
             'filter': not args.no_filter,
             'sequences': {seq: {m: r.summary() for m, r in runs.items()}
                           for seq, runs in results.items()}}, indent=2))

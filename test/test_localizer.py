@@ -1,0 +1,57 @@
+"""The ROS-free localizer core with temporal fusion: fixes follow the truth, history resets."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.localizer import Localizer
+from bevrender_ros.maps import crop_heading_up, GeoMap
+from bevrender_ros.registration import MatcherConfig
+
+
+class MapCropRenderer:
+    """A perfect renderer: the map crop at the true pose (set before each frame)."""
+
+    name = 'map-crop'
+
+    def __init__(self, geo_map: GeoMap) -> None:
+        self.geo_map = geo_map
+        self.geometry = BevGeometry(render_size=96, map_resolution=geo_map.resolution)
+        self.truth = SE2()
+        self.resets = 0
+
+    def render(self, images, odom_pose=None, stamp_ns=None):
+        return crop_heading_up(self.geo_map, self.truth, self.geometry.render_size,
+                               self.geometry.map_resolution)
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
+def test_fused_fixes_follow_the_truth_and_history_resets(small_map: GeoMap) -> None:
+    renderer = MapCropRenderer(small_map)
+    loc = Localizer(small_map, renderer, MatcherConfig(search_m=120.0, fusion_frames=5), None)
+    assert loc.fusion is not None and loc.fusion.empty
+    truth, odom = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    vio_error = SE2(3.0, -2.0, 0.0)  # VIO is 3.6 m off: the search must find the truth
+    loc.set_pose(truth @ vio_error, odom, np.diag([9.0, 9.0, 0.01]))
+    for k in range(6):
+        if k:
+            step = SE2(2.0, 0.0, 0.05)
+            truth, odom = truth @ step, odom @ step
+        renderer.truth = truth
+        result = loc.process_images([], 1_000_000_000 * (k + 1), odom)
+        assert result.fix is not None, result.match.reasons
+        assert result.fix.distance_to(truth) < 0.3
+    assert not loc.fusion.empty
+    loc.set_pose(truth, odom, np.eye(3))
+    assert loc.fusion.empty
+    loc.process_images([], 10_000_000_000, odom)
+    loc.reset()
+    assert loc.fusion.empty and renderer.resets == 3  # two set_pose, one reset
+
+
+def test_no_fusion_state_when_each_frame_is_alone(small_map: GeoMap) -> None:
+    loc = Localizer(small_map, MapCropRenderer(small_map), MatcherConfig(search_m=120.0), None)
+    assert loc.fusion is None
