@@ -9,8 +9,14 @@ frame ``k`` by the VIO motion, and the fused surface is the exponentially weight
 transported surfaces of the recent frames: a grid (point-mass) filter in NCC units.
 
 The weighted mean keeps the NCC scale (-1..1), so the matcher's gates, temperature and score
-threshold keep their meaning. A cell that only some frames saw (the search window moves) is the
-mean of those frames. ``frames`` is the effective window, ``1 / (1 - decay)``.
+threshold keep their meaning. ``frames`` is the effective window, ``1 / (1 - decay)``. A cell
+that only the latest frames saw holds less evidence (the heading-up search window turns with the
+vehicle and follows the filter's corrections, so cells enter it at its edges): its mean is
+shrunk towards 0, the NCC of unrelated images, by pseudo-frames of score 0
+(:data:`SHRINK_FRAMES`). Without that, a new cell at the edge with one lucky score beats the
+truth's mean over twenty frames: on the validation world (offroad seed 107, network renders) the
+NCC peak was within 10 m of the truth on 86.0 % of the frames without shrinking, 96.7 % with it
+(fusion over 20 frames).
 
 Frames: surfaces are indexed ``(row, col)``; ``cell_to_map`` is the ``(2, 3)`` affine map from
 ``(col, row, 1)`` to the hypothesis' position ``(x, y)`` in ``map`` (m). Odometry poses are
@@ -23,6 +29,11 @@ import cv2
 import numpy as np
 
 from bevrender_ros.geometry import SE2
+
+
+#: Pseudo-frames of score 0, as a share of ``frames``, in every cell's mean (see the module
+#: docstring); 0.5 and 1 gave the same match rate on the validation world, 0 and 0.1 less.
+SHRINK_FRAMES = 0.5
 
 
 class SurfaceFusion:
@@ -63,7 +74,9 @@ class SurfaceFusion:
 
         Returns:
             ``(H, W)`` float32: the weighted mean of this and the earlier surfaces at each cell,
-            ``-inf`` where this frame has no placement.
+            ``-inf`` where this frame has no placement. Cells with less evidence than the
+            best-covered ones are shrunk towards 0 (module docstring); the best-covered keep
+            their mean.
         """
         surface = np.asarray(surface, np.float32)
         cell_to_map = np.asarray(cell_to_map, np.float64)
@@ -83,8 +96,14 @@ class SurfaceFusion:
             den *= valid
         self._num, self._den = num, den
         self._cell_to_map, self._odom = cell_to_map, odom_pose
+        # Shrink towards 0 (the NCC of unrelated images) as if SHRINK_FRAMES * frames frames of
+        # score 0 were added, rescaled so that the best-covered cells keep their mean.
+        pseudo = SHRINK_FRAMES * self.frames
+        most = float(den.max())
         fused = np.full(surface.shape, -np.inf, np.float32)
-        np.divide(num, den, out=fused, where=den > 0)
+        if most > 0:
+            np.divide(num * np.float32((most + pseudo) / most), den + np.float32(pseudo),
+                      out=fused, where=den > 0)
         return fused
 
     def _previous_cells(self, cell_to_map: np.ndarray, heading: float, odom_pose: SE2

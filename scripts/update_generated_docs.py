@@ -21,11 +21,22 @@ HEADER = (
     '#   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml\n')
 
 
+DEMO_PATHS = {'map_path': '.cache/demo_world/map.tif',
+              'cameras_file': '.cache/demo_world/cameras.yaml'}
+#: The shipped network with the matcher settings chosen for it on the validation world
+#: (bench/tune_matching.py; models/bevrender_offroad.md).
+NETWORK = {'renderer': 'bevrender', 'model_path': 'models/bevrender_offroad.pt',
+           'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0, 'fusion_frames': 20.0}
+NETWORK_HEADER = HEADER.replace('localizer.yaml', 'localizer_bevrender.yaml').replace(
+    '# calibration.\n', '# calibration. The network renderer with the matcher settings chosen '
+    'for it\n# (models/bevrender_offroad.md).\n')
+
+
 def main() -> None:
     """Rewrite the generated files in place."""
-    (ROOT / 'config' / 'localizer.yaml').write_text(HEADER + yaml_template({
-        'map_path': '.cache/demo_world/map.tif',
-        'cameras_file': '.cache/demo_world/cameras.yaml'}))
+    (ROOT / 'config' / 'localizer.yaml').write_text(HEADER + yaml_template(DEMO_PATHS))
+    (ROOT / 'config' / 'localizer_bevrender.yaml').write_text(
+        NETWORK_HEADER + yaml_template({**DEMO_PATHS, **NETWORK}))
     readme = ROOT / 'README.md'
     text = readme.read_text()
     table = re.compile(r'\| parameter \| default \| description \|\n(\|.*\|\n)+')

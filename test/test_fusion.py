@@ -42,10 +42,10 @@ def test_one_frame_is_returned_unchanged():
     surface = np.random.default_rng(0).uniform(-1, 1, (SIZE, SIZE)).astype(np.float32)
     fusion = SurfaceFusion(10)
     out = fusion.fuse(surface, grid(SE2(0, 0, 0.3)), 0.3, SE2(5, 5, 1.0))
-    np.testing.assert_array_equal(out, surface)
+    np.testing.assert_allclose(out, surface, rtol=1e-6)
     assert not fusion.empty
-    np.testing.assert_array_equal(SurfaceFusion(1).fuse(surface, grid(SE2()), 0.0, SE2()),
-                                  surface)
+    np.testing.assert_allclose(SurfaceFusion(1).fuse(surface, grid(SE2()), 0.0, SE2()),
+                               surface, rtol=1e-6)
 
 
 def test_consistent_evidence_survives_while_a_moving_distractor_is_averaged_out():
@@ -103,6 +103,24 @@ def test_cells_without_a_placement_stay_empty_and_reset_forgets():
     fusion.reset()
     assert fusion.empty
     np.testing.assert_array_equal(fusion.fuse(second, cells, 0.0, SE2()), second)
+
+
+def test_a_cell_seen_once_does_not_beat_steady_evidence():
+    """The vehicle stands still while the search centre creeps 1 m per frame to the right of
+    the grid (e.g. filter corrections), so cells enter the window at its right edge. One lucky
+    score of 0.7 in a cell that entered this frame must lose to the truth's steady 0.5 (the
+    plain mean would pick the lucky cell)."""
+    fusion = SurfaceFusion(10)
+    truth = odom = SE2(0.0, 0.0, 0.0)
+    for k in range(10):
+        cells = grid(SE2(0.0, -1.0 * k, 0.0))  # heading +x: columns point to -y
+        surface = blob(cells, (truth.x, truth.y), height=0.5, sigma_m=2.0)
+        if k == 9:
+            surface[40, SIZE - 1] = 0.7
+        fused = fusion.fuse(surface, cells, truth.yaw, odom)
+    assert fusion._den[40, SIZE - 1] == pytest.approx(1.0)  # really a new cell
+    assert np.linalg.norm(peak_in_map(fused, cells) - [truth.x, truth.y]) < RES
+    assert fused.max() == pytest.approx(0.5, abs=0.02)
 
 
 def test_bad_arguments():

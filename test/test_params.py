@@ -14,8 +14,9 @@ ROOT = Path(__file__).resolve().parents[1]
 REQUIRED = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
 
 
-def test_shipped_config_sets_exactly_the_declared_parameters() -> None:
-    data = yaml.safe_load((ROOT / 'config' / 'localizer.yaml').read_text())
+@pytest.mark.parametrize('name', ['localizer.yaml', 'localizer_bevrender.yaml'])
+def test_shipped_config_sets_exactly_the_declared_parameters(name: str) -> None:
+    data = yaml.safe_load((ROOT / 'config' / name).read_text())
     values = data['localizer']['ros__parameters']
     assert sorted(values) == sorted(SPECS)
     settings_from_values(values)  # and they validate
