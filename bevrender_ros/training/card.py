@@ -102,6 +102,10 @@ def write_card(card: Path, model_path: Path, meta: dict[str, Any], ckpt: dict[st
     lines += validation_table(ckpt.get('history', []))
     if evaluation:
         lines += ['', '## Held-out evaluation (`bevrender evaluate`)', '']
+        settings = {k: evaluation[k] for k in ('search_m', 'filter') if k in evaluation}
+        settings.update(evaluation.get('matcher', {}))
+        if settings:
+            lines += ['Settings: ' + ', '.join(f'`{k}` {v}' for k, v in settings.items()), '']
         lines += evaluation_table(evaluation)
     text = '\n'.join(lines) + '\n\n' + MARKER + '\n'
     if card.is_file() and MARKER in card.read_text():

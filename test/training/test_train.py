@@ -53,9 +53,21 @@ def test_export_and_model_renderer(trained, tiny_world: Path, tmp_path: Path) ->
     from bevrender_ros.cli import main
     cfg, _ = trained
     out = tmp_path / 'tiny.pt'
+    evaluation = tmp_path / 'eval.json'
+    evaluation.write_text(json.dumps({
+        'search_m': 200.0, 'filter': False, 'matcher': {'fusion_frames': 20.0},
+        'sequences': {'w1': {'bevrender': {
+            'frames': 10, 'fixes': 7, 'fix': {'mean_m': 1.5, 'std_m': 0.5, 'match_rate': 0.7},
+            'peak': {'match_rate': 0.9}, 'filtered': {'mean_m': 1.0},
+            'ms_per_frame_median': 50.0}}}}))
     assert main(['export', '--checkpoint', str(Path(cfg['run_dir']) / 'best.pt'),
-                 '--out', str(out), '--card']) == 0
-    assert out.is_file() and out.with_suffix('.md').is_file()
+                 '--out', str(out), '--card', '--eval-json', str(evaluation),
+                 '--command', 'make model']) == 0
+    assert out.is_file()
+    card = out.with_suffix('.md').read_text()
+    assert 'Settings: `search_m` 200.0, `filter` False, `fusion_frames` 20.0' in card
+    assert '| w1 | bevrender | 10 | 7 | 1.50 ± 0.50 | 70.0 | 90.0 | 1.00 | 50.0 |' in card
+    assert 'make model' in card
     cameras = load_cameras(tiny_world / 'cameras.yaml')
     renderer = ModelRenderer.load(out, cameras, threads=1)
     assert renderer.name == 'bevrender' and renderer.geometry.render_size == 40
