@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from bevrender_ros import cli
 
 
@@ -33,3 +35,20 @@ def test_bad_gate_value_is_a_one_line_error(tiny_world: Path, capsys) -> None:
     assert cli.main(['evaluate', '--world', str(tiny_world), '--method', 'ipm',
                      '--min-sharpness', '-1', '--quiet']) == 2
     assert 'min_sharpness' in capsys.readouterr().err
+
+
+def test_matcher_flags_reach_the_json(tiny_world: Path, tmp_path: Path) -> None:
+    out = tmp_path / 'eval.json'
+    assert cli.main(['evaluate', '--world', str(tiny_world), '--method', 'ipm', '--no-filter',
+                     '--gray-weights', '2,0,0', '--map-blur-m', '1.5', '--fusion-frames', '8',
+                     '--frames', '6', '--quiet', '--json', str(out)]) == 0
+    matcher = json.loads(out.read_text())['matcher']
+    assert matcher['gray_weights'] == [1.0, 0.0, 0.0]  # normalised
+    assert matcher['map_blur_m'] == 1.5 and matcher['fusion_frames'] == 8.0
+
+
+def test_malformed_gray_weights_are_refused(tiny_world: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        cli.main(['evaluate', '--world', str(tiny_world), '--gray-weights', '1,2'])
+    assert exc.value.code == 2
+    assert 'R,G,B' in capsys.readouterr().err
