@@ -22,6 +22,9 @@ hits them alike and ratios between cases hold on a loaded machine:
   construction at most 6x for the network, less end to end, where decode and NCC are shared:
   the issue's 20x is out of reach of this comparison; it compares with the reference code's
   2.3 s per window, not with a re-run of this network);
+* ``bevrender 3cam 200m fused``: the network with its matcher settings
+  (:data:`~bevrender_ros.params.NETWORK_MATCHING`: red channel, blurred map, NCC surfaces
+  fused over 20 frames), what ``config/localizer_bevrender.yaml`` runs;
 * ``... serial``: the 200 m cases with the map side of the search run in line after the
   render instead of in a second thread during it (``Localizer(overlap_search=False)``), the
   before/after of that optimisation; ``search_prep`` is the overlapped part's own time;
@@ -63,7 +66,7 @@ from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap, load_map
-from bevrender_ros.params import NodeSettings, settings_from_values
+from bevrender_ros.params import NETWORK_MATCHING, NodeSettings, settings_from_values
 from bevrender_ros.provenance import provenance
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.registration import MapMatcher
@@ -207,11 +210,11 @@ class Case:
 
 
 def node_settings(world: Path, search_m: float, renderer: str = 'ipm',
-                  model: Path | None = None) -> NodeSettings:
-    """The node's default settings for ``world`` with a renderer and search size."""
+                  model: Path | None = None, **overrides: Any) -> NodeSettings:
+    """The node's default settings for ``world`` with a renderer, search size and overrides."""
     values: dict[str, Any] = {'map_path': str(world / 'map.tif'),
                               'cameras_file': str(world / 'cameras.yaml'),
-                              'search_m': float(search_m), 'renderer': renderer}
+                              'search_m': float(search_m), 'renderer': renderer, **overrides}
     if model is not None:
         values['model_path'] = str(model)
     return settings_from_values(values)
@@ -238,8 +241,9 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     cases: list[Case] = []
     searches = (200.0,) if quick else (100.0, 200.0, 400.0)
 
-    def localizer(renderer: Any, search_m: float, overlap: bool = True) -> Localizer:
-        s = node_settings(world, search_m)
+    def localizer(renderer: Any, search_m: float, overlap: bool = True,
+                  **overrides: Any) -> Localizer:
+        s = node_settings(world, search_m, **overrides)
         return Localizer(geo_map, renderer, s.matcher, s.filter, overlap_search=overlap)
 
     ipm_geometry = BevGeometry()
@@ -277,6 +281,9 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     for search in searches:
         cases.append(Case(f'bevrender 3cam {search:.0f}m', 'bevrender', CAMERA_SUBSETS[3],
                           search, weights, localizer(TimedModelRenderer(full_rig()), search)))
+    cases.append(Case('bevrender 3cam 200m fused', 'bevrender', CAMERA_SUBSETS[3], 200.0,
+                      weights, localizer(TimedModelRenderer(full_rig()), 200.0,
+                                         **NETWORK_MATCHING)))
     if not quick:
         cases.append(Case('bevrender 3cam 200m serial', 'bevrender', CAMERA_SUBSETS[3], 200.0,
                           weights, localizer(TimedModelRenderer(full_rig()), 200.0,

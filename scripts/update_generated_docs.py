@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 import re
 
-from bevrender_ros.params import markdown_table, yaml_template
+from bevrender_ros.params import markdown_table, NETWORK_MATCHING, yaml_template
 
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = (
@@ -23,10 +23,9 @@ HEADER = (
 
 DEMO_PATHS = {'map_path': '.cache/demo_world/map.tif',
               'cameras_file': '.cache/demo_world/cameras.yaml'}
-#: The shipped network with the matcher settings chosen for it on the validation world
-#: (bench/tune_matching.py; models/bevrender_offroad.md).
+#: The shipped network with the matcher settings chosen for it.
 NETWORK = {'renderer': 'bevrender', 'model_path': 'models/bevrender_offroad.pt',
-           'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0, 'fusion_frames': 20.0}
+           **NETWORK_MATCHING}
 NETWORK_HEADER = HEADER.replace('localizer.yaml', 'localizer_bevrender.yaml').replace(
     '# calibration.\n', '# calibration. The network renderer with the matcher settings chosen '
     'for it\n# (models/bevrender_offroad.md).\n')
