@@ -25,7 +25,7 @@ from bevrender_ros.dds import use_large_image_profile
 from bevrender_ros.evaluation.metrics import error_stats
 from bevrender_ros.geometry import SE2
 from bevrender_ros.pipeline import localizer_status
-from bevrender_ros.params import yaml_template
+from bevrender_ros.params import NETWORK_MATCHING, yaml_template
 
 DEMO_SEED = 7
 DEMO_FRAMES = 300
@@ -91,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
         'map_path': str((world / 'map.tif').resolve()),
         'cameras_file': str((world / 'cameras.yaml').resolve()),
         'renderer': args.renderer, 'model_path': str(args.model or ''),
-        'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw]}))
+        'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
+        # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
+        **(NETWORK_MATCHING if args.renderer == 'bevrender' else {})}))
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(args.domain_id if args.domain_id is not None
                                else 100 + os.getpid() % 100)
