@@ -47,6 +47,15 @@ def test_matcher_flags_reach_the_json(tiny_world: Path, tmp_path: Path) -> None:
     assert matcher['map_blur_m'] == 1.5 and matcher['fusion_frames'] == 8.0
 
 
+def test_network_matching_preset(tiny_world: Path, tmp_path: Path) -> None:
+    from bevrender_ros.params import NETWORK_MATCHING
+    out = tmp_path / 'eval.json'
+    assert cli.main(['evaluate', '--world', str(tiny_world), '--method', 'ipm', '--no-filter',
+                     '--network-matching', '--frames', '4', '--quiet', '--json', str(out)]) == 0
+    matcher = json.loads(out.read_text())['matcher']
+    assert {k: matcher[k] for k in NETWORK_MATCHING} == NETWORK_MATCHING
+
+
 def test_malformed_gray_weights_are_refused(tiny_world: Path, capsys) -> None:
     with pytest.raises(SystemExit) as exc:
         cli.main(['evaluate', '--world', str(tiny_world), '--gray-weights', '1,2'])

@@ -11,6 +11,7 @@ from bevrender_ros.calibration import CalibrationError
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence, METHODS, MethodRun
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.maps import load_map, MapError
+from bevrender_ros.params import NETWORK_MATCHING
 from bevrender_ros.provenance import provenance
 from bevrender_ros.recording import RecordingError
 from bevrender_ros.registration import MatcherConfig
@@ -53,6 +54,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help='average the NCC surfaces over this effective number of frames, '
                         'carried by the VIO motion (the node\'s fusion_frames; default '
                         '%(default)s = every frame alone, as in the paper)')
+    p.add_argument('--network-matching', action='store_true',
+                   help='use the matcher settings chosen for the shipped network (red channel, '
+                        'blurred map, fusion; config/localizer_bevrender.yaml) instead of the '
+                        'three flags above')
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '
                         'filter)')
@@ -116,10 +121,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     results: dict[str, dict[str, MethodRun]] = {}
     try:
+        matching = {'fusion_frames': args.fusion_frames, 'gray_weights': args.gray_weights,
+                    'map_blur_m': args.map_blur_m}
+        if args.network_matching:
+            matching.update(NETWORK_MATCHING, gray_weights=tuple(NETWORK_MATCHING['gray_weights']))
         matcher = MatcherConfig(search_m=args.search_m, method=args.ncc,
-                                min_sharpness=args.min_sharpness,
-                                fusion_frames=args.fusion_frames,
-                                gray_weights=args.gray_weights, map_blur_m=args.map_blur_m)
+                                min_sharpness=args.min_sharpness, **matching)
         filter_config = None if args.no_filter else FilterConfig()
         for seq in _sequences(args):
             geo_map = load_map(seq.map_path)
@@ -138,9 +145,9 @@ def run(args: argparse.Namespace) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
             'provenance': provenance(), 'search_m': args.search_m, 'ncc': args.ncc,
-            'matcher': {'min_sharpness': args.min_sharpness, 'fusion_frames': args.fusion_frames,
+            'matcher': {'min_sharpness': matcher.min_sharpness,
                         'gray_weights': list(matcher.gray_weights),
-                        'map_blur_m': args.map_blur_m},
+                        'map_blur_m': matcher.map_blur_m, 'fusion_frames': matcher.fusion_frames},
             'filter': not args.no_filter,
             'sequences': {seq: {m: r.summary() for m, r in runs.items()}
                           for seq, runs in results.items()}}, indent=2))
