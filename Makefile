@@ -26,25 +26,27 @@ test-all: venv
 demo: venv
 	$(VENV)/bin/bevrender demo --world $(DEMO_DIR)
 
-# The shipped model, from scratch (about 3 hours on 2 CPU cores): both training stages (the
-# training worlds are generated when missing), the export, the held-out evaluation on worlds
-# 11 and 12 (200 m search centred on the VIO prior, as the network issue asks) and the model
-# card with its table. Checkpoints go to checkpoints/ (git-ignored).
+# The shipped model, from scratch (about 4 hours on 2 CPU cores): the three training stages
+# (the training worlds are generated when missing), the export, the held-out evaluation on
+# worlds 11 and 12 (200 m search centred on the VIO prior, as the network issue asks; the
+# network matched with its own settings, IPM beside it with the same) and the model card with
+# its table. Checkpoints go to checkpoints/ (git-ignored).
 EVAL_WORLDS := .cache/worlds/offroad-11 .cache/worlds/offroad-12
 EVAL_JSON := bench/results/evaluate-offroad-11-12.json
+SHIPPED_CKPT := checkpoints/offroad-stage3/last.pt
 TORCHRUN := $(VENV)/bin/torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train
 model: venv
 	$(TORCHRUN) --config config/train.yaml --no-progress
 	$(TORCHRUN) --config config/train_stage2.yaml --no-progress
-	$(VENV)/bin/bevrender export --checkpoint checkpoints/offroad-stage2/best.pt \
-		--out models/bevrender_offroad.pt
+	$(TORCHRUN) --config config/train_stage3.yaml --no-progress
+	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt
 	for s in 11 12; do test -f .cache/worlds/offroad-$$s/world.yaml || $(VENV)/bin/bevrender \
 		simulate --preset offroad --seed $$s --frames 300 --out .cache/worlds/offroad-$$s; done
 	$(VENV)/bin/bevrender evaluate $(foreach w,$(EVAL_WORLDS),--world $(w)) \
 		--method bevrender,ipm,vio --model models/bevrender_offroad.pt --no-filter \
-		--json $(EVAL_JSON)
-	$(VENV)/bin/bevrender export --checkpoint checkpoints/offroad-stage2/best.pt \
-		--out models/bevrender_offroad.pt --card --eval-json $(EVAL_JSON) --command "make model"
+		--network-matching --json $(EVAL_JSON)
+	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt \
+		--card --eval-json $(EVAL_JSON) --command "make model"
 
 clean:
 	rm -rf $(VENV) build install log .cache

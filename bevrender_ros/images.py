@@ -42,6 +42,7 @@ _ENCODINGS: dict[str, tuple[int, str, int | None]] = {
 #: image, the training loss's gray NCC, the jitter's saturation and the simulator's luminance.
 LUMA_WEIGHTS = (0.299, 0.587, 0.114)
 
+
 def to_gray(rgb: np.ndarray, weights: tuple[float, float, float] = LUMA_WEIGHTS) -> np.ndarray:
     """``(H, W, 3)`` RGB (uint8, or float in 0..255) -> ``(H, W)`` float32 ``rgb @ weights``.
 
