@@ -173,7 +173,10 @@ class MatcherConfig:
                 and sum(weights) > 0):
             raise ValueError(f'MatcherConfig.gray_weights: expected three non-negative numbers '
                              f'(R, G, B) with a positive sum, got {self.gray_weights!r}')
-        object.__setattr__(self, 'gray_weights', tuple(w / sum(weights) for w in weights))
+        total = sum(weights)
+        if abs(total - 1.0) > 1e-9:  # weights that already sum to 1 are kept as written
+            weights = tuple(w / total for w in weights)
+        object.__setattr__(self, 'gray_weights', weights)
         _check(self, 'map_blur_m', lambda v: 0 <= v <= 50, 'a number in [0, 50]')
         _check(self, 'fusion_frames', lambda v: 1 <= v <= 1000, 'a number in [1, 1000]')
         if not isinstance(self.fft_workers, int) or not (self.fft_workers == -1

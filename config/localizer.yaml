@@ -44,7 +44,7 @@ localizer:
     # Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate usually decides first.
     max_jump_m: 25.0
     # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike); default luma. The shipped network matches best on red (config/localizer_bevrender.yaml).
-    gray_weights: [0.29900000000000004, 0.5870000000000001, 0.11400000000000002]
+    gray_weights: [0.299, 0.587, 0.114]
     # Gaussian low-pass of the map before matching, sigma (m): brings the map to a smooth render's level of detail; 0 = none.
     map_blur_m: 0.0
     # Average the NCC surfaces over this effective number of frames, each carried by the VIO motion, before the peak is found and gated; 1 = every frame alone (the paper).
