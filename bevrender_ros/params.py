@@ -114,7 +114,7 @@ SPECS = {spec.name: spec for spec in PARAMS}
 #: Matcher settings chosen for the shipped network on the validation world (offroad seed 107;
 #: ``bench/tune_matching.py``, ``models/bevrender_offroad.md``): its renders carry the terrain
 #: in red and are smooth. ``config/localizer_bevrender.yaml`` is generated with them.
-NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 2.0,
+NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0,
                                     'fusion_frames': 20.0}
 
 

@@ -47,7 +47,7 @@ localizer:
     # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike); default luma. The shipped network matches best on red (config/localizer_bevrender.yaml).
     gray_weights: [1.0, 0.0, 0.0]
     # Gaussian low-pass of the map before matching, sigma (m): brings the map to a smooth render's level of detail; 0 = none.
-    map_blur_m: 2.0
+    map_blur_m: 0.0
     # Average the NCC surfaces over this effective number of frames, each carried by the VIO motion, before the peak is found and gated; 1 = every frame alone (the paper).
     fusion_frames: 20.0
     # Keep a filtered map <- odom correction and centre each search on it; false centres every search on VIO alone (the paper).
