@@ -83,27 +83,31 @@ class SurfaceFusion:
         if cell_to_map.shape != (2, 3):
             raise ValueError(f'cell_to_map: expected a (2, 3) affine, got {cell_to_map.shape}')
         valid = np.isfinite(surface)
-        num = np.where(valid, surface, np.float32(0.0))
-        den = valid.astype(np.float32)
+        all_valid = bool(valid.all())
+        # cv2 arithmetic below: several times faster than numpy's temporaries at ~650 x 650.
+        num = surface.copy() if all_valid else np.where(valid, surface, np.float32(0.0))
+        den = np.ones_like(num) if all_valid else valid.astype(np.float32)
         if self._num is not None and self.decay > 0.0:
             grid = self._previous_cells(cell_to_map, heading, odom_pose)
             h, w = surface.shape
             warp = {'dsize': (w, h), 'flags': cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                     'borderMode': cv2.BORDER_CONSTANT, 'borderValue': 0.0}
-            num += np.float32(self.decay) * cv2.warpAffine(self._num, grid, **warp)
-            den += np.float32(self.decay) * cv2.warpAffine(self._den, grid, **warp)
-            num *= valid  # evidence where this frame has no placement is dropped
-            den *= valid
+            cv2.scaleAdd(cv2.warpAffine(self._num, grid, **warp), self.decay, num, dst=num)
+            cv2.scaleAdd(cv2.warpAffine(self._den, grid, **warp), self.decay, den, dst=den)
+            if not all_valid:  # evidence where this frame has no placement is dropped
+                num[~valid] = 0.0
+                den[~valid] = 0.0
         self._num, self._den = num, den
         self._cell_to_map, self._odom = cell_to_map, odom_pose
         # Shrink towards 0 (the NCC of unrelated images) as if SHRINK_FRAMES * frames frames of
         # score 0 were added, rescaled so that the best-covered cells keep their mean.
         pseudo = SHRINK_FRAMES * self.frames
         most = float(den.max())
-        fused = np.full(surface.shape, -np.inf, np.float32)
-        if most > 0:
-            np.divide(num * np.float32((most + pseudo) / most), den + np.float32(pseudo),
-                      out=fused, where=den > 0)
+        if most <= 0:
+            return np.full(surface.shape, -np.inf, np.float32)
+        fused = cv2.divide(num, cv2.add(den, pseudo), scale=(most + pseudo) / most)
+        if not all_valid:
+            fused[~valid] = -np.inf
         return fused
 
     def _previous_cells(self, cell_to_map: np.ndarray, heading: float, odom_pose: SE2
