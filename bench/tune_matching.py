@@ -22,8 +22,7 @@ import json
 from pathlib import Path
 import time
 
-from bevrender_ros.evaluation.cli import _sequences
-from bevrender_ros.evaluation.runner import evaluate_sequence
+from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.maps import load_map
 from bevrender_ros.provenance import provenance
@@ -51,8 +50,7 @@ def main() -> None:
     p.add_argument('--json', type=Path)
     args = p.parse_args()
     configure_process()
-    seq = _sequences(argparse.Namespace(world=[args.world], bag=None, map=None,
-                                        cameras=None))[0]
+    seq = EvalSequence.from_world(args.world)
     geo_map = load_map(seq.map_path)
     rows = []
     grid = list(itertools.product(args.weights, args.blur, args.fusion))

@@ -111,3 +111,20 @@ def test_quick_bench_times_the_network_paths(tiny_world: Path, tmp_path: Path) -
     assert network, sorted(rows)
     for row in network:
         assert row['stages']['network']['median_ms'] > 0.0, row['name']
+
+
+def test_tune_matching_reports_every_combination(tiny_world: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    out = tmp_path / 'tune.json'
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, str(root / 'bench' / 'tune_matching.py'), '--world',
+                    str(tiny_world), '--method', 'ipm', '--weights', 'luma', '1,0,0',
+                    '--fusion', '1', '4', '--json', str(out)], check=True, cwd=root,
+                   capture_output=True, text=True, timeout=300)
+    record = json.loads(out.read_text())
+    combos = {(r['weights'], r['fusion_frames']) for r in record['rows']}
+    assert combos == {('luma', 1.0), ('luma', 4.0), ('1,0,0', 1.0), ('1,0,0', 4.0)}
+    for row in record['rows']:  # an accepted fix is its peak: never more fixes than peaks
+        assert 0.0 <= row['fix_match'] <= row['peak_match'] <= 1.0
+    assert record['best'] in record['rows']
