@@ -55,9 +55,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         'carried by the VIO motion (the node\'s fusion_frames; default '
                         '%(default)s = every frame alone, as in the paper)')
     p.add_argument('--network-matching', action='store_true',
-                   help='use the matcher settings chosen for the shipped network (red channel, '
-                        'blurred map, fusion; config/localizer_bevrender.yaml) instead of the '
-                        'three flags above')
+                   help='use the matcher settings chosen for the shipped network ('
+                        + ', '.join(f'{k} {v}' for k, v in NETWORK_MATCHING.items())
+                        + '; config/localizer_bevrender.yaml) instead of the three flags above')
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '
                         'filter)')
