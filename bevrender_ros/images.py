@@ -51,9 +51,8 @@ def to_gray(rgb: np.ndarray, weights: tuple[float, float, float] = LUMA_WEIGHTS)
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f'expected an (H, W, 3) RGB image, got shape {rgb.shape}')
-    src = rgb if rgb.dtype in (np.uint8, np.float32) else rgb.astype(np.float32)
     kernel = np.asarray(weights, np.float32).reshape(1, 3)
-    return cv2.transform(src.astype(np.float32, copy=False), kernel)
+    return cv2.transform(rgb.astype(np.float32, copy=False), kernel)
 
 
 #: Refuse images larger than this many pixels (a garbage header must not allocate gigabytes).

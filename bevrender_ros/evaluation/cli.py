@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         matching = {'fusion_frames': args.fusion_frames, 'gray_weights': args.gray_weights,
                     'map_blur_m': args.map_blur_m}
         if args.network_matching:
-            matching.update(NETWORK_MATCHING, gray_weights=tuple(NETWORK_MATCHING['gray_weights']))
+            matching.update(NETWORK_MATCHING)
         matcher = MatcherConfig(search_m=args.search_m, method=args.ncc,
                                 min_sharpness=args.min_sharpness, **matching)
         filter_config = None if args.no_filter else FilterConfig()
