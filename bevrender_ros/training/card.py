@@ -1,8 +1,10 @@
-"""The model card (``models/NAME.md``) written by ``bevrender export --card``.
+"""The model card (``models/NAME.md``): ``bevrender export --card`` or ``bevrender card``.
 
-Generated from the checkpoint (data, steps, wall time, hardware, validation curve) and, when
+Generated from the exported model's metadata (data, steps, wall time, hardware, validation
+curve: the training summary of :func:`bevrender_ros.training.cli.training_summary`) and, when
 given, a ``bevrender evaluate --json`` result; hand-written notes go below the marker line and
-are kept when the card is regenerated.
+are kept when the card is regenerated. Models exported before the metadata carried the
+validation curve keep the curve section of their existing card.
 """
 
 from __future__ import annotations
@@ -57,12 +59,29 @@ def evaluation_table(evaluation: dict[str, Any]) -> list[str]:
     return lines
 
 
-def write_card(card: Path, model_path: Path, meta: dict[str, Any], ckpt: dict[str, Any],
+CURVE_HEADING = ('## Validation curve (held-out sequences, recurrent node loop, NCC around the '
+                 'VIO prior, peak error)')
+
+
+def _existing_curve(text: str) -> list[str] | None:
+    """The validation-curve section's lines of an existing card (without its heading)."""
+    if CURVE_HEADING not in text:
+        return None
+    body = text.split(CURVE_HEADING, 1)[1].split('\n## ', 1)[0].split(MARKER, 1)[0]
+    return body.strip('\n').splitlines()
+
+
+def write_card(card: Path, model_path: Path, meta: dict[str, Any],
                evaluation: dict[str, Any] | None = None, command: str | None = None) -> None:
-    """Write (or regenerate) the model card, keeping the notes below :data:`MARKER`."""
+    """Write (or regenerate) the model card of an exported model from its metadata.
+
+    The notes below :data:`MARKER` are kept; so is the validation curve when the metadata has
+    none (models exported before it carried ``training.history``).
+    """
+    old = card.read_text() if card.is_file() else ''
     training = meta.get('training', {})
-    data = ckpt.get('data', {})
-    hw = ckpt.get('hardware', {})
+    data = training.get('data', {})
+    hw = training.get('hardware', {})
     geo = meta['geometry']
     mc = meta['model_config']
     lines = [
@@ -97,9 +116,9 @@ def write_card(card: Path, model_path: Path, meta: dict[str, Any], ckpt: dict[st
         '|---|---|---|---|---|']
     lines += [f'| {s["name"]} | {s["frames"]} | {_fmt(s["duration_s"], ".0f")} | '
               f'{s["train_frames"]} | {s["val_frames"]} |' for s in seqs]
-    lines += ['', '## Validation curve (held-out sequences, recurrent node loop, NCC around the '
-              'VIO prior, peak error)', '']
-    lines += validation_table(ckpt.get('history', []))
+    lines += ['', CURVE_HEADING, '']
+    kept = None if 'history' in training else _existing_curve(old)
+    lines += kept if kept is not None else validation_table(training.get('history', []))
     if evaluation:
         lines += ['', '## Held-out evaluation (`bevrender evaluate`)', '']
         settings = {k: evaluation[k] for k in ('search_m', 'filter') if k in evaluation}
@@ -108,6 +127,6 @@ def write_card(card: Path, model_path: Path, meta: dict[str, Any], ckpt: dict[st
             lines += ['Settings: ' + ', '.join(f'`{k}` {v}' for k, v in settings.items()), '']
         lines += evaluation_table(evaluation)
     text = '\n'.join(lines) + '\n\n' + MARKER + '\n'
-    if card.is_file() and MARKER in card.read_text():
-        text += card.read_text().split(MARKER, 1)[1].lstrip('\n')
+    if MARKER in old:
+        text += old.split(MARKER, 1)[1].lstrip('\n')
     card.write_text(text)

@@ -1,4 +1,4 @@
-"""``bevrender train`` and ``bevrender export`` (registered by :func:`register`)."""
+"""``bevrender train``, ``export`` and ``card`` (registered by :func:`register`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    """Add the ``train`` and ``export`` subcommands."""
+    """Add the ``train``, ``export`` and ``card`` subcommands."""
     p = sub.add_parser(
         'train', help='train the BEVRender network on recordings + an aerial map',
         description='Train from rosbag2 recordings (or simulated worlds, generated when '
@@ -35,6 +35,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help='`bevrender evaluate --json` output to include in the card')
     e.add_argument('--command', help='the command that produced the checkpoint (for the card)')
     e.set_defaults(func=run_export)
+
+    c = sub.add_parser(
+        'card', help="(re)write an exported model's card from its metadata",
+        description='Write the model card NAME.md next to an exported model from the metadata '
+                    'inside it (training data, steps, wall time, hardware, validation curve) '
+                    'and, when given, a `bevrender evaluate --json` result: for a new '
+                    'evaluation of a shipped model whose checkpoint is not at hand. Notes below '
+                    "the card's marker line are kept.",
+        epilog='example: bevrender card --model models/bevrender_offroad.pt --eval-json '
+               'bench/results/evaluate-offroad-11-14.json --command "make model"')
+    c.add_argument('--model', type=Path, required=True, help='exported model (models/NAME.pt)')
+    c.add_argument('--eval-json', type=Path,
+                   help='`bevrender evaluate --json` output to include in the card')
+    c.add_argument('--command', help='the command that reproduces the model (for the card)')
+    c.set_defaults(func=run_card)
 
 
 def add_train_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,6 +77,7 @@ def training_summary(ckpt: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
     last = hist[-1] if hist else {}
     return {
         'checkpoint': str(checkpoint), 'steps': int(ckpt['step']),
+        'history': [_without_sequences(e) for e in hist],
         'wall_time_s': round(float(ckpt['elapsed_s']), 1),
         'batch_size': ckpt['config']['train']['batch_size'],
         'world_size': ckpt.get('world_size', 1),
@@ -70,9 +86,16 @@ def training_summary(ckpt: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
                        'loss')},
         'data': ckpt.get('data', {}), 'hardware': ckpt.get('hardware', {}),
         'final_validation': {'val_loss': last.get('val_loss'),
-                             'ncc': {k: v for k, v in last.get('ncc', {}).items()
-                                     if k != 'sequences'}},
+                             'ncc': _without_sequences(last).get('ncc', {})},
     }
+
+
+def _without_sequences(entry: dict[str, Any]) -> dict[str, Any]:
+    """A validation history entry without the per-sequence detail of its NCC result."""
+    out = dict(entry)
+    if isinstance(out.get('ncc'), dict):
+        out['ncc'] = {k: v for k, v in out['ncc'].items() if k != 'sequences'}
+    return out
 
 
 def run_export(args: argparse.Namespace) -> int:
@@ -90,10 +113,30 @@ def run_export(args: argparse.Namespace) -> int:
     size_mb = args.out.stat().st_size / 1e6
     print(f'wrote {args.out} ({size_mb:.1f} MB, {meta["parameters"]} parameters, '
           f'step {summary["steps"]}, git {meta["git_revision"]})')
-    if args.card:
-        from bevrender_ros.training.card import write_card
-        evaluation = json.loads(args.eval_json.read_text()) if args.eval_json else None
-        card = args.out.with_suffix('.md')
-        write_card(card, args.out, meta, ckpt, evaluation, args.command)
-        print(f'wrote {card}')
+    return _write_card(args.out, meta, args.eval_json, args.command) if args.card else 0
+
+
+def run_card(args: argparse.Namespace) -> int:
+    """``bevrender card``: the card of an exported model; returns the exit code."""
+    from bevrender_ros.model.export import load_exported, ModelLoadError
+    try:
+        _module, meta = load_exported(args.model)
+    except ModelLoadError as exc:
+        print(f'bevrender card: {exc}', file=sys.stderr)
+        return 2
+    return _write_card(args.model, meta, args.eval_json, args.command)
+
+
+def _write_card(model: Path, meta: dict[str, Any], eval_json: Path | None,
+                command: str | None) -> int:
+    from bevrender_ros.training.card import write_card
+    try:
+        evaluation = json.loads(eval_json.read_text()) if eval_json else None
+    except (OSError, ValueError) as exc:
+        print(f'bevrender: --eval-json {eval_json}: not a readable evaluation JSON ({exc})',
+              file=sys.stderr)
+        return 2
+    card = model.with_suffix('.md')
+    write_card(card, model, meta, evaluation, command)
+    print(f'wrote {card}')
     return 0

@@ -89,6 +89,45 @@ def test_export_and_model_renderer(trained, tiny_world: Path, tmp_path: Path) ->
         ModelRenderer.load(out, moved)
 
 
+@pytest.mark.filterwarnings('ignore:`torch.jit.load` is deprecated')
+def test_card_is_regenerated_from_the_exported_model(trained, tmp_path: Path, capsys) -> None:
+    from bevrender_ros.cli import main
+    from bevrender_ros.training.card import MARKER
+    cfg, _ = trained
+    out = tmp_path / 'tiny.pt'
+    assert main(['export', '--checkpoint', str(Path(cfg['run_dir']) / 'last.pt'),
+                 '--out', str(out), '--card']) == 0
+    card = out.with_suffix('.md')
+    first = card.read_text()
+    curve = [line for line in first.splitlines() if line.startswith('| 30 |')]
+    assert len(curve) == 1, first                    # the validation curve from the metadata
+    card.write_text(first + 'A hand-written note.\n')
+    evaluation = tmp_path / 'eval.json'
+    evaluation.write_text(json.dumps({'sequences': {'w2': {'ipm': {
+        'frames': 4, 'fixes': 2, 'fix': {'mean_m': 0.5, 'std_m': 0.1, 'match_rate': 0.5}}}}}))
+    assert main(['card', '--model', str(out), '--eval-json', str(evaluation)]) == 0
+    text = card.read_text()
+    assert '| w2 | ipm | 4 | 2 | 0.50 ± 0.10 | 50.0 |' in text
+    assert curve[0] in text and text.endswith(MARKER + '\nA hand-written note.\n')
+    # A model exported before the metadata carried the curve keeps the card's curve section.
+    extra = {'metadata.json': ''}
+    module = torch.jit.load(str(out), _extra_files=extra)
+    meta = json.loads(extra['metadata.json'])
+    del meta['training']['history']
+    old = tmp_path / 'old.pt'
+    module.save(str(old), _extra_files={'metadata.json': json.dumps(meta)})
+    old.with_suffix('.md').write_text(text)
+    assert main(['card', '--model', str(old)]) == 0
+    assert curve[0] in old.with_suffix('.md').read_text()
+    # Bad inputs: a clear message and exit code 2, the card untouched.
+    (tmp_path / 'bad.json').write_text('{not json')
+    assert main(['card', '--model', str(out), '--eval-json', str(tmp_path / 'bad.json')]) == 2
+    assert main(['card', '--model', str(tmp_path / 'missing.pt')]) == 2
+    err = capsys.readouterr().err
+    assert 'bad.json: not a readable evaluation JSON' in err and 'missing.pt' in err
+    assert card.read_text() == text
+
+
 def test_lr_schedule_warms_up_and_is_clamped() -> None:
     f = [lr_factor(s, 10, 100, 0.1, 'cosine') for s in range(200)]
     assert f[0] == pytest.approx(0.1) and f[9] == pytest.approx(1.0)
