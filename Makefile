@@ -28,11 +28,12 @@ demo: venv
 
 # The shipped model, from scratch (about 4 hours on 2 CPU cores): the three training stages
 # (the training worlds are generated when missing), the export, the held-out evaluation on
-# worlds 11 and 12 (200 m search centred on the VIO prior, as the network issue asks; the
+# worlds 11-14 (200 m search centred on the VIO prior, as the network issue asks; the
 # network matched with its own settings, IPM beside it with the same) and the model card with
 # its table. Checkpoints go to checkpoints/ (git-ignored).
-EVAL_WORLDS := .cache/worlds/offroad-11 .cache/worlds/offroad-12
-EVAL_JSON := bench/results/evaluate-offroad-11-12.json
+EVAL_SEEDS := 11 12 13 14
+EVAL_WORLDS := $(foreach s,$(EVAL_SEEDS),.cache/worlds/offroad-$(s))
+EVAL_JSON := bench/results/evaluate-offroad-11-14.json
 SHIPPED_CKPT := checkpoints/offroad-stage3/last.pt
 TORCHRUN := $(VENV)/bin/torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train
 model: venv
@@ -40,8 +41,9 @@ model: venv
 	$(TORCHRUN) --config config/train_stage2.yaml --no-progress
 	$(TORCHRUN) --config config/train_stage3.yaml --no-progress
 	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt
-	for s in 11 12; do test -f .cache/worlds/offroad-$$s/world.yaml || $(VENV)/bin/bevrender \
-		simulate --preset offroad --seed $$s --frames 300 --out .cache/worlds/offroad-$$s; done
+	for s in $(EVAL_SEEDS); do w=.cache/worlds/offroad-$$s; \
+		grep -qs "status: complete" $$w/world.yaml || $(VENV)/bin/bevrender simulate \
+		--preset offroad --seed $$s --frames 300 --out $$w; done
 	$(VENV)/bin/bevrender evaluate $(foreach w,$(EVAL_WORLDS),--world $(w)) \
 		--method bevrender,ipm,vio --model models/bevrender_offroad.pt --no-filter \
 		--network-matching --json $(EVAL_JSON)

@@ -61,3 +61,12 @@ def test_malformed_gray_weights_are_refused(tiny_world: Path, capsys) -> None:
         cli.main(['evaluate', '--world', str(tiny_world), '--gray-weights', '1,2'])
     assert exc.value.code == 2
     assert 'R,G,B' in capsys.readouterr().err
+
+
+def test_an_unfinished_world_is_refused(tmp_path: Path, capsys) -> None:
+    world = tmp_path / 'offroad-99'
+    world.mkdir()
+    (world / 'world.yaml').write_text('generator: bevrender_ros.sim\nstatus: incomplete\n')
+    assert cli.main(['evaluate', '--world', str(world), '--method', 'vio', '--quiet']) == 2
+    err = capsys.readouterr().err
+    assert "world.yaml: status 'incomplete', expected 'complete'" in err

@@ -13,6 +13,7 @@ from typing import Sequence
 
 import numpy as np
 from tqdm import tqdm
+import yaml
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.metrics import error_stats, ErrorStats
@@ -40,8 +41,23 @@ class EvalSequence:
 
     @staticmethod
     def from_world(world: Path) -> EvalSequence:
-        """A simulated world folder (``bevrender simulate --out``)."""
+        """A simulated world folder (``bevrender simulate --out``).
+
+        Raises:
+            ValueError: the folder's ``world.yaml`` says the world is not complete (its
+                simulation is still running or was interrupted: the bag may be cut short).
+        """
         world = Path(world)
+        meta = world / 'world.yaml'
+        if meta.is_file():
+            try:
+                status = (yaml.safe_load(meta.read_text()) or {}).get('status')
+            except (yaml.YAMLError, AttributeError):
+                raise ValueError(f'{meta}: not a readable world description') from None
+            if status != 'complete':
+                raise ValueError(f'{meta}: status {status!r}, expected \'complete\' (is '
+                                 'bevrender simulate still running, or was it interrupted? '
+                                 'run it again)')
         return EvalSequence(world.name, world / 'bag', world / 'map.tif', world / 'cameras.yaml')
 
 
