@@ -7,7 +7,7 @@ DEMO_DIR ?= .cache/demo_world
 # The ROS 2 wheels find message packages through the ament index inside the venv.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH),)
 
-.PHONY: venv test test-all demo model clean
+.PHONY: venv test test-all demo model evaluate eval-worlds clean
 
 venv: $(STAMP)
 
@@ -33,7 +33,11 @@ demo: venv
 # its table. Checkpoints go to checkpoints/ (git-ignored).
 EVAL_SEEDS := 11 12 13 14
 EVAL_WORLDS := $(foreach s,$(EVAL_SEEDS),.cache/worlds/offroad-$(s))
-EVAL_JSON := bench/results/evaluate-offroad-11-14.json
+EVAL := $(VENV)/bin/bevrender evaluate $(foreach w,$(EVAL_WORLDS),--world $(w)) --quiet
+MODEL := --model models/bevrender_offroad.pt
+RESULTS := bench/results/evaluate
+IPM_MATCHING := --gray-weights 1,0,0 --fusion-frames 40
+EVAL_JSON := $(RESULTS)-offroad-11-14.json
 SHIPPED_CKPT := checkpoints/offroad-stage3/last.pt
 TORCHRUN := $(VENV)/bin/torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train
 model: venv
@@ -41,14 +45,37 @@ model: venv
 	$(TORCHRUN) --config config/train_stage2.yaml --no-progress
 	$(TORCHRUN) --config config/train_stage3.yaml --no-progress
 	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt
+	$(MAKE) eval-worlds
+	$(EVAL) --method bevrender,ipm,vio $(MODEL) --no-filter --network-matching --json $(EVAL_JSON)
+	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt \
+		--card --eval-json $(EVAL_JSON) --command "make model"
+
+# The held-out worlds (seeds 1-20 are refused by training), made when missing or unfinished.
+eval-worlds: venv
 	for s in $(EVAL_SEEDS); do w=.cache/worlds/offroad-$$s; \
 		grep -qs "status: complete" $$w/world.yaml || $(VENV)/bin/bevrender simulate \
 		--preset offroad --seed $$s --frames 300 --out $$w; done
-	$(VENV)/bin/bevrender evaluate $(foreach w,$(EVAL_WORLDS),--world $(w)) \
-		--method bevrender,ipm,vio --model models/bevrender_offroad.pt --no-filter \
-		--network-matching --json $(EVAL_JSON)
-	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt \
-		--card --eval-json $(EVAL_JSON) --command "make model"
+
+# Every held-out evaluation the README and the model card quote (about 35 min on 2 cores),
+# JSON in bench/results/, figures of world 11 in docs/images/eval/:
+# IPM with the node's defaults (filter), the network against IPM with the network's matcher
+# settings (no filter: the issue's criterion; and filtered: the node's closed loop), IPM with
+# the settings tuned for it on the validation world (IPM_MATCHING, from
+# bench/results/tune-matching-ipm-offroad-107-2026-12-16.json), single
+# frames as in the paper (red and luma), the figures (node defaults) and the model card's table.
+evaluate: eval-worlds
+	$(EVAL) --method ipm,ipm-accum,vio --json $(RESULTS)-ipm-offroad-11-14.json
+	$(EVAL) --method bevrender,ipm,vio $(MODEL) --no-filter --network-matching --json $(EVAL_JSON)
+	$(EVAL) --method ipm --no-filter $(IPM_MATCHING) --json $(RESULTS)-ipm-offroad-11-14-tuned.json
+	$(EVAL) --method bevrender,ipm,vio $(MODEL) --network-matching \
+		--json $(RESULTS)-offroad-11-14-filtered.json
+	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 \
+		--json $(RESULTS)-offroad-11-14-single-frame-red.json
+	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter \
+		--json $(RESULTS)-offroad-11-14-single-frame-luma.json
+	$(VENV)/bin/bevrender evaluate --world .cache/worlds/offroad-11 --quiet \
+		--method bevrender,ipm,ipm-accum,vio $(MODEL) --plots docs/images/eval
+	$(VENV)/bin/bevrender card $(MODEL) --eval-json $(EVAL_JSON) --command "make model"
 
 clean:
 	rm -rf $(VENV) build install log .cache

@@ -128,3 +128,19 @@ def test_tune_matching_reports_every_combination(tiny_world: Path, tmp_path: Pat
     for row in record['rows']:  # an accepted fix is its peak: never more fixes than peaks
         assert 0.0 <= row['fix_match'] <= row['peak_match'] <= 1.0
     assert record['best'] in record['rows']
+
+
+def test_tune_matching_in_the_closed_loop_ranks_by_the_filtered_error(tiny_world: Path,
+                                                                      tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    out = tmp_path / 'tune.json'
+    root = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, str(root / 'bench' / 'tune_matching.py'), '--world',
+                    str(tiny_world), '--method', 'ipm', '--min-sigma', '0.5', '3', '--filter',
+                    '--json', str(out)], check=True, cwd=root, capture_output=True, text=True,
+                   timeout=300)
+    record = json.loads(out.read_text())
+    assert record['filter'] is True
+    assert [r['min_sigma_m'] for r in record['rows']] == [0.5, 3.0]
+    assert record['best'] == min(record['rows'], key=lambda r: r['filtered_mean_m'])
