@@ -151,6 +151,15 @@ def camera_differences(stored: Sequence[dict[str, Any]], expected: Sequence[Pinh
     return diffs
 
 
+def is_exported_model(path: str | Path) -> bool:
+    """Whether ``path`` is a TorchScript archive with this package's metadata (no checkpoint)."""
+    path = Path(path)
+    if not (path.is_file() and zipfile.is_zipfile(path)):
+        return False
+    with zipfile.ZipFile(path) as archive:
+        return any(name.endswith(f'/extra/{METADATA_FILE}') for name in archive.namelist())
+
+
 def load_exported(path: str | Path, expected_geometry: BevGeometry | None = None,
                   expected_cameras: Sequence[PinholeCamera] | None = None,
                   k_atol: float = 1e-3, t_atol: float = 1e-5

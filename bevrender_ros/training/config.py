@@ -60,7 +60,7 @@ DEFAULTS: dict[str, Any] = {
         'init_output_bias': True,  # start the render at the mean label colour
         'loss': 'l1',            # l1 | mse
         'ncc_weight': 0.0,       # + ncc_weight * (1 - gray NCC of render vs label)
-        'init_from': None,       # checkpoint whose weights start this run (fresh optimiser)
+        'init_from': None,       # checkpoint or exported model whose weights start this run
         'threads': 2,
         'num_workers': 0,
         'augment': {'brightness': 0.1, 'contrast': 0.1, 'saturation': 0.1},

@@ -28,6 +28,7 @@ import json
 import math
 import os
 from pathlib import Path
+import pickle
 import platform
 import random
 import sys
@@ -88,10 +89,37 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f'{path}: checkpoint does not exist')
-    ckpt = torch.load(path, map_location='cpu', weights_only=True)
+    try:
+        ckpt = torch.load(path, map_location='cpu', weights_only=True)
+    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f'{path}: not a readable checkpoint (truncated?): {first}') from None
     if not isinstance(ckpt, dict) or ckpt.get('format') != 'bevrender_ros.checkpoint':
         raise ValueError(f'{path}: not a bevrender_ros training checkpoint')
     return ckpt
+
+
+def initial_weights(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any],
+                                               dict[str, Any], str]:
+    """Weights that start a run (``train.init_from``): a checkpoint or an exported model.
+
+    An exported model (``models/NAME.pt``, e.g. the shipped one) lets a user fine-tune on their
+    own recordings without the checkpoint it came from.
+
+    Returns:
+        ``(state_dict, geometry dict, model_config dict, description for the log)``.
+    """
+    from bevrender_ros.model.export import is_exported_model, load_exported, ModelLoadError
+    if is_exported_model(path):
+        try:
+            module, meta = load_exported(path)
+        except ModelLoadError as exc:
+            raise ConfigError(f'train.init_from: {exc}') from None
+        steps = meta.get('training', {}).get('steps')
+        return (module.state_dict(), meta['geometry'], meta['model_config'],
+                f'{path} (exported model, {steps} training steps)')
+    init = load_checkpoint(path)
+    return init['model'], init['geometry'], init['model_config'], f"{path} (step {init['step']})"
 
 
 # --- helpers -------------------------------------------------------------------------------
@@ -288,13 +316,13 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
     if ckpt is not None:
         model.load_state_dict(ckpt['model'])
     elif tc['init_from']:
-        init = load_checkpoint(tc['init_from'])
-        diffs = BevGeometry.from_dict(init['geometry']).differences(geometry)
-        if diffs or BevRenderConfig.from_dict(init['model_config']) != net_cfg:
+        weights, init_geometry, init_config, described = initial_weights(tc['init_from'])
+        diffs = BevGeometry.from_dict(init_geometry).differences(geometry)
+        if diffs or BevRenderConfig.from_dict(init_config) != net_cfg:
             raise ConfigError(f"train.init_from {tc['init_from']}: trained with another model: "
-                              f"geometry {diffs}, model_config {init['model_config']}")
-        model.load_state_dict(init['model'])
-        say(f"initialised from {tc['init_from']} (step {init['step']}); fresh optimiser")
+                              f"geometry {diffs}, model_config {init_config}")
+        model.load_state_dict(weights)
+        say(f'initialised from {described}; fresh optimiser')
     elif tc['init_output_bias']:
         val_ids = {id(c) for c in data.val_caches}
         train_caches = [c for c in data.caches if id(c) not in val_ids]

@@ -124,3 +124,26 @@ def test_training_with_every_frame_ncc_loss_and_init_from(tiny_world: Path,
     lines = (Path(cfg['run_dir']) / 'metrics.jsonl').read_text().splitlines()
     losses = [json.loads(x)['loss'] for x in lines if '"train"' in x]
     assert losses and all(0.0 < x < 1.2 for x in losses), losses
+
+
+def test_init_from_an_exported_model_starts_from_its_weights(tiny_world: Path,
+                                                             tmp_path: Path) -> None:
+    from bevrender_ros.cli import main
+    first = tiny_config(tmp_path / 'first', tiny_world, max_steps=2)
+    train(first, progress=False, log=lambda _m: None)
+    start = load_checkpoint(Path(first['run_dir']) / 'last.pt')['model']
+    exported = tmp_path / 'tiny.pt'
+    assert main(['export', '--checkpoint', str(Path(first['run_dir']) / 'last.pt'),
+                 '--out', str(exported)]) == 0
+    cfg = tiny_config(tmp_path / 'second', tiny_world, max_steps=2, init_from=str(exported),
+                      lr=1e-12, min_lr=0.0, weight_decay=0.0)
+    logs: list[str] = []
+    summary = train(cfg, progress=False, log=logs.append)
+    assert any('exported model, 2 training steps' in line for line in logs)
+    for name, value in start.items():
+        if 'running' not in name and 'num_batches' not in name:
+            assert torch.allclose(value, summary['weights'][name], atol=1e-6), name
+    exported.write_bytes(exported.read_bytes()[:5000])      # truncated: a clear error
+    with pytest.raises(ValueError, match='tiny.pt: not a readable checkpoint'):
+        train(tiny_config(tmp_path / 'third', tiny_world, max_steps=1,
+                          init_from=str(exported)), progress=False, log=lambda _m: None)
