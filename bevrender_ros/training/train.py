@@ -91,7 +91,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise FileNotFoundError(f'{path}: checkpoint does not exist')
     try:
         ckpt = torch.load(path, map_location='cpu', weights_only=True)
-    except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as exc:
+    except pickle.UnpicklingError:
+        raise ValueError(f'{path}: refused by the weights_only loader: it holds Python objects '
+                         'other than tensors and plain data (not a bevrender_ros checkpoint; '
+                         'never load such a file from an untrusted source)') from None
+    except (RuntimeError, EOFError, OSError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ValueError(f'{path}: not a readable checkpoint (truncated?): {first}') from None
     if not isinstance(ckpt, dict) or ckpt.get('format') != 'bevrender_ros.checkpoint':
