@@ -61,7 +61,8 @@ eval-worlds: venv
 # IPM with the node's defaults (filter), the network against IPM with the network's matcher
 # settings (no filter: the issue's criterion; and filtered: the node's closed loop), IPM with
 # the settings tuned for it on the validation world (IPM_MATCHING, from
-# bench/results/tune-matching-ipm-offroad-107-2026-12-16.json), single
+# bench/results/tune-matching-ipm-offroad-107-2026-12-16.json), both fused over 10 frames only
+# (where neither saturates), single
 # frames as in the paper (red and luma), the figures (node defaults) and the model card's table.
 evaluate: eval-worlds
 	$(EVAL) --method ipm,ipm-accum,vio --json $(RESULTS)-ipm-offroad-11-14.json
@@ -69,6 +70,8 @@ evaluate: eval-worlds
 	$(EVAL) --method ipm --no-filter $(IPM_MATCHING) --json $(RESULTS)-ipm-offroad-11-14-tuned.json
 	$(EVAL) --method bevrender,ipm,vio $(MODEL) --network-matching \
 		--json $(RESULTS)-offroad-11-14-filtered.json
+	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 --fusion-frames 10 \
+		--json $(RESULTS)-offroad-11-14-fusion-10.json
 	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 \
 		--json $(RESULTS)-offroad-11-14-single-frame-red.json
 	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter \
