@@ -50,13 +50,17 @@ model: venv
 	$(VENV)/bin/bevrender export --checkpoint $(SHIPPED_CKPT) --out models/bevrender_offroad.pt \
 		--card --eval-json $(EVAL_JSON) --command "make model"
 
-# The held-out worlds (seeds 1-20 are refused by training), made when missing or unfinished.
+# The held-out worlds (seeds 1-20 are refused by training), made when missing or unfinished:
+# four of 100 s and a long one (300 s, 920 m on a 1 km map) for the closed loop.
+LONG_WORLD := .cache/worlds/offroad-15-long
 eval-worlds: venv
 	for s in $(EVAL_SEEDS); do w=.cache/worlds/offroad-$$s; \
 		grep -qs "status: complete" $$w/world.yaml || $(VENV)/bin/bevrender simulate \
 		--preset offroad --seed $$s --frames 300 --out $$w; done
+	grep -qs "status: complete" $(LONG_WORLD)/world.yaml || $(VENV)/bin/bevrender simulate \
+		--preset offroad --seed 15 --frames 900 --map-size 1000 --out $(LONG_WORLD)
 
-# Every held-out evaluation the README and the model card quote (about 35 min on 2 cores),
+# Every held-out evaluation the README and the model card quote (about 45 min on 2 cores),
 # JSON in bench/results/, figures of world 11 in docs/images/eval/:
 # IPM with the node's defaults (filter), the network against IPM with the network's matcher
 # settings (no filter: the issue's criterion; and filtered: the node's closed loop), IPM with
@@ -76,6 +80,10 @@ evaluate: eval-worlds
 		--json $(RESULTS)-offroad-11-14-single-frame-red.json
 	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter \
 		--json $(RESULTS)-offroad-11-14-single-frame-luma.json
+	$(VENV)/bin/bevrender evaluate --world $(LONG_WORLD) --quiet --method ipm,vio \
+		--json $(RESULTS)-ipm-offroad-15-long.json
+	$(VENV)/bin/bevrender evaluate --world $(LONG_WORLD) --quiet --method bevrender,ipm,vio \
+		$(MODEL) --network-matching --json $(RESULTS)-offroad-15-long-filtered.json
 	$(VENV)/bin/bevrender evaluate --world .cache/worlds/offroad-11 --quiet \
 		--method bevrender,ipm,ipm-accum,vio $(MODEL) --plots docs/images/eval
 	$(VENV)/bin/bevrender card $(MODEL) --eval-json $(EVAL_JSON) --command "make model"
