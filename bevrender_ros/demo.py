@@ -62,6 +62,10 @@ def _ensure_world(world: Path, frames: int, seed: int) -> None:
     simulate(world, preset='offroad', seed=seed, frames=frames)
 
 
+#: How long the demo waits for the node to load the map (and model) and subscribe.
+NODE_START_TIMEOUT_S = 60.0
+
+
 def _executable(name: str) -> str:
     """A console script of this environment (the venv's bin, next to the interpreter)."""
     candidate = Path(sys.executable).parent / name
@@ -70,7 +74,8 @@ def _executable(name: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender demo``."""
-    from bevrender_ros.recording import read_truth
+    from bevrender_ros.calibration import load_cameras
+    from bevrender_ros.recording import read_truth, RecordingTopics
     from bevrender_ros.sim.simulate import SimError
     world = args.world
     try:
@@ -105,13 +110,25 @@ def run(args: argparse.Namespace) -> int:
     records: dict[str, list[tuple[int, SE2]]] = {'fix': [], 'filtered': []}
     try:
         recorder = _Recorder(env['ROS_DOMAIN_ID'], records)
-        time.sleep(2.0)  # let the node load the map and come up
+        # The node subscribes to its inputs once it has loaded the map (and model): frames
+        # played before that are lost, and a loaded machine can take longer than a fixed wait.
+        topics = RecordingTopics.for_rig(load_cameras(world / 'cameras.yaml'))
+        inputs = [*topics.cameras, topics.odom]
+        deadline = time.monotonic() + NODE_START_TIMEOUT_S
+        while not recorder.subscribed(inputs) and node.poll() is None \
+                and time.monotonic() < deadline:
+            recorder.spin(0.2)
         if node.poll() is not None:
             print(f'demo: the localizer exited with code {node.returncode}', file=sys.stderr)
             return 2
+        if not recorder.subscribed(inputs):
+            print(f'demo: the localizer did not subscribe to {inputs} within '
+                  f'{NODE_START_TIMEOUT_S:.0f} s', file=sys.stderr)
+            return 2
         t0 = time.monotonic()
         replay = subprocess.Popen([_executable('bevrender'), 'replay', str(world / 'bag'),
-                                   '--clock', '--rate', str(args.rate)], env=env)
+                                   '--clock', '--rate', str(args.rate),
+                                   '--wait-for', *inputs], env=env)
         while replay.poll() is None:
             recorder.spin(0.2)
         if replay.returncode != 0:
@@ -156,6 +173,10 @@ class _Recorder:
         self.node.create_subscription(PoseWithCovarianceStamped, '/localizer/filtered_pose',
                                       keep('filtered'), 50)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+
+    def subscribed(self, topics: list[str]) -> bool:
+        """Whether every topic has a subscriber in the ROS graph (the node's, once it is up)."""
+        return all(self.node.count_subscribers(t) > 0 for t in topics)
 
     def _on_diag(self, msg: Any) -> None:
         self.last_diagnostics = localizer_status([msg]) or self.last_diagnostics

@@ -36,6 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--exclude', nargs='+', default=[], help='do not play these topics')
     p.add_argument('--delay', type=float, default=0.5,
                    help='seconds to wait after creating publishers, for discovery')
+    p.add_argument('--wait-for', nargs='+', default=[], metavar='TOPIC',
+                   help='before playing, wait until each of these (played) topics has a '
+                        'subscriber, up to --wait-timeout seconds: messages sent before '
+                        'discovery completes are lost')
+    p.add_argument('--wait-timeout', type=float, default=30.0,
+                   help='seconds --wait-for waits at most (default 30), then plays anyway')
     p.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
                    help='publish a recorded topic under another name')
     p.set_defaults(func=run)
@@ -116,6 +122,8 @@ def run(args: argparse.Namespace) -> int:
                 from rclpy.qos import QoSProfile
                 from rosgraph_msgs.msg import Clock
                 clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(depth=1))
+            _wait_for_subscribers(node, publishers, conns, remap, args.wait_for,
+                                  args.wait_timeout)
             node.get_logger().info(f'playing {args.bag} ({len(conns)} topics) at {args.rate}x')
             time.sleep(args.delay)
             while True:
@@ -130,6 +138,26 @@ def run(args: argparse.Namespace) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _wait_for_subscribers(node: Any, publishers: dict[int, Any], conns: list[Any],
+                          remap: dict[str, str], topics: list[str], timeout_s: float) -> None:
+    """Block until each of ``topics`` (as published, after remapping) has a subscriber."""
+    if not topics:
+        return
+    by_topic = {remap.get(c.topic, c.topic): publishers[c.id] for c in conns}
+    unknown = [t for t in topics if t not in by_topic]
+    if unknown:
+        node.get_logger().warning(f'--wait-for: not played, not waited for: {unknown}')
+    waiting = [by_topic[t] for t in topics if t in by_topic]
+    end = time.monotonic() + timeout_s
+    while any(pub.get_subscription_count() == 0 for pub in waiting):
+        if time.monotonic() > end:
+            missing = [pub.topic_name for pub in waiting if pub.get_subscription_count() == 0]
+            node.get_logger().warning(f'no subscriber after {timeout_s:g} s on {missing}; '
+                                      'playing anyway')
+            return
+        time.sleep(0.05)
 
 
 def _play_once(reader: Any, conns: list[Any], publishers: dict[int, Any], clock_pub: Any,

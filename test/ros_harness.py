@@ -160,17 +160,19 @@ def play(peer: Peer, messages: list[tuple[str, str, int, bytes]], rate: float,
     from rclpy.qos import qos_profile_sensor_data
     from bevrender_ros.replay import message_class
     # Create every publisher first and wait until the node has matched it: messages sent during
-    # discovery are lost, and the test must not depend on that race.
-    seen: set[str] = set()
+    # discovery are lost, and the test must not depend on that race. A topic whose first
+    # messages the transform drops gets its publisher from the first message it keeps.
+    ready: set[str] = set()
     for topic, msgtype, t_ns, raw in messages:
-        if topic in seen:
+        if topic in ready:
             continue
-        seen.add(topic)
         out = transform(topic, raw, t_ns) if transform is not None else (topic, raw)
         if out is not None:
+            ready.add(topic)
             cls = message_class(msgtype) if isinstance(out[1], bytes) else type(out[1])
             pub = peer.publisher(out[0], cls, qos_profile_sensor_data)
             peer.spin_until(lambda: pub.get_subscription_count() > 0, 10.0)
+    peer.spin(0.2)  # the subscriber's side of the match may complete a little later
     t0_bag, t0 = messages[0][2], time.monotonic()
     for topic, msgtype, t_ns, raw in messages:
         payload: Any = raw

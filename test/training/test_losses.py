@@ -104,6 +104,14 @@ def test_every_frame_renders_match_the_recurrent_loop(tiny_world: Path) -> None:
         assert torch.allclose(renders[:, -1], net(images, motions), atol=1e-6)
 
 
+def _assert_same_learned_weights(expected: dict[str, torch.Tensor],
+                                 actual: dict[str, torch.Tensor]) -> None:
+    """Equal parameters; batch-norm statistics are left out (they move even at LR 0)."""
+    for name, value in expected.items():
+        if 'running' not in name and 'num_batches' not in name:
+            assert torch.allclose(value, actual[name], atol=1e-6), name
+
+
 def test_training_with_every_frame_ncc_loss_and_init_from(tiny_world: Path,
                                                           tmp_path: Path) -> None:
     first = tiny_config(tmp_path / 'first', tiny_world, max_steps=3)
@@ -116,11 +124,9 @@ def test_training_with_every_frame_ncc_loss_and_init_from(tiny_world: Path,
     logs: list[str] = []
     summary = train(cfg, progress=False, log=logs.append)
     assert any('initialised from' in line for line in logs)
-    # A vanishing LR: the run starts from, and keeps, the first run's weights (BN statistics
-    # move); a fresh initialisation would differ everywhere.
-    for name, value in start.items():
-        if 'running' not in name and 'num_batches' not in name:
-            assert torch.allclose(value, summary['weights'][name], atol=1e-6), name
+    # A vanishing LR: the run starts from, and keeps, the first run's weights; a fresh
+    # initialisation would differ everywhere.
+    _assert_same_learned_weights(start, summary['weights'])
     lines = (Path(cfg['run_dir']) / 'metrics.jsonl').read_text().splitlines()
     losses = [json.loads(x)['loss'] for x in lines if '"train"' in x]
     assert losses and all(0.0 < x < 1.2 for x in losses), losses
@@ -140,9 +146,7 @@ def test_init_from_an_exported_model_starts_from_its_weights(tiny_world: Path,
     logs: list[str] = []
     summary = train(cfg, progress=False, log=logs.append)
     assert any('exported model, 2 training steps' in line for line in logs)
-    for name, value in start.items():
-        if 'running' not in name and 'num_batches' not in name:
-            assert torch.allclose(value, summary['weights'][name], atol=1e-6), name
+    _assert_same_learned_weights(start, summary['weights'])
     exported.write_bytes(exported.read_bytes()[:5000])      # truncated: a clear error
     with pytest.raises(ValueError, match='tiny.pt: not a readable checkpoint'):
         train(tiny_config(tmp_path / 'third', tiny_world, max_steps=1,
