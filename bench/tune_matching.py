@@ -99,8 +99,7 @@ def main() -> None:
     out.write_text(json.dumps({'provenance': provenance(), 'world': str(args.world),
                                'method': args.method, 'search_m': args.search_m,
                                'min_sharpness': args.min_sharpness, 'filter': args.filter,
-                               'rows': rows,
-                               'best': best}, indent=2))
+                               'rows': rows, 'best': best}, indent=2))
     print(f'wrote {out}')
 
 

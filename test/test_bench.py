@@ -113,16 +113,20 @@ def test_quick_bench_times_the_network_paths(tiny_world: Path, tmp_path: Path) -
         assert row['stages']['network']['median_ms'] > 0.0, row['name']
 
 
-def test_tune_matching_reports_every_combination(tiny_world: Path, tmp_path: Path) -> None:
+def _tune_matching(world: Path, out: Path, *args: str) -> dict[str, Any]:
+    """Run ``bench/tune_matching.py`` on ``world`` with IPM; its JSON record."""
     import subprocess
     import sys
-    out = tmp_path / 'tune.json'
     root = Path(__file__).resolve().parents[1]
     subprocess.run([sys.executable, str(root / 'bench' / 'tune_matching.py'), '--world',
-                    str(tiny_world), '--method', 'ipm', '--weights', 'luma', '1,0,0',
-                    '--fusion', '1', '4', '--json', str(out)], check=True, cwd=root,
-                   capture_output=True, text=True, timeout=300)
-    record = json.loads(out.read_text())
+                    str(world), '--method', 'ipm', *args, '--json', str(out)], check=True,
+                   cwd=root, capture_output=True, text=True, timeout=300)
+    return json.loads(out.read_text())
+
+
+def test_tune_matching_reports_every_combination(tiny_world: Path, tmp_path: Path) -> None:
+    record = _tune_matching(tiny_world, tmp_path / 'tune.json', '--weights', 'luma', '1,0,0',
+                            '--fusion', '1', '4')
     combos = {(r['weights'], r['fusion_frames']) for r in record['rows']}
     assert combos == {('luma', 1.0), ('luma', 4.0), ('1,0,0', 1.0), ('1,0,0', 4.0)}
     for row in record['rows']:  # an accepted fix is its peak: never more fixes than peaks
@@ -132,15 +136,8 @@ def test_tune_matching_reports_every_combination(tiny_world: Path, tmp_path: Pat
 
 def test_tune_matching_in_the_closed_loop_ranks_by_the_filtered_error(tiny_world: Path,
                                                                       tmp_path: Path) -> None:
-    import subprocess
-    import sys
-    out = tmp_path / 'tune.json'
-    root = Path(__file__).resolve().parents[1]
-    subprocess.run([sys.executable, str(root / 'bench' / 'tune_matching.py'), '--world',
-                    str(tiny_world), '--method', 'ipm', '--min-sigma', '0.5', '3', '--filter',
-                    '--json', str(out)], check=True, cwd=root, capture_output=True, text=True,
-                   timeout=300)
-    record = json.loads(out.read_text())
+    record = _tune_matching(tiny_world, tmp_path / 'tune.json', '--min-sigma', '0.5', '3',
+                            '--filter')
     assert record['filter'] is True
     assert [r['min_sigma_m'] for r in record['rows']] == [0.5, 3.0]
     assert record['best'] == min(record['rows'], key=lambda r: r['filtered_mean_m'])
