@@ -62,6 +62,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from bevrender_ros.calibration import load_cameras
+from bevrender_ros.errors import BevrenderError
 from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
@@ -603,7 +604,7 @@ def run_cli(args: argparse.Namespace) -> int:
         record = run_bench(args.world, model, quick=args.quick, network=not args.no_network,
                            warmup=args.warmup, rounds=args.rounds,
                            progress=sys.stderr.isatty(), only=only)
-    except ValueError as exc:
+    except (BevrenderError, ValueError) as exc:
         print(f'bevrender bench: {exc}', file=sys.stderr)
         return 2
     print(format_table(record))

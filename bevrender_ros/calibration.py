@@ -24,11 +24,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from bevrender_ros.errors import CalibrationError
 from bevrender_ros.geometry import PinholeCamera, camera_mount
-
-
-class CalibrationError(ValueError):
-    """A calibration file is missing or malformed."""
 
 
 def load_cameras(path: str | Path) -> list[PinholeCamera]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bevrender_ros.errors import BevrenderError
 from bevrender_ros.runtime import configure_process
 
 
@@ -31,10 +32,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``bevrender`` console script."""
+    """Entry point of the ``bevrender`` console script.
+
+    Bad input anywhere below (a :class:`~bevrender_ros.errors.BevrenderError`) ends the command
+    with its one-line message and exit code 2, never a traceback.
+    """
     configure_process()  # before torch loads
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except BevrenderError as exc:
+        print(f'bevrender {args.command}: {exc}', file=sys.stderr)
+        return 2
 
 
 if __name__ == '__main__':

@@ -14,6 +14,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from bevrender_ros.errors import ImageDecodeError
+
 #: encoding -> (channels, numpy dtype, conversion to RGB or None for already-RGB)
 _ENCODINGS: dict[str, tuple[int, str, int | None]] = {
     'rgb8': (3, 'u1', None),
@@ -57,10 +59,6 @@ def to_gray(rgb: np.ndarray, weights: tuple[float, float, float] = LUMA_WEIGHTS)
 
 #: Refuse images larger than this many pixels (a garbage header must not allocate gigabytes).
 MAX_PIXELS = 50_000_000
-
-
-class ImageDecodeError(ValueError):
-    """An image message cannot be decoded; the message says which field is wrong."""
 
 
 def decode_image(msg: Any) -> np.ndarray:

@@ -23,6 +23,7 @@ from typing import Protocol
 
 import numpy as np
 
+from bevrender_ros.errors import NotInitialized
 from bevrender_ros.filtering import CorrectionFilter, FilterConfig
 from bevrender_ros.frames import Frame
 from bevrender_ros.fusion import SurfaceFusion
@@ -52,10 +53,6 @@ class BevRenderer(Protocol):
 
     def reset(self) -> None:
         """Forget any temporal state (window, history)."""
-
-
-class NotInitialized(RuntimeError):
-    """No initial pose yet: the localizer does not know where on the map to search."""
 
 
 @dataclass

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 import yaml
 
+from bevrender_ros.errors import MapError
 from bevrender_ros.geometry import SE2
 
 #: Default refusal limit for map rasters, checked before any pixel is decoded (20k x 20k RGB).
@@ -49,10 +50,6 @@ _KEY_PROJECTED_CRS = 3072
 _MODEL_TYPE_PROJECTED = 1
 _RASTER_PIXEL_IS_AREA = 1
 _RASTER_PIXEL_IS_POINT = 2
-
-
-class MapError(ValueError):
-    """A map file is missing, corrupt, unsupported, or a request falls outside the map."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -8,11 +8,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from bevrender_ros.errors import MessageError
 from bevrender_ros.geometry import SE2, yaw_from_quaternion
-
-
-class MessageError(ValueError):
-    """A message carries values the localizer must not use (NaN, non-rotation, ...)."""
 
 
 def pose_to_se2(pose: Any, what: str = 'pose') -> SE2:

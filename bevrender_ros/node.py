@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from bevrender_ros.calibration import CalibrationError
+from bevrender_ros.errors import BevrenderError
 from bevrender_ros.frames import Frame, FrameAssembler
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import ImageDecodeError, image_fields
@@ -26,7 +26,7 @@ from bevrender_ros.localizer import FrameResult, NotInitialized
 from bevrender_ros.maps import MapError
 from bevrender_ros.messages import MessageError, pose_to_se2
 from bevrender_ros.runtime import configure_process
-from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
+from bevrender_ros.params import PARAMS, settings_from_values
 from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters, covariance6,
                                     FrameMailbox, pose_msg_fields, STALE_WINDOW_S)
 from bevrender_ros.sync import stamp_to_ns
@@ -383,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     try:
         node = _build_node_class()()
-    except (ConfigError, MapError, CalibrationError, ValueError, OSError) as exc:
+    except (BevrenderError, ValueError, OSError) as exc:
         print(f'localizer: cannot start: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2

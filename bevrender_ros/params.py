@@ -12,15 +12,12 @@ import math
 from pathlib import Path
 from typing import Any
 
+from bevrender_ros.errors import ConfigError
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.registration import MatcherConfig
 
 _MATCHER = MatcherConfig()
-
-
-class ConfigError(ValueError):
-    """A node parameter has a wrong type or value."""
 
 
 @dataclass(frozen=True)

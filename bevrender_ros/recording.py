@@ -12,6 +12,7 @@ from typing import Any, Iterator
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
 
+from bevrender_ros.errors import RecordingError
 from bevrender_ros.frames import Frame, FrameAssembler
 from bevrender_ros.geometry import PinholeCamera
 from bevrender_ros.messages import MessageError, pose_to_se2
@@ -19,10 +20,6 @@ from bevrender_ros.sync import PoseBuffer, stamp_to_ns
 
 DEFAULT_ODOM_TOPIC = '/vio/odom'
 DEFAULT_TRUTH_TOPIC = '/ground_truth/pose'
-
-
-class RecordingError(ValueError):
-    """A recording is missing, unreadable or lacks a needed topic."""
 
 
 @dataclass(frozen=True)

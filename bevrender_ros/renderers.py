@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bevrender_ros.errors import ConfigError
 from bevrender_ros.geometry import BevGeometry, PinholeCamera
 from bevrender_ros.ipm import AccumulatingIpm, IpmRenderer
 from bevrender_ros.localizer import BevRenderer
@@ -34,6 +35,6 @@ def make_renderer(method: str, cameras: list[PinholeCamera], model_path: Path | 
     if method == 'bevrender':
         from bevrender_ros.model.renderer import ModelRenderer  # torch only when needed
         if model_path is None:
-            raise ValueError('method bevrender needs --model PATH (an exported TorchScript file)')
+            raise ConfigError('method bevrender needs --model PATH (an exported TorchScript file)')
         return ModelRenderer.load(model_path, cameras)
     raise ValueError(f'unknown method {method!r}; expected one of {", ".join(RENDERERS)}')

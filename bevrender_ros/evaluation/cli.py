@@ -7,13 +7,12 @@ import json
 from pathlib import Path
 import sys
 
-from bevrender_ros.calibration import CalibrationError
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence, METHODS, MethodRun
+from bevrender_ros.errors import BevrenderError
 from bevrender_ros.filtering import FilterConfig
-from bevrender_ros.maps import load_map, MapError
+from bevrender_ros.maps import load_map
 from bevrender_ros.params import NETWORK_MATCHING
 from bevrender_ros.provenance import provenance
-from bevrender_ros.recording import RecordingError
 from bevrender_ros.registration import MatcherConfig
 
 
@@ -137,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
             results[seq.name] = runs
             if args.plots:
                 _write_plots(args.plots, seq.name, runs, geo_map)
-    except (MapError, RecordingError, CalibrationError, ValueError) as exc:
+    except (BevrenderError, ValueError) as exc:  # ValueError: MatcherConfig, world.yaml checks
         print(f'bevrender evaluate: {exc}', file=sys.stderr)
         return 2
     print(format_table(results))

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from bevrender_ros.calibration import cameras_to_dict
+from bevrender_ros.errors import ModelLoadError
 from bevrender_ros.geometry import BevGeometry, PinholeCamera
 from bevrender_ros.model.network import BevRenderNet
 from bevrender_ros.model.preprocess import normalisation_dict
@@ -40,10 +41,6 @@ FORMAT = 'bevrender_ros.torchscript'
 FORMAT_VERSION = 1
 _RESERVED = ('format', 'format_version', 'geometry', 'cameras', 'input', 'model_config',
              'parameters')
-
-
-class ModelLoadError(RuntimeError):
-    """An exported model is missing, unreadable or does not fit the expected rig / geometry."""
 
 
 def git_revision(path: str | Path | None = None) -> str:

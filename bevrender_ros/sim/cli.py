@@ -54,7 +54,8 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``bevrender simulate``; returns the exit code (2 for user errors)."""
-    from bevrender_ros.sim.simulate import SimError, simulate
+    from bevrender_ros.errors import BevrenderError
+    from bevrender_ros.sim.simulate import simulate
 
     def log(msg: str) -> None:
         if not args.quiet:
@@ -68,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         if args.preview:
             from bevrender_ros.sim.preview import save_preview
             save_preview(args.out, args.preview, frame=args.preview_frame)
-    except SimError as exc:
+    except BevrenderError as exc:
         print(f'bevrender simulate: error: {exc}', file=sys.stderr)
         return 2
     if not args.quiet:

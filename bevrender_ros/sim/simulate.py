@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from bevrender_ros.calibration import save_cameras
+from bevrender_ros.errors import SimError
 from bevrender_ros.geometry import camera_mount, PinholeCamera, rotation_from_rpy, se3
 from bevrender_ros.maps import GeoMap, load_map, MapError, save_geotiff
 from bevrender_ros.sim import bagwriter as bw
@@ -48,10 +49,6 @@ BASE_TIME_NS = 1_718_467_200 * 1_000_000_000
 #: Ground height of the map's z = 0 above the WGS84 ellipsoid (m); Pittsburgh is ~300 m.
 BASE_ALTITUDE_M = 300.0
 _LATENCY_NS = {'image': 15_000_000, 'odom': 3_000_000, 'gt': 1_000_000}
-
-
-class SimError(ValueError):
-    """A user error: bad output directory, unusable map image, impossible parameters."""
 
 
 @dataclass

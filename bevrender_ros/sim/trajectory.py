@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from bevrender_ros.errors import TrajectoryError
 from bevrender_ros.geometry import SE2, rotation_from_rpy, se3, wrap_angle
 from bevrender_ros.sim.noise import noise_1d
 from bevrender_ros.sim.presets import TrajectoryParams
@@ -23,10 +24,6 @@ from bevrender_ros.sim.world import Terrain
 DT = 0.02
 _WHEELBASE_HALF = 1.2   # m, front/back contact points for pitch
 _TRACK_HALF = 0.8       # m, left/right contact points for roll
-
-
-class TrajectoryError(RuntimeError):
-    """No trajectory fits the map with the requested margin."""
 
 
 @dataclass

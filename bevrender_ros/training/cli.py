@@ -118,10 +118,11 @@ def run_export(args: argparse.Namespace) -> int:
 
 def run_card(args: argparse.Namespace) -> int:
     """``bevrender card``: the card of an exported model; returns the exit code."""
-    from bevrender_ros.model.export import load_exported, ModelLoadError
+    from bevrender_ros.errors import BevrenderError
+    from bevrender_ros.model.export import load_exported
     try:
         _module, meta = load_exported(args.model)
-    except ModelLoadError as exc:
+    except BevrenderError as exc:
         print(f'bevrender card: {exc}', file=sys.stderr)
         return 2
     return _write_card(args.model, meta, args.eval_json, args.command)

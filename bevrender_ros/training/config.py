@@ -25,6 +25,8 @@ from typing import Any
 
 import yaml
 
+from bevrender_ros.errors import ConfigError
+
 DEFAULTS: dict[str, Any] = {
     'seed': 0,
     'run_dir': 'checkpoints/run',
@@ -77,10 +79,6 @@ DEFAULTS: dict[str, Any] = {
         'prior': 'vio',          # vio: T_map_odom from the first frame's truth, then VIO
     },
 }
-
-
-class ConfigError(ValueError):
-    """A bad configuration file or override (the message names the key)."""
 
 
 def _merge(base: dict[str, Any], new: dict[str, Any], where: str) -> None:

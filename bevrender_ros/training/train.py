@@ -42,6 +42,7 @@ from torch import nn
 from tqdm import tqdm
 
 from bevrender_ros.calibration import cameras_to_dict
+from bevrender_ros.errors import BevrenderError
 from bevrender_ros.geometry import BevGeometry, PinholeCamera
 from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.model.config import BevRenderConfig
@@ -534,7 +535,7 @@ def run_train(args: argparse.Namespace) -> int:
     try:
         cfg = load_config(args.config, overrides)
         train(cfg, args.resume, progress=not args.no_progress)
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
+    except (BevrenderError, FileNotFoundError, ValueError) as exc:
         print(f'bevrender train: {exc}', file=sys.stderr)
         return 2
     finally:
