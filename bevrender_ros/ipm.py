@@ -135,12 +135,13 @@ class AccumulatingIpm:
 
     Older frames fill what the current cameras do not see (behind and beside the vehicle); where
     several frames overlap, the newest one wins, because VIO drift makes old content less
-    trustworthy.
+    trustworthy. ``frames`` has no default here: :func:`bevrender_ros.renderers.make_renderer`
+    passes the one default (``WINDOW_FRAMES``, the node's ``window_frames``).
     """
 
     name = 'ipm-accum'
 
-    def __init__(self, renderer: IpmRenderer, frames: int = 10) -> None:
+    def __init__(self, renderer: IpmRenderer, frames: int) -> None:
         if frames < 1:
             raise ValueError(f'frames must be >= 1, got {frames}')
         self.renderer = renderer

@@ -16,6 +16,7 @@ from bevrender_ros.errors import ConfigError
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.registration import MatcherConfig
+from bevrender_ros.renderers import WINDOW_FRAMES, WINDOW_SECONDS
 
 _MATCHER = MatcherConfig()
 
@@ -58,9 +59,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               choices=('bevrender', 'ipm', 'ipm-accum')),
     ParamSpec('model_path', '', 'Exported TorchScript model (bevrender export); its BEV '
               'geometry and camera calibration must match cameras_file.'),
-    ParamSpec('window_frames', 5, 'Frames in the rolling window (bevrender, ipm-accum).',
+    ParamSpec('window_frames', WINDOW_FRAMES, 'Frames in the rolling window (bevrender, '
+              'ipm-accum).',
               min_value=1, max_value=50),
-    ParamSpec('window_seconds', 5.0, 'Longest time span of the rolling window (s).',
+    ParamSpec('window_seconds', WINDOW_SECONDS, 'Longest time span of the rolling window (s).',
               min_value=0.1),
     # --- registration --------------------------------------------------------------------------
     # Defaults come from MatcherConfig, so the node and `bevrender evaluate` agree.

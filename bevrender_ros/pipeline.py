@@ -99,7 +99,8 @@ def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCame
     cameras = load_cameras(settings['cameras_file'])
     model = Path(settings['model_path']) if settings['model_path'] else None
     renderer = make_renderer(settings['renderer'], cameras, model,
-                             accumulate_frames=settings['window_frames'])
+                             accumulate_frames=settings['window_frames'],
+                             window_seconds=settings['window_seconds'])
     return Localizer(geo_map, renderer, settings.matcher, settings.filter), cameras
 
 

@@ -11,11 +11,17 @@ from bevrender_ros.localizer import BevRenderer
 
 #: Renderer names.
 RENDERERS = ('bevrender', 'ipm', 'ipm-accum')
+#: Defaults of the rolling window, the one source for the node's ``window_frames`` and
+#: ``window_seconds`` parameters (:mod:`bevrender_ros.params`), ``bevrender evaluate`` and the
+#: renderers' own defaults: frames fused by ``ipm-accum``, and the longest gap between frames
+#: (s) over which the network keeps its recurrent state.
+WINDOW_FRAMES = 10
+WINDOW_SECONDS = 5.0
 
 
 def make_renderer(method: str, cameras: list[PinholeCamera], model_path: Path | None = None,
-                  geometry: BevGeometry | None = None, accumulate_frames: int = 10
-                  ) -> BevRenderer:
+                  geometry: BevGeometry | None = None, accumulate_frames: int = WINDOW_FRAMES,
+                  window_seconds: float = WINDOW_SECONDS) -> BevRenderer:
     """The BEV renderer behind a name.
 
     Args:
@@ -25,7 +31,9 @@ def make_renderer(method: str, cameras: list[PinholeCamera], model_path: Path | 
             geometry, and its cameras must match ``cameras``.
         geometry: output raster of the IPM renderers (default: :class:`BevGeometry` defaults,
             224 px at 0.229 m/px like the network's render).
-        accumulate_frames: frames fused by ``ipm-accum``.
+        accumulate_frames: frames fused by ``ipm-accum`` (the node's ``window_frames``).
+        window_seconds: a longer gap between frames resets the network's state (``bevrender``;
+            the node's ``window_seconds``).
     """
     geometry = geometry or BevGeometry()
     if method == 'ipm':
@@ -36,5 +44,5 @@ def make_renderer(method: str, cameras: list[PinholeCamera], model_path: Path | 
         from bevrender_ros.model.renderer import ModelRenderer  # torch only when needed
         if model_path is None:
             raise ConfigError('method bevrender needs --model PATH (an exported TorchScript file)')
-        return ModelRenderer.load(model_path, cameras)
+        return ModelRenderer.load(model_path, cameras, window_seconds=window_seconds)
     raise ValueError(f'unknown method {method!r}; expected one of {", ".join(RENDERERS)}')

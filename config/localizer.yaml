@@ -28,7 +28,7 @@ localizer:
     # Exported TorchScript model (bevrender export); its BEV geometry and camera calibration must match cameras_file.
     model_path: ''
     # Frames in the rolling window (bevrender, ipm-accum).
-    window_frames: 5
+    window_frames: 10
     # Longest time span of the rolling window (s).
     window_seconds: 5.0
     # Side of the square search region around the prior (m).

@@ -48,6 +48,7 @@ import torch
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.model.export import load_exported, ModelLoadError
 from bevrender_ros.model.preprocess import normalize_tensor, prepare_images
+from bevrender_ros.renderers import WINDOW_SECONDS
 
 
 class ModelRenderer:
@@ -68,7 +69,7 @@ class ModelRenderer:
     name = 'bevrender'
 
     def __init__(self, module: Any, geometry: BevGeometry, input_size: tuple[int, int],
-                 num_views: int, window_seconds: float = 5.0, threads: int | None = 1,
+                 num_views: int, window_seconds: float = WINDOW_SECONDS, threads: int | None = 1,
                  metadata: dict[str, Any] | None = None) -> None:
         self.module = module
         self.geometry = geometry
@@ -88,7 +89,7 @@ class ModelRenderer:
     @staticmethod
     def load(path: str | Path, cameras: Sequence[PinholeCamera] | None = None,
              expected_geometry: BevGeometry | None = None, threads: int | None = 1,
-             window_seconds: float = 5.0) -> ModelRenderer:
+             window_seconds: float = WINDOW_SECONDS) -> ModelRenderer:
         """Load an exported model (:func:`bevrender_ros.model.export.load_exported`).
 
         Args:
