@@ -9,17 +9,27 @@ Map pixel convention: ``(u, v)`` = (column, row), pixel centres at integers, row
 The centre of pixel (0, 0) lies at ``(corner_e + res/2, corner_n - res/2)`` where
 ``(corner_e, corner_n)`` is the north-west corner of the raster (GeoTIFF "PixelIsArea").
 
-Supported files:
+Pixels are either an array in memory or a :class:`~bevrender_ros.map_sources.WindowedRaster`
+that reads only the tiles a crop needs, through a small LRU cache (memory independent of the
+map's size, nothing decoded at start-up). Both go through :func:`crop_heading_up`, the one crop
+function of the package (training labels and the registration search region alike).
 
-* GeoTIFF (``.tif``/``.tiff``) with ModelPixelScale + ModelTiepoint (or an axis-aligned
-  ModelTransformation) and a projected EPSG code in the GeoKeyDirectory.
-* PNG/JPG + YAML sidecar (``map.yaml``)::
+Supported sources (:func:`load_map`):
+
+* a GeoTIFF (``.tif``/``.tiff``: tiled or striped, BigTIFF, Cloud-Optimized with overviews),
+  a GDAL VRT (``.vrt``), or a folder of GeoTIFF tiles read as one mosaic; read window by window
+  with GDAL (``rasterio``). Any projected CRS in metres; nodata values, alpha bands and
+  internal masks become the validity mask; rotated rasters are refused.
+* PNG/JPG + YAML sidecar (``map.yaml``), decoded into memory::
 
       image: ortho.png          # relative to the YAML file
       resolution: 0.229         # m/px
       corner_utm: [589000.0, 4477000.0]   # easting, northing of the NORTH-WEST corner
       crs: EPSG:32617
       origin_utm: [589000.0, 4476300.0]   # optional; default: south-west corner
+
+``load_map(..., resolution=r)`` resamples a file source to ``r`` m/px on read (the node asks
+for the BEV's resolution, so the matcher always works at it).
 """
 
 from __future__ import annotations
@@ -27,70 +37,82 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Callable, Iterator
 
 import cv2
 import numpy as np
 import yaml
 
 from bevrender_ros.geometry import SE2
+from bevrender_ros.images import to_gray
+from bevrender_ros.map_sources import (check_projected_crs, DEFAULT_CACHE_TILES,
+                                       DEFAULT_MAX_PIXELS, DerivedRaster, erode_valid,
+                                       FileMosaic, MapError, read_header, TILE_PX,
+                                       WindowedRaster)
 
-#: Default refusal limit for map rasters, checked before any pixel is decoded (20k x 20k RGB).
-DEFAULT_MAX_PIXELS = 400_000_000
+#: Suffixes of the files of a tile folder.
+TILE_SUFFIXES = ('.tif', '.tiff')
 
-# GeoTIFF tag and key numbers (GeoTIFF 1.1 specification).
+# GeoTIFF tag and key numbers (GeoTIFF 1.1 specification), for writing.
 _TAG_PIXEL_SCALE = 33550
 _TAG_TIEPOINT = 33922
-_TAG_TRANSFORMATION = 34264
 _TAG_GEOKEYS = 34735
 _KEY_MODEL_TYPE = 1024
 _KEY_RASTER_TYPE = 1025
 _KEY_PROJECTED_CRS = 3072
 _MODEL_TYPE_PROJECTED = 1
 _RASTER_PIXEL_IS_AREA = 1
-_RASTER_PIXEL_IS_POINT = 2
 
-
-class MapError(ValueError):
-    """A map file is missing, corrupt, unsupported, or a request falls outside the map."""
+__all__ = ['crop_heading_up', 'DEFAULT_MAX_PIXELS', 'GeoMap', 'load_map', 'MapError',
+           'matching_map', 'save_geotiff', 'save_image_yaml', 'split_into_tiles',
+           'write_geotiff_tiles']
 
 
 @dataclass(frozen=True, eq=False)
 class GeoMap:
-    """A north-up georeferenced RGB raster.
+    """A north-up georeferenced raster (RGB; the matcher's copy is single-channel).
 
     Attributes:
-        image: ``(H, W, 3)`` uint8 RGB, row 0 = north. Never copied by this class.
+        image: ``(H, W, 3)`` uint8 RGB, row 0 = north: an array (never copied by this class)
+            or a :class:`~bevrender_ros.map_sources.WindowedRaster` (array-like, read window
+            by window).
         resolution: metres per pixel (square pixels).
         corner_utm: (easting, northing) of the raster's north-west corner, in ``crs``.
-        crs: e.g. ``'EPSG:32617'`` (UTM 17N).
+        crs: e.g. ``'EPSG:32617'`` (UTM 17N), or WKT.
         origin_utm: (easting, northing) of the ``map`` frame origin, in ``crs``.
         source: where the map came from (for messages).
+        valid: ``(H, W)`` bool of an in-memory image, False where it holds no data; None = all
+            valid (a windowed raster carries its own mask).
     """
 
-    image: np.ndarray
+    image: np.ndarray | WindowedRaster
     resolution: float
     corner_utm: tuple[float, float]
     crs: str
     origin_utm: tuple[float, float]
     source: str = '<memory>'
+    valid: np.ndarray | None = None
 
     @staticmethod
-    def create(image: np.ndarray, resolution: float, corner_utm: tuple[float, float], crs: str,
-               origin_utm: tuple[float, float] | None = None, source: str = '<memory>'
-               ) -> GeoMap:
+    def create(image: np.ndarray | WindowedRaster, resolution: float,
+               corner_utm: tuple[float, float], crs: str,
+               origin_utm: tuple[float, float] | None = None, source: str = '<memory>',
+               valid: np.ndarray | None = None) -> GeoMap:
         """Validate and build a map; ``origin_utm`` defaults to the south-west corner."""
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise MapError(f'{source}: expected an (H, W, 3) uint8 RGB image, got '
                            f'{image.dtype} {image.shape}')
+        if valid is not None and (valid.shape != image.shape[:2] or valid.dtype != bool):
+            raise MapError(f'{source}: valid must be an (H, W) bool mask, got {valid.dtype} '
+                           f'{valid.shape}')
         if not (resolution > 0 and math.isfinite(resolution)):
             raise MapError(f'{source}: resolution must be a positive number, got {resolution}')
-        _check_crs(crs, source)
+        check_projected_crs(crs, source)
         corner = (float(corner_utm[0]), float(corner_utm[1]))
         if origin_utm is None:
             origin_utm = (corner[0], corner[1] - image.shape[0] * resolution)
         return GeoMap(image, float(resolution), corner, crs,
-                      (float(origin_utm[0]), float(origin_utm[1])), source)
+                      (float(origin_utm[0]), float(origin_utm[1])), source, valid)
 
     # --- sizes ---------------------------------------------------------------------------------
     @property
@@ -104,12 +126,28 @@ class GeoMap:
         return int(self.image.shape[1])
 
     @property
+    def windowed(self) -> bool:
+        """Whether the pixels are read window by window (not held in memory)."""
+        return isinstance(self.image, WindowedRaster)
+
+    @property
     def bounds_map(self) -> tuple[float, float, float, float]:
         """(x_min, y_min, x_max, y_max) of the raster in the ``map`` frame (m)."""
         x0 = self.corner_utm[0] - self.origin_utm[0]
         y1 = self.corner_utm[1] - self.origin_utm[1]
         return (x0, y1 - self.height_px * self.resolution,
                 x0 + self.width_px * self.resolution, y1)
+
+    def read(self, v0: int, v1: int, u0: int, u1: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Pixel rows ``v0:v1``, columns ``u0:u1`` (inside the raster) and their validity.
+
+        Returns ``(pixels, valid)``: a view (in-memory image) or a new array (windowed), and
+        an ``(h, w)`` bool mask or None when every pixel of the window is valid.
+        """
+        if isinstance(self.image, WindowedRaster):
+            return self.image.read(v0, v1, u0, u1)
+        valid = None if self.valid is None else self.valid[v0:v1, u0:u1]
+        return self.image[v0:v1, u0:u1], (None if valid is None or valid.all() else valid)
 
     # --- transforms ----------------------------------------------------------------------------
     def map_to_pixel(self, xy: np.ndarray) -> np.ndarray:
@@ -152,7 +190,8 @@ def crop_heading_up(geo_map: GeoMap, pose: SE2, size_px: int, resolution: float,
     the pose at the centre (shifted by ``centre_offset_m = (forward, left)`` metres).
 
     Args:
-        geo_map: the map; only the needed window is read (no copy of the raster).
+        geo_map: the map; only the window under the crop is read (a view of an in-memory
+            raster, the cached tiles of a windowed one).
         pose: vehicle pose in ``map`` (x, y in m, ROS yaw in rad).
         size_px: side of the output in pixels.
         resolution: output metres per pixel (may differ from the map's).
@@ -160,8 +199,9 @@ def crop_heading_up(geo_map: GeoMap, pose: SE2, size_px: int, resolution: float,
         interpolation: an OpenCV interpolation flag (bilinear by default).
 
     Returns:
-        ``image`` ``(size_px, size_px, 3)`` uint8 and ``valid`` ``(size_px, size_px)`` bool, False
-        where the crop reaches beyond the raster (those pixels are black).
+        ``image`` ``(size_px, size_px[, 3])`` uint8 and ``valid`` ``(size_px, size_px)`` bool,
+        False where the crop reaches beyond the raster or onto its nodata/alpha-masked pixels
+        (those pixels are black).
 
     Raises:
         MapError: when the crop centre lies outside the map.
@@ -200,141 +240,120 @@ def crop_heading_up(geo_map: GeoMap, pose: SE2, size_px: int, resolution: float,
     v0 = int(max(0, math.floor(corners[:, 1].min()) - 1))
     u1 = int(min(w, math.ceil(corners[:, 0].max()) + 2))
     v1 = int(min(h, math.ceil(corners[:, 1].max()) + 2))
-    window = geo_map.image[v0:v1, u0:u1]
+    window, window_valid = geo_map.read(v0, v1, u0, u1)
     a_win = a.copy()
     a_win[0, 2] -= u0
     a_win[1, 2] -= v0
-    image = cv2.warpAffine(window, a_win, (size_px, size_px),
-                           flags=interpolation | cv2.WARP_INVERSE_MAP,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
+    warp = {'flags': interpolation | cv2.WARP_INVERSE_MAP, 'borderMode': cv2.BORDER_CONSTANT}
+    image = cv2.warpAffine(window, a_win, (size_px, size_px), borderValue=(0, 0, 0), **warp)
     # Valid where the source point lies inside the raster (analytic, no mask raster needed).
     # The crop is a convex quadrilateral in the raster: all four corners inside = all inside.
     if ((corners[:, 0] >= 0) & (corners[:, 0] <= w - 1) & (corners[:, 1] >= 0)
             & (corners[:, 1] <= h - 1)).all():
-        return image, np.ones((size_px, size_px), bool)
-    grid = np.arange(size_px, dtype=np.float32)
-    src_u = a[0, 0] * grid[None, :] + a[0, 1] * grid[:, None] + np.float32(a[0, 2])
-    src_v = a[1, 0] * grid[None, :] + a[1, 1] * grid[:, None] + np.float32(a[1, 2])
-    valid = (src_u >= 0) & (src_u <= w - 1) & (src_v >= 0) & (src_v <= h - 1)
+        valid = np.ones((size_px, size_px), bool)
+    else:
+        grid = np.arange(size_px, dtype=np.float32)
+        src_u = a[0, 0] * grid[None, :] + a[0, 1] * grid[:, None] + np.float32(a[0, 2])
+        src_v = a[1, 0] * grid[None, :] + a[1, 1] * grid[:, None] + np.float32(a[1, 2])
+        valid = (src_u >= 0) & (src_u <= w - 1) & (src_v >= 0) & (src_v <= h - 1)
+    if window_valid is not None:
+        # Nodata/alpha: an output pixel is valid only when every source pixel it interpolates
+        # is (the warped 0/255 mask stays 255 only then); it is black like off-map pixels.
+        flag = cv2.INTER_NEAREST if interpolation == cv2.INTER_NEAREST else cv2.INTER_LINEAR
+        data = cv2.warpAffine(window_valid.astype(np.uint8) * np.uint8(255), a_win,
+                              (size_px, size_px), flags=flag | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        valid &= data == 255
+        image[~valid] = 0
     return image, valid
+
+
+# --- the matcher's single-channel map ---------------------------------------------------------
+def gaussian_radius_px(sigma_px: float) -> int:
+    """Half-width of the kernel ``cv2.GaussianBlur(float32, (0, 0), sigma)`` uses (px)."""
+    return (int(round(sigma_px * 4 * 2 + 1)) | 1) // 2 if sigma_px > 0 else 0
+
+
+def matching_map(geo_map: GeoMap, weights: tuple[float, float, float],
+                 blur_m: float = 0.0) -> GeoMap:
+    """The single-channel map the matcher correlates against, with the same georeference.
+
+    Gray = RGB weighted by ``weights`` (:func:`~bevrender_ros.images.to_gray`), Gaussian
+    low-passed with standard deviation ``blur_m`` metres when > 0, rounded to uint8. An
+    in-memory map is converted at once; a windowed one tile by tile as crops need it, with a
+    halo as wide as the blur kernel, so the pixels are identical either way. Pixels within the
+    kernel's reach of a nodata hole are invalid too (the blur mixed the hole into them).
+    """
+    sigma_px = blur_m / geo_map.resolution if blur_m > 0 else 0.0
+
+    def convert(rgb: np.ndarray) -> np.ndarray:
+        gray = to_gray(rgb, weights)
+        if sigma_px > 0:
+            gray = cv2.GaussianBlur(gray, (0, 0), sigma_px)
+        return np.clip(np.rint(gray), 0, 255).astype(np.uint8)
+
+    radius = gaussian_radius_px(sigma_px)
+    source = geo_map.source + ' (gray)'
+    if isinstance(geo_map.image, WindowedRaster):
+        image: np.ndarray | WindowedRaster = DerivedRaster(geo_map.image, convert, 0, radius,
+                                                           radius, name=source)
+        valid = None
+    else:
+        image = convert(geo_map.image)
+        valid = None if geo_map.valid is None else erode_valid(geo_map.valid, radius)
+    return GeoMap(image, geo_map.resolution, geo_map.corner_utm, geo_map.crs,
+                  geo_map.origin_utm, source, valid)
 
 
 # --- loading -----------------------------------------------------------------------------------
 def load_map(path: str | Path, *, origin_utm: tuple[float, float] | None = None,
-             max_pixels: int = DEFAULT_MAX_PIXELS) -> GeoMap:
-    """Load a GeoTIFF or a PNG/JPG + YAML map.
+             max_pixels: int = DEFAULT_MAX_PIXELS, resolution: float | None = None,
+             cache_tiles: int = DEFAULT_CACHE_TILES) -> GeoMap:
+    """Open a map: a GeoTIFF, a VRT, a folder of GeoTIFF tiles, or a PNG/JPG + YAML.
+
+    GeoTIFF, VRT and tile folders are read window by window: only their headers are read
+    here, pixels when a crop needs them (through an LRU cache of ``cache_tiles`` tiles of
+    :data:`~bevrender_ros.map_sources.TILE_PX` px). A PNG/JPG is decoded into memory.
 
     Args:
-        path: ``*.tif``/``*.tiff`` GeoTIFF, or the ``*.yaml`` sidecar of a PNG/JPG.
+        path: ``*.tif``/``*.tiff``/``*.vrt``, a folder of ``*.tif`` tiles (one CRS; a mosaic
+            of their union, gaps invalid), or the ``*.yaml`` sidecar of a PNG/JPG.
         origin_utm: override the ``map`` frame origin (easting, northing).
-        max_pixels: refuse rasters with more pixels than this, before decoding them.
+        max_pixels: refuse in-memory maps (PNG/JPG) with more pixels than this before
+            decoding them, and turning a windowed map into one array beyond it.
+        resolution: working resolution (m/px) of a windowed map: files at another resolution
+            are resampled on read; None = the file's own (the finest tile's).
+        cache_tiles: tiles kept decoded per raster layer (RGB; the matcher's gray has as many).
 
     Raises:
         MapError: naming the file and the problem.
     """
     path = Path(path)
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.is_file()
+                       and p.suffix.lower() in TILE_SUFFIXES)
+        if not files:
+            raise MapError(f'{path}: folder holds no GeoTIFF tiles (*.tif)')
+        return _windowed([read_header(f) for f in files], path, origin_utm, max_pixels,
+                         resolution, cache_tiles)
     if not path.is_file():
         raise MapError(f'{path}: map file does not exist')
     suffix = path.suffix.lower()
-    if suffix in ('.tif', '.tiff'):
-        return _load_geotiff(path, origin_utm, max_pixels)
+    if suffix in ('.tif', '.tiff', '.vrt'):
+        header = read_header(path, 'VRT' if suffix == '.vrt' else 'TIFF')
+        return _windowed([header], path, origin_utm, max_pixels, resolution, cache_tiles)
     if suffix in ('.yaml', '.yml'):
         return _load_image_yaml(path, origin_utm, max_pixels)
-    raise MapError(f'{path}: unsupported map format {suffix!r}; expected a GeoTIFF (.tif) or '
-                   'the .yaml sidecar of a PNG/JPG')
+    raise MapError(f'{path}: unsupported map format {suffix!r}; expected a GeoTIFF (.tif), a '
+                   'VRT (.vrt), a folder of GeoTIFF tiles, or the .yaml sidecar of a PNG/JPG')
 
 
-def _check_crs(crs: str, source: str) -> None:
-    """Accept projected CRSs in metres (UTM and the like); refuse geographic ones."""
-    try:
-        import pyproj
-        parsed = pyproj.CRS.from_user_input(crs)
-    except Exception as exc:  # pyproj raises its own CRSError, plus TypeError on junk
-        raise MapError(f'{source}: unknown CRS {crs!r} ({exc})') from None
-    if not parsed.is_projected:
-        raise MapError(f'{source}: CRS {crs} is not projected (geographic degrees); reproject '
-                       'the map to a metric CRS such as UTM')
-    unit = parsed.axis_info[0].unit_name if parsed.axis_info else ''
-    if unit not in ('metre', 'meter'):
-        raise MapError(f'{source}: CRS {crs} has units {unit!r}; metres are required')
-
-
-def _load_geotiff(path: Path, origin_utm: tuple[float, float] | None,
-                  max_pixels: int) -> GeoMap:
-    import tifffile
-    try:
-        with tifffile.TiffFile(path) as tif:
-            page = tif.pages[0]
-            shape = page.shape
-            tags = {tag.code: tag.value for tag in page.tags.values()}
-            n_pixels = int(np.prod(shape[:2]))
-            if n_pixels > max_pixels:
-                raise MapError(f'{path}: {shape[1]} x {shape[0]} px exceeds the limit of '
-                               f'{max_pixels} pixels (raise max_pixels if intended)')
-            image = page.asarray()
-    except MapError:
-        raise
-    except Exception as exc:  # tifffile raises TiffFileError, ValueError, struct errors...
-        raise MapError(f'{path}: not a readable TIFF ({type(exc).__name__}: {exc})') from None
-    image = _to_rgb8(image, path)
-    try:
-        crs = _geotiff_crs(tags, path)
-        if _TAG_TRANSFORMATION in tags:
-            m = np.asarray(tags[_TAG_TRANSFORMATION], dtype=float).reshape(4, 4)
-            if abs(m[0, 1]) > 1e-9 or abs(m[1, 0]) > 1e-9:
-                raise MapError(f'{path}: rotated or sheared geotransform is not supported; '
-                               'warp the map north-up first (e.g. gdalwarp)')
-            scale_x, scale_y, corner = m[0, 0], -m[1, 1], (m[0, 3], m[1, 3])
-        elif _TAG_PIXEL_SCALE in tags and _TAG_TIEPOINT in tags:
-            scale = np.asarray(tags[_TAG_PIXEL_SCALE], dtype=float)
-            tie = np.asarray(tags[_TAG_TIEPOINT], dtype=float)
-            if tie.size < 6:
-                raise MapError(f'{path}: ModelTiepointTag has {tie.size} values, expected 6')
-            scale_x, scale_y = scale[0], scale[1]
-            corner = (tie[3] - tie[0] * scale_x, tie[4] + tie[1] * scale_y)
-        else:
-            raise MapError(f'{path}: no georeference (ModelPixelScale/ModelTiepoint or '
-                           'ModelTransformation tags); is this a GeoTIFF?')
-        if scale_x <= 0 or not math.isclose(scale_x, scale_y, rel_tol=1e-6):
-            raise MapError(f'{path}: pixels must be square and north-up, got scale '
-                           f'({scale_x}, {scale_y})')
-        keys = _geokeys(tags)
-        if keys.get(_KEY_RASTER_TYPE) == _RASTER_PIXEL_IS_POINT:
-            corner = (corner[0] - scale_x / 2.0, corner[1] + scale_x / 2.0)
-    except MapError:
-        raise
-    except (TypeError, ValueError, IndexError, KeyError) as exc:
-        # Tags of the wrong length or type (a corrupt or hand-made file): one clear error.
-        raise MapError(f'{path}: malformed GeoTIFF georeference tags ({type(exc).__name__}: '
-                       f'{exc})') from None
-    return GeoMap.create(image, float(scale_x), corner, crs, origin_utm, str(path))
-
-
-def _geokeys(tags: dict[int, Any]) -> dict[int, int]:
-    raw = tags.get(_TAG_GEOKEYS)
-    if raw is None:
-        return {}
-    raw = [int(v) for v in raw]
-    keys: dict[int, int] = {}
-    for i in range(raw[3]):
-        key, location, _count, value = raw[4 + 4 * i: 8 + 4 * i]
-        if location == 0:  # value stored inline
-            keys[key] = value
-    return keys
-
-
-def _geotiff_crs(tags: dict[int, Any], path: Path) -> str:
-    keys = _geokeys(tags)
-    if not keys:
-        raise MapError(f'{path}: no GeoKeyDirectory; cannot tell the CRS')
-    model = keys.get(_KEY_MODEL_TYPE)
-    if model != _MODEL_TYPE_PROJECTED:
-        raise MapError(f'{path}: GeoTIFF model type {model} is not projected; a metric CRS '
-                       'such as UTM is required')
-    epsg = keys.get(_KEY_PROJECTED_CRS)
-    if epsg is None or epsg == 32767:
-        raise MapError(f'{path}: user-defined projection is not supported; use an EPSG code')
-    return f'EPSG:{epsg}'
+def _windowed(headers: list, path: Path, origin_utm: tuple[float, float] | None,
+              max_pixels: int, resolution: float | None, cache_tiles: int) -> GeoMap:
+    raster = FileMosaic(headers, resolution, name=str(path), cache_tiles=cache_tiles,
+                        max_pixels=max_pixels)
+    return GeoMap.create(raster, raster.resolution, raster.corner, raster.crs, origin_utm,
+                         str(path))
 
 
 def _load_image_yaml(path: Path, origin_utm: tuple[float, float] | None,
@@ -359,7 +378,8 @@ def _load_image_yaml(path: Path, origin_utm: tuple[float, float] | None,
         raise MapError(f'{image_path}: not a readable image ({exc})') from None
     if width * height > max_pixels:
         raise MapError(f'{image_path}: {width} x {height} px exceeds the limit of {max_pixels} '
-                       'pixels (raise max_pixels if intended)')
+                       'pixels (raise max_pixels if intended, or convert it to a tiled '
+                       'GeoTIFF, which is read window by window)')
     bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise MapError(f'{image_path}: image could not be decoded (truncated or corrupt?)')
@@ -375,38 +395,94 @@ def _load_image_yaml(path: Path, origin_utm: tuple[float, float] | None,
                          str(meta['crs']), origin, str(path))
 
 
-def _to_rgb8(image: np.ndarray, path: Path) -> np.ndarray:
-    if image.dtype != np.uint8:
-        raise MapError(f'{path}: expected 8-bit samples, got {image.dtype}')
-    if image.ndim == 2:
-        return np.repeat(image[:, :, None], 3, axis=2)
-    if image.ndim == 3 and image.shape[2] in (3, 4):
-        return image[:, :, :3] if image.shape[2] == 4 else image
-    raise MapError(f'{path}: expected an RGB raster, got shape {image.shape}')
-
-
 # --- saving ------------------------------------------------------------------------------------
-def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
-    """Write the map as a tiled, deflate-compressed GeoTIFF (GDAL and :func:`load_map` read it)."""
+#: ``tile_fn(v0, v1, u0, u1)`` -> ``(v1 - v0, u1 - u0, 3)`` uint8 RGB of those pixels.
+TileFn = Callable[[int, int, int, int], np.ndarray]
+
+
+def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: TileFn,
+                        resolution: float, corner_utm: tuple[float, float], crs: str,
+                        tile_px: int = TILE_PX, nodata: int | None = None) -> None:
+    """Write a tiled, deflate-compressed GeoTIFF one tile at a time (bounded memory).
+
+    ``tile_fn`` is called once per ``tile_px`` tile, row by row (edge tiles are smaller).
+    BigTIFF is used when the pixels exceed 4 GB. ``crs`` must be an EPSG code. ``nodata``: a
+    value GDAL reads as invalid (GDAL_NODATA tag).
+    """
     import tifffile
-    epsg = int(geo_map.crs.split(':')[1])
-    scale = (geo_map.resolution, geo_map.resolution, 0.0)
-    tie = (0.0, 0.0, 0.0, geo_map.corner_utm[0], geo_map.corner_utm[1], 0.0)
+    if tile_px % 16:
+        raise ValueError(f'GeoTIFF tiles must be a multiple of 16 px, got {tile_px}')
+    epsg = int(str(crs).split(':')[1])
+    scale = (float(resolution), float(resolution), 0.0)
+    tie = (0.0, 0.0, 0.0, float(corner_utm[0]), float(corner_utm[1]), 0.0)
     geokeys = (1, 1, 0, 3,
                _KEY_MODEL_TYPE, 0, 1, _MODEL_TYPE_PROJECTED,
                _KEY_RASTER_TYPE, 0, 1, _RASTER_PIXEL_IS_AREA,
                _KEY_PROJECTED_CRS, 0, 1, epsg)
-    tifffile.imwrite(
-        path, geo_map.image, photometric='rgb', tile=(256, 256), compression='zlib',
-        extratags=[(_TAG_PIXEL_SCALE, 'd', 3, scale, True),
-                   (_TAG_TIEPOINT, 'd', 6, tie, True),
-                   (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)])
+    extratags = [(_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
+                 (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
+    if nodata is not None:
+        extratags.append((42113, 's', 0, str(int(nodata)), True))  # GDAL_NODATA
+
+    def tiles() -> Iterator[np.ndarray]:
+        for v0 in range(0, height, tile_px):
+            for u0 in range(0, width, tile_px):
+                v1, u1 = min(height, v0 + tile_px), min(width, u0 + tile_px)
+                part = np.asarray(tile_fn(v0, v1, u0, u1))
+                if part.shape != (v1 - v0, u1 - u0, 3) or part.dtype != np.uint8:
+                    raise ValueError(f'tile_fn returned {part.dtype} {part.shape} for rows '
+                                     f'{v0}:{v1}, columns {u0}:{u1}')
+                full = np.zeros((tile_px, tile_px, 3), np.uint8)
+                full[:v1 - v0, :u1 - u0] = part
+                yield full
+
+    big = height * width * 3 > 2 ** 32 - 2 ** 25
+    tifffile.imwrite(path, tiles(), shape=(height, width, 3), dtype=np.uint8, photometric='rgb',
+                     tile=(tile_px, tile_px), compression='zlib', bigtiff=big,
+                     extratags=extratags)
+
+
+def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
+    """Write the map as a tiled, deflate-compressed GeoTIFF (GDAL and :func:`load_map` read it),
+    tile by tile from its pixels (BigTIFF beyond 4 GB)."""
+    image = geo_map.image
+
+    def part(v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
+        return np.asarray(image[v0:v1, u0:u1])
+
+    write_geotiff_tiles(path, geo_map.height_px, geo_map.width_px, part, geo_map.resolution,
+                        geo_map.corner_utm, geo_map.crs)
+
+
+def split_into_tiles(geo_map: GeoMap, folder: str | Path, tile_m: float) -> list[Path]:
+    """Write the map as a folder of GeoTIFF tiles of ``tile_m`` metres (a mosaic
+    :func:`load_map` reads as one map; edge tiles are smaller). Returns the files."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n = max(1, int(round(tile_m / geo_map.resolution)))
+    files = []
+    for v0 in range(0, geo_map.height_px, n):
+        for u0 in range(0, geo_map.width_px, n):
+            v1, u1 = min(geo_map.height_px, v0 + n), min(geo_map.width_px, u0 + n)
+            corner = (geo_map.corner_utm[0] + u0 * geo_map.resolution,
+                      geo_map.corner_utm[1] - v0 * geo_map.resolution)
+            out = folder / f'tile_r{v0 // n:03d}_c{u0 // n:03d}.tif'
+
+            def part(a0: int, a1: int, b0: int, b1: int, v0: int = v0, u0: int = u0
+                     ) -> np.ndarray:
+                return np.asarray(geo_map.image[v0 + a0:v0 + a1, u0 + b0:u0 + b1])
+
+            write_geotiff_tiles(out, v1 - v0, u1 - u0, part, geo_map.resolution, corner,
+                                geo_map.crs)
+            files.append(out)
+    return files
 
 
 def save_image_yaml(yaml_path: str | Path, geo_map: GeoMap, image_name: str = 'map.png') -> None:
     """Write the map as PNG (or JPG by extension) + YAML sidecar."""
     yaml_path = Path(yaml_path)
-    cv2.imwrite(str(yaml_path.parent / image_name), cv2.cvtColor(geo_map.image, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(yaml_path.parent / image_name),
+                cv2.cvtColor(np.asarray(geo_map.image), cv2.COLOR_RGB2BGR))
     yaml_path.write_text(yaml.safe_dump({
         'image': image_name, 'resolution': geo_map.resolution,
         'corner_utm': list(geo_map.corner_utm), 'crs': geo_map.crs,

@@ -10,7 +10,8 @@ in metres, which is turned back into a pose in ``map``.
 Steps and choices (costs: ``bench/bench_registration.py``; 200 m search, 224 px BEV, 2 cores:
 about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 
-* Single-channel matching on a copy of the map made once per :class:`MapMatcher`: the RGB
+* Single-channel matching on a copy of the map (:func:`bevrender_ros.maps.matching_map`; made
+  once per :class:`MapMatcher`, or tile by tile for a windowed map): the RGB
   channels weighted by ``gray_weights`` (luma by default; the same weights for the BEV), then
   optionally low-passed (``map_blur_m``) to the level of detail of a smooth render.
 * Optional temporal fusion (``fusion_frames``, :mod:`bevrender_ros.fusion`): the best
@@ -53,7 +54,7 @@ import scipy.fft
 from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import LUMA_WEIGHTS, to_gray
-from bevrender_ros.maps import crop_heading_up, GeoMap, MapError
+from bevrender_ros.maps import crop_heading_up, GeoMap, MapError, matching_map
 
 #: Matching methods: the zero-mean NCC (``TM_CCOEFF_NORMED``) and the paper's ``TM_CCORR_NORMED``.
 METHODS = ('ccoeff_normed', 'ccorr_normed')
@@ -297,14 +298,9 @@ class MapMatcher:
         self.config = config or MatcherConfig()
         self.geometry = geometry if geometry is not None else BevGeometry(
             map_resolution=geo_map.resolution)
-        gray = to_gray(geo_map.image, self.config.gray_weights)
-        if self.config.map_blur_m > 0:
-            gray = cv2.GaussianBlur(gray, (0, 0), self.config.map_blur_m / geo_map.resolution)
-        gray = np.clip(np.rint(gray), 0, 255).astype(np.uint8)
-        # crop_heading_up only needs the raster and the georeference, so a single-channel map
-        # with the same georeference goes through the one crop function unchanged.
-        self.gray_map = GeoMap(gray, geo_map.resolution, geo_map.corner_utm, geo_map.crs,
-                               geo_map.origin_utm, geo_map.source + ' (gray)')
+        # Same georeference, one channel: goes through the one crop function unchanged (a
+        # windowed map is converted tile by tile as the crops need it).
+        self.gray_map = matching_map(geo_map, self.config.gray_weights, self.config.map_blur_m)
         self._mask_cache: OrderedDict[tuple, tuple[np.ndarray, float]] = OrderedDict()
         self._mask_cache_size = 4  # BEV masks rarely change; the yaw candidates share one
 
