@@ -107,6 +107,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('base_frame', 'base_link', 'Frame id of the vehicle body.'),
     ParamSpec('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
               min_value=0.1),
+    # --- map reading (appended) ----------------------------------------------------------------
+    ParamSpec('map_cache_tiles', 64, 'GeoTIFF, VRT and tile-folder maps are read window by '
+              'window (map_max_pixels then limits PNG/JPG maps only): decoded 256 px tiles '
+              'kept per layer (RGB and the gray copy; 64 = 16 MB; a rotated 200 m search '
+              'region needs up to 36).', min_value=4, max_value=100_000),
 )
 
 SPECS = {spec.name: spec for spec in PARAMS}

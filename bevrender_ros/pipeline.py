@@ -94,12 +94,15 @@ class FrameMailbox:
 def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCamera]]:
     """Load map, calibration and renderer; raises MapError/CalibrationError/ValueError."""
     origin = settings['map_origin_utm']
-    geo_map = load_map(settings['map_path'], max_pixels=settings['map_max_pixels'],
-                       origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
     cameras = load_cameras(settings['cameras_file'])
     model = Path(settings['model_path']) if settings['model_path'] else None
     renderer = make_renderer(settings['renderer'], cameras, model,
                              accumulate_frames=settings['window_frames'])
+    # Windowed maps are read (and resampled if needed) at the BEV's resolution.
+    geo_map = load_map(settings['map_path'], max_pixels=settings['map_max_pixels'],
+                       origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]),
+                       resolution=renderer.geometry.map_resolution,
+                       cache_tiles=settings['map_cache_tiles'])
     return Localizer(geo_map, renderer, settings.matcher, settings.filter), cameras
 
 

@@ -1,4 +1,5 @@
-"""Maps: georeferencing, THE crop function, file formats and their errors."""
+"""Maps: georeferencing, THE crop function, file formats and their errors, windowed reading
+(tiles, mosaics, VRT, masks, resampling)."""
 
 from __future__ import annotations
 
@@ -10,8 +11,10 @@ import pytest
 import tifffile
 
 from bevrender_ros.geometry import SE2
-from bevrender_ros.maps import (crop_heading_up, GeoMap, load_map, MapError, save_geotiff,
-                                save_image_yaml)
+from bevrender_ros.maps import (crop_heading_up, GeoMap, load_map, MapError, matching_map,
+                                save_geotiff, save_image_yaml, split_into_tiles,
+                                write_geotiff_tiles)
+from test.conftest import textured_image
 
 
 def blob_map() -> GeoMap:
@@ -148,9 +151,12 @@ def test_axis_aligned_transformation_tag_is_accepted(tmp_path: Path) -> None:
 
 
 def test_oversized_map_is_refused_before_decoding(tmp_path: Path) -> None:
+    # A GeoTIFF is read window by window, so only turning it into one array hits the limit.
     save_geotiff(tmp_path / 'm.tif', blob_map())
+    windowed = load_map(tmp_path / 'm.tif', max_pixels=1000)
+    assert windowed.windowed and windowed.image[:10, :10].shape == (10, 10, 3)
     with pytest.raises(MapError, match='exceeds the limit'):
-        load_map(tmp_path / 'm.tif', max_pixels=1000)
+        np.asarray(windowed.image)
     save_image_yaml(tmp_path / 'm.yaml', blob_map())
     with pytest.raises(MapError, match='exceeds the limit'):
         load_map(tmp_path / 'm.yaml', max_pixels=1000)
@@ -172,3 +178,205 @@ def test_yaml_map_errors_name_the_field(tmp_path: Path) -> None:
     (tmp_path / 'c.yaml').write_text(text)
     with pytest.raises(MapError, match='not projected'):
         load_map(tmp_path / 'c.yaml')
+
+
+# --- windowed maps: tiles, mosaics, masks, resampling ------------------------------------------
+def textured_map(height: int = 900, width: int = 700, res: float = 0.5) -> GeoMap:
+    """A textured map whose size is not a multiple of the 256 px cache tiles."""
+    img = textured_image(max(height, width), seed=3)[:height, :width].copy()
+    return GeoMap.create(img, res, (500000.0, 4000000.0), 'EPSG:32617')
+
+
+def crop_poses(geo_map: GeoMap, n: int = 12) -> list[SE2]:
+    """Random poses, some near the edges of the map (partly invalid crops)."""
+    rng = np.random.default_rng(4)
+    x0, y0, x1, y1 = geo_map.bounds_map
+    return [SE2(float(rng.uniform(x0 + 1, x1 - 1)), float(rng.uniform(y0 + 1, y1 - 1)),
+                float(rng.uniform(-math.pi, math.pi))) for _ in range(n)]
+
+
+def assert_same_crops(a: GeoMap, b: GeoMap, size: int = 120, res: float | None = None) -> None:
+    for pose in crop_poses(a):
+        img_a, valid_a = crop_heading_up(a, pose, size, res or a.resolution)
+        img_b, valid_b = crop_heading_up(b, pose, size, res or b.resolution)
+        np.testing.assert_array_equal(img_a, img_b)
+        np.testing.assert_array_equal(valid_a, valid_b)
+
+
+def test_windowed_geotiff_decodes_nothing_at_start_and_crops_like_the_array(
+        tmp_path: Path) -> None:
+    m = textured_map()
+    save_geotiff(tmp_path / 'm.tif', m)
+    w = load_map(tmp_path / 'm.tif', cache_tiles=6)
+    assert w.windowed and w.image.shape == m.image.shape
+    assert w.image.cache_info()['misses'] == 0       # start-up decoded nothing
+    assert_same_crops(m, w)
+    assert w.image.cache_info()['tiles'] <= 6        # the cache stays bounded
+    np.testing.assert_array_equal(w.image[100:400:3, 650:], m.image[100:400:3, 650:])
+    # The matcher's gray (blurred) copy, tile by tile, equals the whole-map conversion.
+    for blur in (0.0, 1.7):
+        gray_m = matching_map(m, (0.5, 0.3, 0.2), blur)
+        gray_w = matching_map(w, (0.5, 0.3, 0.2), blur)
+        assert gray_w.windowed and gray_w.image.shape == m.image.shape[:2]
+        np.testing.assert_array_equal(np.asarray(gray_w.image), gray_m.image)
+        assert_same_crops(gray_m, gray_w)
+
+
+def test_folder_of_tiles_and_vrt_read_as_the_single_file(tmp_path: Path) -> None:
+    m = textured_map()
+    save_geotiff(tmp_path / 'm.tif', m)
+    files = split_into_tiles(m, tmp_path / 'tiles', tile_m=250.0)  # 2 x 2, uneven
+    assert len(files) == 4
+    (tmp_path / 'm.vrt').write_text(vrt_xml(tmp_path / 'm.tif', m))
+    single = load_map(tmp_path / 'm.tif')
+    for other in (load_map(tmp_path / 'tiles'), load_map(tmp_path / 'm.vrt')):
+        assert other.corner_utm == single.corner_utm and other.image.shape == m.image.shape
+        assert_same_crops(single, other)
+
+
+def vrt_xml(tif: Path, m: GeoMap) -> str:
+    """A GDAL VRT of three bands that points at ``tif`` (what gdalbuildvrt writes)."""
+    bands = ''.join(
+        f'<VRTRasterBand dataType="Byte" band="{b}"><SimpleSource>'
+        f'<SourceFilename relativeToVRT="1">{tif.name}</SourceFilename>'
+        f'<SourceBand>{b}</SourceBand></SimpleSource></VRTRasterBand>' for b in (1, 2, 3))
+    return (f'<VRTDataset rasterXSize="{m.width_px}" rasterYSize="{m.height_px}">'
+            f'<SRS>EPSG:32617</SRS><GeoTransform>{m.corner_utm[0]}, {m.resolution}, 0, '
+            f'{m.corner_utm[1]}, 0, {-m.resolution}</GeoTransform>{bands}</VRTDataset>')
+
+
+def test_a_worlds_map_split_into_four_tiles_gives_bit_identical_fixes(tiny_world: Path,
+                                                                      tmp_path: Path) -> None:
+    from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
+    single = load_map(tiny_world / 'map.tif')
+    half_m = math.ceil(single.width_px / 2) * single.resolution
+    assert len(split_into_tiles(single, tmp_path / 'tiles', half_m)) == 4
+    seq = EvalSequence.from_world(tiny_world)
+    runs = [evaluate_sequence(seq, ['ipm'], geo_map=load_map(src), progress=False)['ipm']
+            for src in (tiny_world / 'map.tif', tmp_path / 'tiles')]
+    a, b = (run.records for run in runs)
+    assert len(a) == len(b) > 20
+    assert sum(r.fix is not None for r in a) > 5
+    for ra, rb in zip(a, b):
+        assert (ra.fix is None) == (rb.fix is None)
+        if ra.fix is not None:
+            assert ra.fix.as_tuple() == rb.fix.as_tuple()
+        assert ra.filtered.as_tuple() == rb.filtered.as_tuple()
+        assert ra.score == rb.score or (math.isnan(ra.score) and math.isnan(rb.score))
+
+
+def write_rgba_geotiff(path: Path, m: GeoMap, alpha: np.ndarray) -> None:
+    """An RGB + unassociated-alpha GeoTIFF (GDAL reads alpha = 0 as invalid)."""
+    rgba = np.dstack([m.image, alpha.astype(np.uint8)])
+    keys = (1, 1, 0, 3, 1024, 0, 1, 1, 1025, 0, 1, 1, 3072, 0, 1, 32617)
+    tifffile.imwrite(path, rgba, photometric='rgb', extrasamples=['unassalpha'],
+                     tile=(256, 256), extratags=[
+                         (33550, 'd', 3, (m.resolution, m.resolution, 0.0), True),
+                         (33922, 'd', 6, (0, 0, 0, *m.corner_utm, 0), True),
+                         (34735, 'H', len(keys), keys, True)])
+
+
+def test_nodata_holes_are_masked_not_matched(tmp_path: Path) -> None:
+    from bevrender_ros.registration import MapMatcher, MatcherConfig
+    m = textured_map(800, 800)
+    hole = np.zeros(m.image.shape[:2], bool)
+    hole[300:500, 300:500] = True     # 100 x 100 m; its pixels keep their texture
+    write_rgba_geotiff(tmp_path / 'alpha.tif', m, np.where(hole, 0, 255))
+    masked = load_map(tmp_path / 'alpha.tif')
+    centre_xy = m.pixel_to_map(np.array([399.5, 399.5]))
+    pose = SE2(float(centre_xy[0]), float(centre_xy[1]), 0.4)
+    crop, valid = crop_heading_up(masked, pose, 41, 0.5)
+    assert not valid.any() and not crop.any()              # inside the hole: all invalid, black
+    _, valid = crop_heading_up(masked, SE2(pose.x + 60.0, pose.y, 0.0), 81, 0.5)
+    assert 0.2 < valid.mean() < 0.8                         # across its edge: partly
+
+    # A BEV of the (masked) ground inside the hole: matched on the plain map, not on the masked.
+    bev, _ = crop_heading_up(m, pose, 60, 0.5)
+    cfg = MatcherConfig(search_m=120.0, min_score=-1.0, min_sharpness=0.0, min_peak_ratio=1.0)
+    prior = SE2(pose.x + 3.0, pose.y - 2.0, pose.yaw)
+    plain = MapMatcher(m, cfg).register(bev, None, prior, bev_res=0.5)
+    assert plain.accepted and math.dist(plain.pose.as_tuple()[:2], (pose.x, pose.y)) < 0.3
+    hidden = MapMatcher(masked, cfg).register(bev, None, prior, bev_res=0.5)
+    assert (not hidden.accepted
+            or math.dist(hidden.pose.as_tuple()[:2], (pose.x, pose.y)) > 20.0)
+
+    # A nodata value (GDAL_NODATA) and the gaps of a tile folder are invalid alike.
+    image = m.image.copy()
+    image[hole] = 0
+    write_geotiff_tiles(tmp_path / 'nodata.tif', 800, 800,
+                        lambda v0, v1, u0, u1: image[v0:v1, u0:u1], m.resolution, m.corner_utm,
+                        m.crs, nodata=0)
+    _, valid = crop_heading_up(load_map(tmp_path / 'nodata.tif'), pose, 41, 0.5)
+    assert not valid.any()
+    files = split_into_tiles(m, tmp_path / 'tiles', 200.0)
+    files[1].unlink()                                        # north-east quarter missing
+    gappy = load_map(tmp_path / 'tiles')
+    assert gappy.image.shape == m.image.shape
+    ne = m.pixel_to_map(np.array([600.0, 200.0]))
+    _, valid = crop_heading_up(gappy, SE2(float(ne[0]), float(ne[1]), 0.0), 41, 0.5)
+    assert not valid.any()
+
+
+def test_maps_at_other_resolutions_are_resampled_on_read(tmp_path: Path) -> None:
+    import cv2
+    m = textured_map(800, 800)
+    save_geotiff(tmp_path / 'm.tif', m)
+    fine = load_map(tmp_path / 'm.tif', resolution=0.25)
+    assert fine.resolution == 0.25 and fine.image.shape == (1600, 1600, 3)
+    assert fine.bounds_map == m.bounds_map
+    pose = SE2(200.0, 200.0, 0.3)
+    a, _ = crop_heading_up(fine, pose, 200, 0.25)
+    b, _ = crop_heading_up(m, pose, 200, 0.25)
+    assert np.abs(a.astype(int) - b).mean() < 2.0
+    # Shrinking: an area average, from a COG's overviews when it has them.
+    import rasterio
+    with rasterio.open(tmp_path / 'm.tif') as src:
+        profile = {**src.profile, 'driver': 'COG', 'overview_resampling': 'average'}
+        profile.pop('blockxsize'), profile.pop('blockysize'), profile.pop('tiled')
+        with rasterio.open(tmp_path / 'cog.tif', 'w', **profile) as dst:
+            dst.write(src.read())
+    with rasterio.open(tmp_path / 'cog.tif') as cog:
+        assert cog.overviews(1)                              # it has overviews
+    coarse = load_map(tmp_path / 'cog.tif', resolution=2.0)
+    assert coarse.image.shape == (200, 200, 3)
+    expect = cv2.resize(m.image, (200, 200), interpolation=cv2.INTER_AREA)
+    assert np.abs(np.asarray(coarse.image).astype(int) - expect).mean() < 3.0
+
+
+def test_striped_bigtiff_in_another_projected_crs(tmp_path: Path) -> None:
+    m = textured_map(300, 200)
+    keys = (1, 1, 0, 3, 1024, 0, 1, 1, 1025, 0, 1, 1, 3072, 0, 1, 2056)   # Swiss LV95
+    tifffile.imwrite(tmp_path / 's.tif', m.image, photometric='rgb', rowsperstrip=7,
+                     bigtiff=True, compression='zlib', extratags=[
+                         (33550, 'd', 3, (0.5, 0.5, 0.0), True),
+                         (33922, 'd', 6, (0, 0, 0, 2600000.0, 1200000.0, 0), True),
+                         (34735, 'H', len(keys), keys, True)])
+    s = load_map(tmp_path / 's.tif')
+    assert s.crs == 'EPSG:2056' and s.corner_utm == (2600000.0, 1200000.0)
+    np.testing.assert_array_equal(np.asarray(s.image), m.image)
+
+
+def test_mosaic_tiles_must_share_one_crs(tmp_path: Path) -> None:
+    m = textured_map(300, 300)
+    (tmp_path / 'tiles').mkdir()
+    save_geotiff(tmp_path / 'tiles' / 'a.tif', m)
+    other = GeoMap.create(m.image, 0.5, (500150.0, 4000000.0), 'EPSG:32618')
+    save_geotiff(tmp_path / 'tiles' / 'b.tif', other)
+    with pytest.raises(MapError, match='CRS EPSG:32618 differs'):
+        load_map(tmp_path / 'tiles')
+    with pytest.raises(MapError, match='no GeoTIFF tiles'):
+        load_map(tmp_path)
+
+
+def test_tiled_writer_asks_for_one_tile_at_a_time(tmp_path: Path) -> None:
+    calls = []
+
+    def tile_fn(v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
+        calls.append((v1 - v0, u1 - u0))
+        return np.full((v1 - v0, u1 - u0, 3), (v0 // 256 * 7 + u0 // 256) % 256, np.uint8)
+
+    write_geotiff_tiles(tmp_path / 't.tif', 600, 520, tile_fn, 0.3, (500000.0, 4000000.0),
+                        'EPSG:32617')
+    assert max(calls) == (256, 256) and len(calls) == 9
+    t = load_map(tmp_path / 't.tif')
+    assert t.image[599, 519, 0] == 2 * 7 + 2 and t.image[0, 300, 1] == 1
