@@ -130,9 +130,10 @@ class WindowedRaster:
         u0, u1, su, col_int = span(cols, w)
         if v1 <= v0 or u1 <= u0:
             out = np.zeros((max(0, v1 - v0), max(0, u1 - u0)) + self.shape[2:], np.uint8)
-        else:
+        elif sv == 1 and su == 1:
             out, _ = self.read(v0, v1, u0, u1)
-        out = out[::sv, ::su]
+        else:
+            out = self._strided(np.arange(v0, v1, sv), np.arange(u0, u1, su))
         if row_int and col_int:
             out = out[0, 0]
         elif row_int:
@@ -140,6 +141,19 @@ class WindowedRaster:
         elif col_int:
             out = out[:, 0]
         return out[rest] if rest else out
+
+    def _strided(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Pixels at the given rows x columns, tile by tile (a decimated overview of a large
+        area without holding the area: memory is the output plus the cache)."""
+        t = self.tile_px
+        out = np.empty((len(rows), len(cols)) + self.shape[2:], np.uint8)
+        for ty in np.unique(rows // t):
+            ri = np.flatnonzero(rows // t == ty)
+            for tx in np.unique(cols // t):
+                ci = np.flatnonzero(cols // t == tx)
+                pix, _ = self.tile(int(ty), int(tx))
+                out[np.ix_(ri, ci)] = pix[np.ix_(rows[ri] - ty * t, cols[ci] - tx * t)]
+        return out
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
         """The whole raster as one array: refused beyond ``max_pixels`` (it is what windowing

@@ -402,12 +402,14 @@ TileFn = Callable[[int, int, int, int], np.ndarray]
 
 def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: TileFn,
                         resolution: float, corner_utm: tuple[float, float], crs: str,
-                        tile_px: int = TILE_PX, nodata: int | None = None) -> None:
+                        tile_px: int = TILE_PX, nodata: int | None = None,
+                        predictor: bool = False, level: int = 6) -> None:
     """Write a tiled, deflate-compressed GeoTIFF one tile at a time (bounded memory).
 
     ``tile_fn`` is called once per ``tile_px`` tile, row by row (edge tiles are smaller).
     BigTIFF is used when the pixels exceed 4 GB. ``crs`` must be an EPSG code. ``nodata``: a
-    value GDAL reads as invalid (GDAL_NODATA tag).
+    value GDAL reads as invalid (GDAL_NODATA tag). ``predictor``: horizontal differencing
+    (TIFF predictor 2; smaller files of smooth images); ``level``: deflate level 1-9.
     """
     import tifffile
     if tile_px % 16:
@@ -439,6 +441,7 @@ def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: Tile
     big = height * width * 3 > 2 ** 32 - 2 ** 25
     tifffile.imwrite(path, tiles(), shape=(height, width, 3), dtype=np.uint8, photometric='rgb',
                      tile=(tile_px, tile_px), compression='zlib', bigtiff=big,
+                     compressionargs={'level': int(level)}, predictor=bool(predictor),
                      extratags=extratags)
 
 
