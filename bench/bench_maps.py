@@ -3,8 +3,8 @@
 Builds, tile by tile (bounded memory, :func:`bevrender_ros.maps.write_geotiff_tiles`), square
 maps of ``--sizes-km`` around the 700 m map of a simulated world: the world's own map pixels
 at the centre (so the node localizes on them exactly as on the world's map) inside a
-*synthetic* texture (smooth per-256-px-tile random colour fields, cheap to make and to
-compress; it only has to exist, the drive never leaves the world's part). The largest size is
+*synthetic* texture (per 256 px tile, 6 x 6 flat blocks of random colour: cheap to make and
+to compress; it only has to exist, the drive never leaves the world's part). The largest size is
 also written as a folder of GeoTIFF tiles (``--folder-tile-m``) with identical pixels.
 
 Then it starts the real node (the ``localizer`` console script, its own process, IPM renderer,
@@ -56,8 +56,9 @@ SYNTH_CELLS = 6
 def synthetic_window(v0: int, v1: int, u0: int, u1: int, seed: int = 17) -> np.ndarray:
     """RGB of working rows ``v0:v1``, columns ``u0:u1`` of the synthetic texture.
 
-    Each :data:`SYNTH_TILE` tile of the global grid is a smooth random colour field from its
-    own seed ``(seed, row, column)``: any window is the same whatever writes it.
+    Each :data:`SYNTH_TILE` tile of the global grid is :data:`SYNTH_CELLS` squared flat blocks
+    of random colour from its own seed ``(seed, row, column)``: any window is the same whatever
+    writes it.
     """
     out = np.empty((v1 - v0, u1 - u0, 3), np.uint8)
     t = SYNTH_TILE
@@ -172,6 +173,56 @@ def map_side_cost(geo_map: GeoMap, priors: list[Any]) -> dict[str, float]:
     return {'map_side_ms_first': times[0], 'map_side_ms_median': float(np.median(times[1:]))}
 
 
+_READER_PROBE = r"""
+import sys, time
+import numpy as np
+def rss():
+    return int(open('/proc/self/statm').read().split()[1]) * 4096 / 1e6
+path, which = sys.argv[1], sys.argv[2]
+r0 = rss()
+t0 = time.perf_counter()
+if which == 'rasterio':
+    import os
+    os.environ.setdefault('GDAL_CACHEMAX', '16')
+    import rasterio
+    from rasterio.windows import Window
+    src = rasterio.open(path)
+    n, t = src.width, 256
+    def tile(ty, tx):
+        return src.read(window=Window(tx * t, ty * t, min(t, n - tx * t), min(t, n - ty * t)))
+else:
+    import tifffile
+    tif = tifffile.TiffFile(path)
+    page = tif.pages[0]
+    n, t = page.imagewidth, page.tilewidth
+    per_row = -(-n // t)
+    def tile(ty, tx):
+        i = ty * per_row + tx
+        tif.filehandle.seek(page.dataoffsets[i])
+        return page.decode(tif.filehandle.read(page.databytecounts[i]), i)[0]
+open_s = time.perf_counter() - t0
+rng = np.random.default_rng(0)
+tiles = [(int(a), int(b)) for a, b in rng.integers(0, n // 256, (200, 2))]
+t0 = time.perf_counter()
+for ty, tx in tiles:
+    tile(ty, tx)
+print(open_s, (time.perf_counter() - t0) / len(tiles) * 1e3, rss() - r0)
+"""
+
+
+def compare_readers(path: Path) -> dict[str, dict[str, float]]:
+    """rasterio (GDAL) vs tifffile on one tiled GeoTIFF, each in a fresh process: import +
+    open time, ms per random 256 px tile decoded, RSS growth (MB)."""
+    import subprocess
+    out = {}
+    for which in ('rasterio', 'tifffile'):
+        res = subprocess.run([sys.executable, '-c', _READER_PROBE, str(path), which],
+                             capture_output=True, text=True, check=True)
+        open_s, tile_ms, rss_mb = (float(v) for v in res.stdout.split())
+        out[which] = {'import_open_s': open_s, 'ms_per_tile': tile_ms, 'rss_mb': rss_mb}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the map-size bench; returns the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -206,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     maps.append((f'{largest:g} km folder of {args.folder_tile_m:g} m tiles', folder))
     maps.append(('world 700 m (again)', world / 'map.tif'))
 
+    readers = compare_readers(args.maps_dir / f'{world.name}-{largest:g}km.tif')
+    print(f'readers on the {largest:g} km map: {readers}', flush=True)
     origin = list(world_map.origin_utm)
     messages, native_hz, first = select_messages(world, args.frames)
     n_frames = sum(1 for m in messages if m[0].endswith('image_raw')) // 3
@@ -257,9 +310,10 @@ def main(argv: list[str] | None = None) -> int:
     }
     record = {'benchmark': 'maps', 'provenance': provenance(), 'world': str(world),
               'frames': n_frames, 'rate_hz': args.rate, 'renderer': 'ipm',
-              'texture': 'world map at the centre of a synthetic smooth random-colour texture',
+              'texture': 'world map at the centre of a synthetic blocky random-colour texture',
               'written': written, 'loadavg_before': load_before, 'loadavg_after': load_after,
-              'map_side_in_memory': reference, 'maps': rows, 'targets': targets}
+              'readers': readers, 'map_side_in_memory': reference, 'maps': rows,
+              'targets': targets}
     for key, value in targets.items():
         met = value.get('met')
         print(f'target {key}: {"" if met is None else ("met" if met else "NOT met")} {value}')
