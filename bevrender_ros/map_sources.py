@@ -413,6 +413,7 @@ class FileMosaic(WindowedRaster):
                          name=name, **kwargs)
         self._open: OrderedDict[Path, Any] = OrderedDict()
         self._open_files = max(1, int(open_files))
+        self._pid = os.getpid()
 
     def close(self) -> None:
         """Close the open datasets (they are reopened when needed)."""
@@ -422,6 +423,10 @@ class FileMosaic(WindowedRaster):
             self._open.clear()
 
     def _dataset(self, path: Path) -> Any:
+        if self._pid != os.getpid():
+            # A forked child: the parent's handles share file offsets with it; open its own.
+            self._open = OrderedDict()
+            self._pid = os.getpid()
         ds = self._open.get(path)
         if ds is not None:
             self._open.move_to_end(path)
