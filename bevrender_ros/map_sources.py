@@ -51,6 +51,11 @@ class MapError(ValueError):
     """A map file is missing, corrupt, unsupported, or a request falls outside the map."""
 
 
+class MapReadError(ValueError):
+    """Pixels of a map file cannot be read (a damaged tile): not a MapError, whose meaning to
+    the matcher is "outside the map"; the node counts it as a dropped frame and logs it."""
+
+
 Tile = tuple[np.ndarray, 'np.ndarray | None']
 
 
@@ -434,7 +439,8 @@ class FileMosaic(WindowedRaster):
         try:
             ds = _rasterio().open(path)
         except Exception as exc:
-            raise MapError(f'{path}: cannot be reopened ({type(exc).__name__}: {exc})') from None
+            raise MapReadError(f'{path}: cannot be reopened ({type(exc).__name__}: '
+                               f'{exc})') from None
         self._open[path] = ds
         while len(self._open) > self._open_files:
             self._open.popitem(last=False)[1].close()
@@ -488,8 +494,8 @@ class FileMosaic(WindowedRaster):
                 mask = ds.dataset_mask(window=window, out_shape=shape if kw else None,
                                        resampling=Resampling.nearest) > 0
         except Exception as exc:  # a damaged tile: say which file and where
-            raise MapError(f'{h.path}: pixels of window {window} cannot be read '
-                           f'({type(exc).__name__}: {exc})') from None
+            raise MapReadError(f'{h.path}: pixels of window {window} cannot be read '
+                               f'({type(exc).__name__}: {exc})') from None
         return np.ascontiguousarray(np.moveaxis(bands, 0, -1)), mask
 
 

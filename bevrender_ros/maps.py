@@ -47,8 +47,8 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.images import to_gray
 from bevrender_ros.map_sources import (check_projected_crs, DEFAULT_CACHE_TILES,
                                        DEFAULT_MAX_PIXELS, DerivedRaster, erode_valid,
-                                       FileMosaic, MapError, read_header, TILE_PX,
-                                       WindowedRaster)
+                                       FileMosaic, MapError, MapReadError, read_header,
+                                       TILE_PX, WindowedRaster)
 
 #: Suffixes of the files of a tile folder.
 TILE_SUFFIXES = ('.tif', '.tiff')
@@ -64,7 +64,7 @@ _MODEL_TYPE_PROJECTED = 1
 _RASTER_PIXEL_IS_AREA = 1
 
 __all__ = ['crop_heading_up', 'DEFAULT_MAX_PIXELS', 'GeoMap', 'load_map', 'MapError',
-           'matching_map', 'save_geotiff', 'save_image_yaml', 'split_into_tiles',
+           'MapReadError', 'matching_map', 'save_geotiff', 'save_image_yaml', 'split_into_tiles',
            'write_geotiff_tiles']
 
 

@@ -380,3 +380,18 @@ def test_tiled_writer_asks_for_one_tile_at_a_time(tmp_path: Path) -> None:
     assert max(calls) == (256, 256) and len(calls) == 9
     t = load_map(tmp_path / 't.tif')
     assert t.image[599, 519, 0] == 2 * 7 + 2 and t.image[0, 300, 1] == 1
+
+
+def test_a_damaged_tile_is_a_read_error_not_outside_the_map(tmp_path: Path) -> None:
+    from bevrender_ros.maps import MapReadError
+    m = textured_map(600, 600)
+    save_geotiff(tmp_path / 'm.tif', m)
+    with tifffile.TiffFile(tmp_path / 'm.tif') as tif:
+        offset = tif.pages[0].dataoffsets[4]      # tile row 1, column 1
+    raw = bytearray((tmp_path / 'm.tif').read_bytes())
+    raw[offset:offset + 64] = bytes(64)
+    (tmp_path / 'm.tif').write_bytes(bytes(raw))
+    damaged = load_map(tmp_path / 'm.tif')          # headers only: fine
+    crop_heading_up(damaged, SE2(20.0, 280.0, 0.0), 41, 0.5)   # tiles elsewhere: fine
+    with pytest.raises(MapReadError, match='m.tif: pixels of window'):
+        crop_heading_up(damaged, SE2(150.0, 150.0, 0.0), 41, 0.5)
