@@ -126,6 +126,28 @@ class Localizer:
         frames = self.matcher.config.fusion_frames
         self.fusion = SurfaceFusion(frames) if frames > 1 else None
 
+    #: Matcher settings baked into the map copy made at start-up: they cannot change later.
+    FIXED_MATCHER_FIELDS = ('gray_weights', 'map_blur_m')
+
+    def check_matcher_update(self, config: MatcherConfig) -> None:
+        """Raise ValueError if ``config`` changes a setting that :meth:`update_matcher` cannot."""
+        fixed = [name for name in self.FIXED_MATCHER_FIELDS
+                 if getattr(config, name) != getattr(self.matcher.config, name)]
+        if fixed:
+            raise ValueError(f'{", ".join(fixed)} cannot change while running (the map copy '
+                             'is made at start-up)')
+
+    def update_matcher(self, config: MatcherConfig) -> None:
+        """Use new matcher settings (gates, search size, fusion window) from the next frame on.
+
+        Call between frames. A new ``fusion_frames`` starts the surface fusion afresh.
+        """
+        self.check_matcher_update(config)
+        old = self.matcher.config
+        self.matcher.config = config
+        if config.fusion_frames != old.fusion_frames:
+            self.fusion = SurfaceFusion(config.fusion_frames) if config.fusion_frames > 1 else None
+
     @property
     def initialized(self) -> bool:
         """Whether an initial pose is known."""

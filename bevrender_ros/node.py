@@ -26,7 +26,8 @@ from bevrender_ros.localizer import FrameResult, NotInitialized
 from bevrender_ros.maps import MapError
 from bevrender_ros.messages import MessageError, pose_to_se2
 from bevrender_ros.runtime import configure_process
-from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
+from bevrender_ros.params import (apply_changes, ConfigError, NodeSettings, PARAMS, ParamSpec,
+                                  settings_from_values, SPECS)
 from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters, covariance6,
                                     FrameMailbox, pose_msg_fields, STALE_WINDOW_S)
 from bevrender_ros.sync import stamp_to_ns
@@ -36,12 +37,32 @@ HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
                    f'  {p.name} (default {p.default!r}): {p.description}' for p in PARAMS))
 
 
+def _descriptor(spec: ParamSpec) -> Any:
+    """The ``ParameterDescriptor`` of a parameter: static type, range, choices, read-only."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+    from rclpy.parameter import Parameter
+    descriptor = ParameterDescriptor(
+        name=spec.name, description=spec.description, read_only=not spec.live,
+        additional_constraints=spec.constraints(),
+        type=Parameter.Type.from_parameter_value(spec.default).value)
+    bounded = spec.min_value is not None or spec.max_value is not None
+    if bounded and isinstance(spec.default, float):
+        descriptor.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if spec.min_value is None else float(spec.min_value),
+            to_value=math.inf if spec.max_value is None else float(spec.max_value), step=0.0)]
+    elif bounded and isinstance(spec.default, int) and not isinstance(spec.default, bool):
+        descriptor.integer_range = [IntegerRange(
+            from_value=-2**63 if spec.min_value is None else int(spec.min_value),
+            to_value=2**63 - 1 if spec.max_value is None else int(spec.max_value), step=1)]
+    return descriptor
+
+
 def _build_node_class() -> type:
     """Define the node class (imports rclpy, which only the running node needs)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
     from nav_msgs.msg import Odometry
-    from rcl_interfaces.msg import ParameterDescriptor
+    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
     from rclpy.node import Node
     from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CompressedImage, Image
@@ -52,13 +73,10 @@ def _build_node_class() -> type:
 
         def __init__(self) -> None:
             super().__init__('localizer')
-            for spec in PARAMS:
-                # Dynamic typing: our validator reports wrong types with a clear message (and
-                # accepts 200 for 200.0), instead of rclpy's type exception at declaration.
-                self.declare_parameter(spec.name, spec.default, ParameterDescriptor(
-                    description=spec.description, dynamic_typing=True))
-            values = {spec.name: self.get_parameter(spec.name).value for spec in PARAMS}
-            self.settings = settings_from_values(values)
+            self.settings = self._declare_parameters()
+            self._staged: NodeSettings | None = None  # validated, applied after the set
+            self.add_on_set_parameters_callback(self._validate_parameter_change)
+            self.add_post_set_parameters_callback(self._apply_parameter_change)
             self.localizer, self.cameras = build_localizer(self.settings)
             self.counters = Counters()
             self._lock = threading.Lock()  # guards localizer state between threads
@@ -100,6 +118,48 @@ def _build_node_class() -> type:
                 f'({self.localizer.geo_map.width_px}x{self.localizer.geo_map.height_px} px), '
                 f'renderer {self.settings["renderer"]}, cameras '
                 f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
+
+        def _declare_parameters(self) -> NodeSettings:
+            """Declare every parameter of :data:`PARAMS`; returns the validated settings.
+
+            First untyped, so that a wrong type or value in the params file stops start-up with
+            the validator's one-line message (and 200 is taken for 200.0); then again with the
+            validated value and the full descriptor: static type, range, choices and read-only
+            unless live, so that ``ros2 param set`` refuses what would not be applied.
+            """
+            values = {spec.name: self.declare_parameter(
+                spec.name, spec.default, ParameterDescriptor(dynamic_typing=True)).value
+                for spec in PARAMS}
+            settings = settings_from_values(values, self.get_fully_qualified_name())
+            for spec in PARAMS:
+                self.undeclare_parameter(spec.name)
+                self.declare_parameter(spec.name, settings[spec.name], _descriptor(spec),
+                                       ignore_override=True)
+            return settings
+
+        def _validate_parameter_change(self, params: list[Any]) -> SetParametersResult:
+            """On-set callback: accept only valid values of live parameters."""
+            changes = {p.name: p.value for p in params if p.name in SPECS}
+            if not changes:
+                return SetParametersResult(successful=True)
+            try:
+                staged = apply_changes(self.settings, changes)
+                self.localizer.check_matcher_update(staged.matcher)
+            except (ConfigError, ValueError) as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            self._staged = staged
+            return SetParametersResult(successful=True)
+
+        def _apply_parameter_change(self, params: list[Any]) -> None:
+            """Post-set callback: hand the validated settings to the localizer between frames."""
+            staged, self._staged = self._staged, None
+            if staged is None or not any(p.name in SPECS for p in params):
+                return
+            with self._lock:
+                self.localizer.update_matcher(staged.matcher)
+                self.settings = staged
+            self.get_logger().info('applied ' + ', '.join(
+                f'{p.name}={p.value}' for p in params if p.name in SPECS))
 
         def _configured_initial_pose(self) -> tuple[SE2, np.ndarray, int] | None:
             """(pose, covariance, stamp 0 = "at the first VIO pose") from the parameters."""
@@ -314,10 +374,13 @@ def _build_node_class() -> type:
         def _publish_diagnostics(self) -> None:
             c = self.counters
             status = DiagnosticStatus()
-            status.name = f'{self.get_name()}: localization'
+            status.name = f'{self.get_fully_qualified_name()}: localization'
             status.hardware_id = 'bevrender_ros'
             lat = sorted(c.latency_ms)
-            if not self.localizer.initialized:
+            if self.assembler.odom.newest_stamp_ns is None:
+                odom = self.resolve_topic_name(self.settings['odom_topic'])
+                status.level, status.message = status.WARN, f'waiting for VIO on {odom}'
+            elif not self.localizer.initialized:
                 status.level, status.message = status.WARN, 'waiting for an initial pose'
             elif c.dropped_vio_stale and c.frames_processed == 0:
                 status.level, status.message = status.WARN, 'VIO stale'

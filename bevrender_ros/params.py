@@ -1,15 +1,19 @@
 """The localizer node's parameters: one table with types, defaults and descriptions, ROS-free.
 
-The node declares exactly these (with descriptors), ``config/localizer.yaml`` sets them, and the
-README table is checked against them by a test. :func:`settings_from_values` validates a full
-set of values and raises :class:`ConfigError` naming the parameter, expected vs got.
+The node declares exactly these (with descriptors: type, range, choices, read-only unless
+``live``), ``config/localizer.yaml`` sets them, and the README table is checked against them by a
+test. :func:`settings_from_values` validates a full set of values and raises
+:class:`ConfigError` naming the parameter, expected vs got; :func:`apply_changes` validates a
+change made while the node runs (``ros2 param set``, rqt), which only ``live`` parameters allow.
+
+Parameter files are keyed ``/**:`` (every node name and namespace), so the shipped files work
+under ``namespace:=`` and ``-r __ns:=`` too.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from pathlib import Path
 from typing import Any
 
 from bevrender_ros.filtering import FilterConfig
@@ -25,7 +29,13 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter: name, default (its type is the parameter's type), description."""
+    """One parameter: name, default (its type is the parameter's type), description.
+
+    ``choices``, ``min_value`` and ``max_value`` (inclusive) constrain the value at start-up and
+    in the node's descriptors (``ros2 param describe``). ``live``: the node accepts and applies
+    a new value while it runs (the gates and search settings); every other parameter is
+    read-only once the node is up.
+    """
 
     name: str
     default: Any
@@ -33,18 +43,38 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
     min_value: float | None = None
     max_value: float | None = None
+    live: bool = False
 
+    def constraints(self) -> str:
+        """The constraints in words (the descriptor's ``additional_constraints``)."""
+        parts = []
+        if self.choices:
+            parts.append('one of ' + ', '.join(repr(c) for c in self.choices))
+        if self.min_value is not None:
+            parts.append(f'>= {self.min_value:g}')
+        if self.max_value is not None:
+            parts.append(f'<= {self.max_value:g}')
+        if isinstance(self.default, list):
+            parts.append(f'{len(self.default)} numbers')
+        parts.append('can be set while running' if self.live else 'read-only after start-up')
+        return '; '.join(parts)
+
+
+#: How the path parameters may be written (:func:`bevrender_ros.paths.resolve_resource`).
+PATH_FORMS = ('Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the '
+              'working directory, else to the bevrender_ros share directory).')
 
 PARAMS: tuple[ParamSpec, ...] = (
     # --- inputs --------------------------------------------------------------------------------
     ParamSpec('map_path', '', 'Aerial map: GeoTIFF (.tif) or the .yaml sidecar of a PNG/JPG. '
-              'Relative paths are taken from the working directory.'),
+              + PATH_FORMS),
     ParamSpec('map_origin_utm', [0.0, 0.0], 'Easting, northing of the map frame origin in the '
               "map's CRS; [0, 0] = the map's south-west corner."),
     ParamSpec('map_max_pixels', 400_000_000, 'Refuse maps with more pixels than this (checked '
               'before decoding).', min_value=1),
     ParamSpec('cameras_file', '', 'Camera calibration YAML (cameras.yaml): names, topics, '
-              'intrinsics, T_base_cam, in rig order.'),
+              'intrinsics, T_base_cam, in rig order (bevrender calibrate writes one from a '
+              'recording). ' + PATH_FORMS),
     ParamSpec('image_transport', 'raw', "'raw' subscribes to sensor_msgs/Image on each camera "
               "topic; 'compressed' to CompressedImage on <topic>/compressed.",
               choices=('raw', 'compressed')),
@@ -60,7 +90,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               "'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).",
               choices=('bevrender', 'ipm', 'ipm-accum')),
     ParamSpec('model_path', '', 'Exported TorchScript model (bevrender export); its BEV '
-              'geometry and camera calibration must match cameras_file.'),
+              'geometry and camera calibration must match cameras_file. ' + PATH_FORMS),
     ParamSpec('window_frames', 5, 'Frames in the rolling window (bevrender, ipm-accum).',
               min_value=1, max_value=50),
     ParamSpec('window_seconds', 5.0, 'Longest time span of the rolling window (s).',
@@ -68,7 +98,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     # --- registration --------------------------------------------------------------------------
     # Defaults come from MatcherConfig, so the node and `bevrender evaluate` agree.
     ParamSpec('search_m', _MATCHER.search_m, 'Side of the square search region around the '
-              'prior (m).', min_value=10.0, max_value=2000.0),
+              'prior (m).', min_value=10.0, max_value=2000.0, live=True),
     ParamSpec('ncc_method', _MATCHER.method, "NCC variant: 'ccoeff_normed' (zero-mean, "
               "default) or 'ccorr_normed' (the paper's).",
               choices=('ccoeff_normed', 'ccorr_normed')),
@@ -76,12 +106,12 @@ PARAMS: tuple[ParamSpec, ...] = (
               'around the prior (deg); 0 disables it.', min_value=0.0, max_value=45.0),
     ParamSpec('min_score', -1.0, 'Reject matches whose peak NCC is below this; a negative '
               "value selects the method's default (0.3 for ccoeff_normed, 0.95 for "
-              'ccorr_normed).', min_value=-1.0, max_value=1.0),
+              'ccorr_normed).', min_value=-1.0, max_value=1.0, live=True),
     ParamSpec('min_sharpness', _MATCHER.min_sharpness, 'Reject matches whose '
-              'peak-to-sidelobe ratio is below this.', min_value=0.0),
+              'peak-to-sidelobe ratio is below this.', min_value=0.0, live=True),
     ParamSpec('max_jump_m', 1e9 if math.isinf(_MATCHER.max_jump_m) else _MATCHER.max_jump_m,
               "Reject fixes farther than this from the prior (m); the filter's Mahalanobis "
-              'gate usually decides first.', min_value=0.0),
+              'gate usually decides first.', min_value=0.0, live=True),
     ParamSpec('gray_weights', list(_MATCHER.gray_weights), 'Weights of red, green, blue in '
               'the single-channel image that is matched (map and BEV alike); default luma. '
               'The shipped network matches best on red (config/localizer_bevrender.yaml).'),
@@ -91,7 +121,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('fusion_frames', _MATCHER.fusion_frames, 'Average the NCC surfaces over this '
               'effective number of frames, each carried by the VIO motion, before the peak is '
               'found and gated; 1 = every frame alone (the paper).', min_value=1.0,
-              max_value=1000.0),
+              max_value=1000.0, live=True),
     # --- temporal filter ------------------------------------------------------------------------
     ParamSpec('use_filter', True, 'Keep a filtered map <- odom correction and centre each '
               'search on it; false centres every search on VIO alone (the paper).'),
@@ -165,8 +195,12 @@ def _check_type(spec: ParamSpec, value: Any) -> Any:
     return value
 
 
-def settings_from_values(values: dict[str, Any]) -> NodeSettings:
-    """Validate parameter values (missing ones take their defaults) into :class:`NodeSettings`."""
+def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSettings:
+    """Validate parameter values (missing ones take their defaults) into :class:`NodeSettings`.
+
+    ``node_name``: the node's fully qualified name (``/ugv/localizer``), named in the error
+    about a missing required parameter (usually a params file keyed for another node).
+    """
     unknown = sorted(set(values) - set(SPECS))
     if unknown:
         raise ConfigError(f'unknown parameters {unknown}')
@@ -174,7 +208,7 @@ def settings_from_values(values: dict[str, Any]) -> NodeSettings:
                for spec in PARAMS}
     for name in ('map_path', 'cameras_file'):
         if not checked[name]:
-            raise ConfigError(f'parameter {name} is required (set it in the params file)')
+            raise ConfigError(missing_parameter_message(name, node_name))
     if checked['renderer'] == 'bevrender' and not checked['model_path']:
         raise ConfigError("parameter model_path is required when renderer is 'bevrender'")
     if min(checked['initial_pose_sigma']) <= 0:
@@ -196,10 +230,30 @@ def settings_from_values(values: dict[str, Any]) -> NodeSettings:
     return NodeSettings(checked, matcher, FilterConfig() if checked['use_filter'] else None)
 
 
-def resolve_path(value: str, base: Path | None = None) -> Path:
-    """A path parameter as a Path (relative to ``base`` when given and not absolute)."""
-    path = Path(value).expanduser()
-    return path if path.is_absolute() or base is None else base / path
+def missing_parameter_message(name: str, node_name: str = '') -> str:
+    """The error for a required parameter without a value, naming the node when known."""
+    if not node_name:
+        return f'parameter {name} is required (set it in the params file)'
+    short = node_name.rsplit('/', 1)[-1]
+    return (f'parameter {name} is required and node {node_name} got no value for it: set it '
+            f'in the params file, and check the file is keyed for this node: a file keyed '
+            f"'{short}:' matches only /{short}, one keyed '/**:' any node name and namespace")
+
+
+def apply_changes(settings: NodeSettings, changes: dict[str, Any]) -> NodeSettings:
+    """Validate new values of running parameters; returns the settings with them applied.
+
+    Raises :class:`ConfigError` naming the parameter for one that is not ``live`` (read-only
+    after start-up), unknown, of a wrong type or out of range.
+    """
+    unknown = sorted(set(changes) - set(SPECS))
+    if unknown:
+        raise ConfigError(f'unknown parameters {unknown}')
+    fixed = [name for name in changes if not SPECS[name].live]
+    if fixed:
+        raise ConfigError(f'parameter {fixed[0]} is read-only while the node runs (live '
+                          f'parameters: {[p.name for p in PARAMS if p.live]})')
+    return settings_from_values({**settings.values, **changes})
 
 
 def _yaml_value(value: Any) -> str:
@@ -210,17 +264,35 @@ def _yaml_value(value: Any) -> str:
     return str(value)
 
 
+#: Header of the README's parameter table (scripts/update_generated_docs.py finds it by this).
+TABLE_HEADER = '| parameter | default | range | live | description |'
+#: The key of the shipped parameter files: every node name in every namespace.
+PARAMS_FILE_KEY = '/**'
+
+
+def _range_text(p: ParamSpec) -> str:
+    if p.choices:
+        return ', '.join(p.choices)
+    if p.min_value is not None and p.max_value is not None:
+        return f'{p.min_value:g}..{p.max_value:g}'
+    if p.min_value is not None:
+        return f'>= {p.min_value:g}'
+    return '' if p.max_value is None else f'<= {p.max_value:g}'
+
+
 def markdown_table() -> str:
     """The README's parameter table, generated from :data:`PARAMS`."""
-    rows = ['| parameter | default | description |', '|---|---|---|']
-    rows += [f'| `{p.name}` | `{_yaml_value(p.default)}` | {p.description} |' for p in PARAMS]
+    rows = [TABLE_HEADER, '|---|---|---|---|---|']
+    rows += [f'| `{p.name}` | `{_yaml_value(p.default)}` | {_range_text(p)} | '
+             f'{"yes" if p.live else ""} | {p.description} |' for p in PARAMS]
     return '\n'.join(rows)
 
 
 def yaml_template(overrides: dict[str, Any] | None = None) -> str:
-    """A commented ``localizer.yaml`` with every parameter (defaults unless overridden)."""
+    """A commented ``localizer.yaml`` with every parameter (defaults unless overridden), keyed
+    ``/**:`` so that it applies under any node name and namespace."""
     overrides = overrides or {}
-    lines = ['localizer:', '  ros__parameters:']
+    lines = [f'{PARAMS_FILE_KEY}:', '  ros__parameters:']
     for p in PARAMS:
         lines.append(f'    # {p.description}')
         lines.append(f'    {p.name}: {_yaml_value(overrides.get(p.name, p.default))}')

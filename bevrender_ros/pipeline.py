@@ -7,7 +7,6 @@ all of it is testable without a ROS graph.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 import threading
 from typing import Any, Iterable
 
@@ -19,6 +18,7 @@ from bevrender_ros.geometry import PinholeCamera, quaternion_from_yaw, SE2
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import load_map
 from bevrender_ros.params import NodeSettings
+from bevrender_ros.paths import resolve_resource
 from bevrender_ros.renderers import make_renderer
 
 #: A ROS-time step backwards larger than this resets everything (a looping bag).
@@ -94,10 +94,11 @@ class FrameMailbox:
 def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCamera]]:
     """Load map, calibration and renderer; raises MapError/CalibrationError/ValueError."""
     origin = settings['map_origin_utm']
-    geo_map = load_map(settings['map_path'], max_pixels=settings['map_max_pixels'],
+    geo_map = load_map(resolve_resource(settings['map_path']),
+                       max_pixels=settings['map_max_pixels'],
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
-    cameras = load_cameras(settings['cameras_file'])
-    model = Path(settings['model_path']) if settings['model_path'] else None
+    cameras = load_cameras(resolve_resource(settings['cameras_file']))
+    model = resolve_resource(settings['model_path']) if settings['model_path'] else None
     renderer = make_renderer(settings['renderer'], cameras, model,
                              accumulate_frames=settings['window_frames'])
     return Localizer(geo_map, renderer, settings.matcher, settings.filter), cameras

@@ -1,17 +1,18 @@
 # Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py
-# by scripts/update_generated_docs.py; a test checks it). The paths point at the demo
+# by scripts/update_generated_docs.py; a test checks it). Keyed /** so that it applies
+# under any node name and namespace. The map and calibration paths point at the demo
 # world that `make demo` creates, relative to the repository; set your own map and
-# calibration.
+# calibration (absolute, package://PKG/PATH, or relative; see README "Parameters").
 #   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml
-localizer:
+/**:
   ros__parameters:
-    # Aerial map: GeoTIFF (.tif) or the .yaml sidecar of a PNG/JPG. Relative paths are taken from the working directory.
+    # Aerial map: GeoTIFF (.tif) or the .yaml sidecar of a PNG/JPG. Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the working directory, else to the bevrender_ros share directory).
     map_path: '.cache/demo_world/map.tif'
     # Easting, northing of the map frame origin in the map's CRS; [0, 0] = the map's south-west corner.
     map_origin_utm: [0.0, 0.0]
     # Refuse maps with more pixels than this (checked before decoding).
     map_max_pixels: 400000000
-    # Camera calibration YAML (cameras.yaml): names, topics, intrinsics, T_base_cam, in rig order.
+    # Camera calibration YAML (cameras.yaml): names, topics, intrinsics, T_base_cam, in rig order (bevrender calibrate writes one from a recording). Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the working directory, else to the bevrender_ros share directory).
     cameras_file: '.cache/demo_world/cameras.yaml'
     # 'raw' subscribes to sensor_msgs/Image on each camera topic; 'compressed' to CompressedImage on <topic>/compressed.
     image_transport: 'raw'
@@ -25,7 +26,7 @@ localizer:
     vio_timeout_s: 1.0
     # BEV renderer: 'bevrender' (the network; needs model_path), 'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).
     renderer: 'ipm'
-    # Exported TorchScript model (bevrender export); its BEV geometry and camera calibration must match cameras_file.
+    # Exported TorchScript model (bevrender export); its BEV geometry and camera calibration must match cameras_file. Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the working directory, else to the bevrender_ros share directory).
     model_path: ''
     # Frames in the rolling window (bevrender, ipm-accum).
     window_frames: 5

@@ -15,20 +15,23 @@ from bevrender_ros.params import markdown_table, NETWORK_MATCHING, yaml_template
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = (
     '# Parameters of the bevrender_ros localizer node (generated from bevrender_ros/params.py\n'
-    '# by scripts/update_generated_docs.py; a test checks it). The paths point at the demo\n'
+    '# by scripts/update_generated_docs.py; a test checks it). Keyed /** so that it applies\n'
+    '# under any node name and namespace. The map and calibration paths point at the demo\n'
     '# world that `make demo` creates, relative to the repository; set your own map and\n'
-    '# calibration.\n'
+    '# calibration (absolute, package://PKG/PATH, or relative; see README "Parameters").\n'
     '#   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml\n')
 
 
 DEMO_PATHS = {'map_path': '.cache/demo_world/map.tif',
               'cameras_file': '.cache/demo_world/cameras.yaml'}
 #: The shipped network with the matcher settings chosen for it.
-NETWORK = {'renderer': 'bevrender', 'model_path': 'models/bevrender_offroad.pt',
+NETWORK = {'renderer': 'bevrender',
+           'model_path': 'package://bevrender_ros/models/bevrender_offroad.pt',
            **NETWORK_MATCHING}
 NETWORK_HEADER = HEADER.replace('localizer.yaml', 'localizer_bevrender.yaml').replace(
-    '# calibration.\n', '# calibration. The network renderer with the matcher settings chosen '
-    'for it\n# (models/bevrender_offroad.md).\n')
+    '#   ros2 run',
+    '# The network renderer (the shipped model, found in the package share) with the\n'
+    '# matcher settings chosen for it (models/bevrender_offroad.md).\n#   ros2 run')
 
 
 def main() -> None:
@@ -38,7 +41,8 @@ def main() -> None:
         NETWORK_HEADER + yaml_template({**DEMO_PATHS, **NETWORK}))
     readme = ROOT / 'README.md'
     text = readme.read_text()
-    table = re.compile(r'\| parameter \| default \| description \|\n(\|.*\|\n)+')
+    # The generated table (also an older one with fewer columns): its header row and rows.
+    table = re.compile(r'\| parameter \| default \|.*\|\n(\|.*\|\n)+')
     readme.write_text(table.sub(lambda _m: markdown_table() + '\n', text, count=1))
 
 

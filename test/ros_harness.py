@@ -58,13 +58,15 @@ def _ros_arg(value: Any) -> str:
 
 
 def start_node(params_dir: Path, executable: Path | None = None, params_file: Path | None = None,
-               env: dict[str, str] | None = None, **overrides: Any) -> subprocess.Popen[str]:
+               env: dict[str, str] | None = None, ros_args: tuple[str, ...] = (),
+               **overrides: Any) -> subprocess.Popen[str]:
     """Start the localizer; output goes to ``params_dir/node.log``.
 
     Without ``params_file`` a params file holding ``overrides`` is written; with one, the
     overrides go on the command line (``-p name:=value``) on top of it, as a user would.
+    ``ros_args`` go after ``--ros-args`` first (e.g. ``-r __ns:=/ugv``).
     """
-    args = []
+    args = list(ros_args)
     if params_file is None:
         params_file = params_dir / 'localizer.yaml'
         params_file.write_text(yaml_template(overrides))

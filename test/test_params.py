@@ -17,7 +17,7 @@ REQUIRED = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
 @pytest.mark.parametrize('name', ['localizer.yaml', 'localizer_bevrender.yaml'])
 def test_shipped_config_sets_exactly_the_declared_parameters(name: str) -> None:
     data = yaml.safe_load((ROOT / 'config' / name).read_text())
-    values = data['localizer']['ros__parameters']
+    values = data['/**']['ros__parameters']
     assert sorted(values) == sorted(SPECS)
     settings_from_values(values)  # and they validate
 

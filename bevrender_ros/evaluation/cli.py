@@ -12,6 +12,7 @@ from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence, MET
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.maps import load_map, MapError
 from bevrender_ros.params import NETWORK_MATCHING
+from bevrender_ros.paths import resource_arg
 from bevrender_ros.provenance import provenance
 from bevrender_ros.recording import RecordingError
 from bevrender_ros.registration import MatcherConfig
@@ -30,9 +31,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--world', type=Path, action='append', default=[],
                    help='simulated world folder with bag/, map.tif, cameras.yaml (repeatable)')
     p.add_argument('--bag', type=Path, help='rosbag2 recording (with --map and --cameras)')
-    p.add_argument('--map', type=Path, help='aerial map: GeoTIFF or PNG/JPG + YAML')
-    p.add_argument('--cameras', type=Path, help='camera calibration YAML')
-    p.add_argument('--model', type=Path, help='exported TorchScript model (method bevrender)')
+    p.add_argument('--map', type=resource_arg, help='aerial map: GeoTIFF or PNG/JPG + YAML')
+    p.add_argument('--cameras', type=resource_arg, help='camera calibration YAML')
+    p.add_argument('--model', type=resource_arg,
+                   help='exported TorchScript model (method bevrender)')
     p.add_argument('--method', default='ipm,ipm-accum,vio',
                    help=f'comma-separated methods from {",".join(METHODS)} (default: %(default)s)')
     p.add_argument('--search-m', type=float, default=200.0,
