@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.localizer import Localizer
@@ -55,3 +56,16 @@ def test_fused_fixes_follow_the_truth_and_history_resets(small_map: GeoMap) -> N
 def test_no_fusion_state_when_each_frame_is_alone(small_map: GeoMap) -> None:
     loc = Localizer(small_map, MapCropRenderer(small_map), MatcherConfig(search_m=120.0), None)
     assert loc.fusion is None
+
+
+def test_update_matcher_switches_gates_and_fusion_but_not_the_map_copy(small_map: GeoMap) -> None:
+    from dataclasses import replace
+    loc = Localizer(small_map, MapCropRenderer(small_map), MatcherConfig(search_m=120.0), None)
+    assert loc.fusion is None
+    loc.update_matcher(replace(loc.matcher.config, search_m=80.0, fusion_frames=5.0))
+    assert loc.matcher.config.search_m == 80.0 and loc.fusion.frames == 5.0
+    loc.update_matcher(replace(loc.matcher.config, fusion_frames=1.0))
+    assert loc.fusion is None
+    with pytest.raises(ValueError, match='gray_weights cannot change while running'):
+        loc.update_matcher(replace(loc.matcher.config, gray_weights=(1.0, 0.0, 0.0)))
+    assert loc.matcher.config.gray_weights != (1.0, 0.0, 0.0)

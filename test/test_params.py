@@ -53,3 +53,34 @@ def test_bad_values_name_the_parameter(values: dict[str, object], message: str) 
 
 def test_every_parameter_has_a_description() -> None:
     assert all(len(p.description) > 15 for p in PARAMS)
+
+
+def test_live_parameters_are_the_safe_ones_and_others_are_refused_while_running() -> None:
+    from bevrender_ros.params import apply_changes
+    live = sorted(p.name for p in PARAMS if p.live)
+    assert live == ['fusion_frames', 'max_jump_m', 'min_score', 'min_sharpness', 'search_m']
+    settings = settings_from_values(dict(REQUIRED))
+    changed = apply_changes(settings, {'search_m': 150.0, 'min_score': 0.5})
+    assert (changed.matcher.search_m, changed.matcher.min_score) == (150.0, 0.5)
+    assert settings.matcher.search_m == 200.0  # the old settings are untouched
+    with pytest.raises(ConfigError, match='parameter renderer is read-only'):
+        apply_changes(settings, {'renderer': 'ipm'})
+    with pytest.raises(ConfigError, match='parameter search_m: must be >= 10'):
+        apply_changes(settings, {'search_m': -5.0})
+    with pytest.raises(ConfigError, match='parameter search_m: expected a number'):
+        apply_changes(settings, {'search_m': 'hello'})
+
+
+def test_missing_required_parameter_names_the_node_and_the_keying() -> None:
+    with pytest.raises(ConfigError) as info:
+        settings_from_values({'cameras_file': 'c.yaml'}, node_name='/ugv/localizer')
+    message = str(info.value)
+    assert 'map_path is required' in message and 'node /ugv/localizer' in message
+    assert "keyed 'localizer:' matches only /localizer" in message and "'/**:'" in message
+
+
+def test_constraints_are_spelled_for_the_descriptors() -> None:
+    assert SPECS['renderer'].constraints() == ("one of 'bevrender', 'ipm', 'ipm-accum'; "
+                                               'read-only after start-up')
+    assert SPECS['search_m'].constraints() == '>= 10; <= 2000; can be set while running'
+    assert SPECS['gray_weights'].constraints() == '3 numbers; read-only after start-up'
