@@ -77,6 +77,17 @@ def quaternion_from_rotation(rot: np.ndarray) -> tuple[float, float, float, floa
     return (float(x), float(y), float(z), float(w))
 
 
+def rotation_from_quaternion(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """Return the 3x3 rotation of a quaternion ``(x, y, z, w)`` (normalised first)."""
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0 or not math.isfinite(n):
+        raise ValueError(f'not a rotation quaternion: {(x, y, z, w)}')
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
 def se3(rotation: np.ndarray, translation: Sequence[float]) -> np.ndarray:
     """Return the 4x4 homogeneous transform with the given 3x3 rotation and translation."""
     t = np.eye(4)
