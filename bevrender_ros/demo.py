@@ -26,9 +26,12 @@ from bevrender_ros.evaluation.metrics import error_stats
 from bevrender_ros.geometry import SE2
 from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.params import NETWORK_MATCHING, yaml_template
+from bevrender_ros.paths import resolve_resource, resource_arg
 
 DEMO_SEED = 7
 DEMO_FRAMES = 300
+#: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
+SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,7 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--seed', type=int, default=DEMO_SEED, help='seed of a new world')
     p.add_argument('--renderer', default='ipm', choices=('ipm', 'ipm-accum', 'bevrender'),
                    help='BEV renderer of the node (default %(default)s)')
-    p.add_argument('--model', type=Path, help='TorchScript model for --renderer bevrender')
+    p.add_argument('--model', type=resource_arg, default=None,
+                   help='TorchScript model for --renderer bevrender (absolute, '
+                        f'package://PKG/PATH or relative; default {SHIPPED_MODEL})')
     p.add_argument('--rate', type=float, default=2.0, help='replay speed (default 2x)')
     p.add_argument('--domain-id', type=int, default=None,
                    help='ROS_DOMAIN_ID for the demo (default: a free one from the PID)')
@@ -72,6 +77,13 @@ def _executable(name: str) -> str:
     return str(candidate) if candidate.exists() else name
 
 
+def _model(args: argparse.Namespace) -> Path | str:
+    """The model the node loads: --model, the shipped one for the network, else none."""
+    if args.model is not None:
+        return args.model
+    return resolve_resource(SHIPPED_MODEL) if args.renderer == 'bevrender' else ''
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender demo``."""
     from bevrender_ros.calibration import load_cameras
@@ -95,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     params.write_text(yaml_template({
         'map_path': str((world / 'map.tif').resolve()),
         'cameras_file': str((world / 'cameras.yaml').resolve()),
-        'renderer': args.renderer, 'model_path': str(args.model or ''),
+        'renderer': args.renderer, 'model_path': str(_model(args)),
         'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
         # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
         **(NETWORK_MATCHING if args.renderer == 'bevrender' else {})}))

@@ -95,9 +95,11 @@ def run(args: argparse.Namespace) -> int:
     remap = dict(r.split(':=', 1) for r in args.remap if ':=' in r)
     from bevrender_ros.dds import use_large_image_profile
     use_large_image_profile()  # before the first participant exists
-    rclpy.init()
+    # Only the program name: the rest of sys.argv (FROM:=TO of --remap) would reach rcl as
+    # deprecated legacy remapping rules.
+    rclpy.init(args=[sys.argv[0] if sys.argv else 'bevrender'])
     node = rclpy.create_node('bevrender_replay')
-    played = 0
+    played = [0]  # counted as messages go out, so an interrupted replay reports the truth
     try:
         with AnyReader([args.bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             conns = [c for c in reader.connections if (not args.topics or c.topic in args.topics)
@@ -127,14 +129,14 @@ def run(args: argparse.Namespace) -> int:
             node.get_logger().info(f'playing {args.bag} ({len(conns)} topics) at {args.rate}x')
             time.sleep(args.delay)
             while True:
-                played += _play_once(reader, conns, publishers, clock_pub, args.rate)
+                _play_once(reader, conns, publishers, clock_pub, args.rate, played)
                 if not args.loop or not rclpy.ok():
                     break
                 node.get_logger().info('looping: starting over')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.get_logger().info(f'played {played} messages')
+        node.get_logger().info(f'played {played[0]} messages')
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -161,11 +163,11 @@ def _wait_for_subscribers(node: Any, publishers: dict[int, Any], conns: list[Any
 
 
 def _play_once(reader: Any, conns: list[Any], publishers: dict[int, Any], clock_pub: Any,
-               rate: float) -> int:
+               rate: float, played: list[int]) -> None:
+    """Play the recording once; ``played[0]`` counts every message published."""
     from rosgraph_msgs.msg import Clock
     wall0 = time.monotonic()
     bag0: int | None = None
-    count = 0
 
     def publish_clock(t_ns: int) -> None:
         if clock_pub is not None:
@@ -190,5 +192,4 @@ def _play_once(reader: Any, conns: list[Any], publishers: dict[int, Any], clock_
                 time.sleep(left)
         publish_clock(t_ns)
         publishers[conn.id].publish(bytes(raw))
-        count += 1
-    return count
+        played[0] += 1

@@ -45,3 +45,13 @@ def test_share_holds_package_xml_config_launch_and_models(colcon_install: Path) 
         assert sorted(p.name for p in (share / folder).iterdir()) == expected
     marker = colcon_install / 'bevrender_ros' / 'share' / 'ament_index' / 'resource_index'
     assert (marker / 'packages' / 'bevrender_ros').is_file()
+
+
+def test_package_xml_names_its_run_dependencies_and_an_existing_readme_section() -> None:
+    import re
+    manifest = (ROOT / 'package.xml').read_text()
+    depends = set(re.findall(r'<exec_depend>([^<]+)</exec_depend>', manifest))
+    assert {'launch', 'launch_ros', 'ament_index_python', 'rclpy', 'rcl_interfaces'} <= depends
+    readme = (ROOT / 'README.md').read_text()
+    for section in re.findall(r'README "([^"]+)"', manifest):
+        assert re.search(r'^#+ ' + re.escape(section) + '$', readme, re.M), section

@@ -47,3 +47,27 @@ def test_replay_without_subscribers_warns_and_plays_anyway(tiny_world: Path) -> 
     assert "not played, not waited for: ['/not/played']" in out
     assert f"no subscriber after 1 s on ['{CAMERA}']; playing anyway" in out
     assert 'played ' in out
+
+
+def test_interrupted_replay_reports_what_it_played_and_leaks_no_legacy_remaps(
+        tiny_world: Path) -> None:
+    import signal
+    replay = subprocess.Popen([str(VENV_BIN / 'bevrender'), 'replay', str(tiny_world / 'bag'),
+                               '--rate', '0.5', '--delay', '0', '--topics', CAMERA,
+                               '/vio/odom', '--remap', f'{CAMERA}:=/elsewhere/image'],
+                              env=ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True)
+    try:
+        time.sleep(8.0)  # start-up, then a few seconds of the 12 s recording at half speed
+        assert replay.poll() is None, replay.communicate()[0]
+        replay.send_signal(signal.SIGINT)
+        out = replay.communicate(timeout=30)[0]
+    finally:
+        if replay.poll() is None:
+            replay.kill()
+    total = len(bag_messages(tiny_world / 'bag', [CAMERA, '/vio/odom']))
+    played = [line for line in out.splitlines() if 'played ' in line and 'messages' in line]
+    assert played, out
+    count = int(played[-1].split('played ')[1].split()[0])
+    assert 0 < count < total, out
+    assert 'deprecated' not in out.lower() and 'Traceback' not in out, out
