@@ -4,6 +4,11 @@ Reads with rosbags, publishes the recorded CDR bytes unchanged through rclpy (no
 deserialisation), keeps the recorded timing (scaled by ``--rate``), offers each topic with its
 recorded QoS where the bag says it, and publishes ``/clock`` with ``--clock`` so that nodes with
 ``use_sim_time`` follow the recording. ``--loop`` starts over at the end (a backward time jump).
+Into the localizer, always with ``--wait-for`` (messages sent before discovery has matched the
+node are lost, so a replay without it gives a different number of fixes from run to run)::
+
+    bevrender replay W/bag --clock \
+        --wait-for /cam_left/image_raw /cam_front/image_raw /cam_right/image_raw /vio/odom
 """
 
 from __future__ import annotations
