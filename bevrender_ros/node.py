@@ -33,8 +33,10 @@ from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters,
 from bevrender_ros.sync import stamp_to_ns
 
 HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
-               'config/localizer.yaml\n\nParameters:\n' + '\n'.join(
-                   f'  {p.name} (default {p.default!r}): {p.description}' for p in PARAMS))
+               'config/localizer.yaml\n\nParameters ([live]: can be set while running, the '
+               'others are read-only):\n' + '\n'.join(
+                   f'  {p.name} (default {p.default!r}){" [live]" if p.live else ""}: '
+                   f'{p.description}' for p in PARAMS))
 
 
 def _descriptor(spec: ParamSpec) -> Any:

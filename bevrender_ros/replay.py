@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 from pathlib import Path
+import signal
 import sys
 import time
 from typing import Any
@@ -101,8 +102,13 @@ def run(args: argparse.Namespace) -> int:
     from bevrender_ros.dds import use_large_image_profile
     use_large_image_profile()  # before the first participant exists
     # Only the program name: the rest of sys.argv (FROM:=TO of --remap) would reach rcl as
-    # deprecated legacy remapping rules.
-    rclpy.init(args=[sys.argv[0] if sys.argv else 'bevrender'])
+    # deprecated legacy remapping rules. No rclpy signal handler: it shuts the context down
+    # from inside the signal, so a publish in progress fails instead of the loop ending; with
+    # Python's, Ctrl-C and SIGTERM end the playback at the next instruction, context intact.
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=[sys.argv[0] if sys.argv else 'bevrender'],
+               signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = rclpy.create_node('bevrender_replay')
     played = [0]  # counted as messages go out, so an interrupted replay reports the truth
     try:
