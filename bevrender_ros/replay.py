@@ -4,6 +4,11 @@ Reads with rosbags, publishes the recorded CDR bytes unchanged through rclpy (no
 deserialisation), keeps the recorded timing (scaled by ``--rate``), offers each topic with its
 recorded QoS where the bag says it, and publishes ``/clock`` with ``--clock`` so that nodes with
 ``use_sim_time`` follow the recording. ``--loop`` starts over at the end (a backward time jump).
+Into the localizer, always with ``--wait-for`` (messages sent before discovery has matched the
+node are lost, so a replay without it gives a different number of fixes from run to run)::
+
+    bevrender replay W/bag --clock \
+        --wait-for /cam_left/image_raw /cam_front/image_raw /cam_right/image_raw /vio/odom
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 from pathlib import Path
+import signal
 import sys
 import time
 from typing import Any
@@ -95,9 +101,16 @@ def run(args: argparse.Namespace) -> int:
     remap = dict(r.split(':=', 1) for r in args.remap if ':=' in r)
     from bevrender_ros.dds import use_large_image_profile
     use_large_image_profile()  # before the first participant exists
-    rclpy.init()
+    # Only the program name: the rest of sys.argv (FROM:=TO of --remap) would reach rcl as
+    # deprecated legacy remapping rules. No rclpy signal handler: it shuts the context down
+    # from inside the signal, so a publish in progress fails instead of the loop ending; with
+    # Python's, Ctrl-C and SIGTERM end the playback at the next instruction, context intact.
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=[sys.argv[0] if sys.argv else 'bevrender'],
+               signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node = rclpy.create_node('bevrender_replay')
-    played = 0
+    played = [0]  # counted as messages go out, so an interrupted replay reports the truth
     try:
         with AnyReader([args.bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
             conns = [c for c in reader.connections if (not args.topics or c.topic in args.topics)
@@ -127,14 +140,14 @@ def run(args: argparse.Namespace) -> int:
             node.get_logger().info(f'playing {args.bag} ({len(conns)} topics) at {args.rate}x')
             time.sleep(args.delay)
             while True:
-                played += _play_once(reader, conns, publishers, clock_pub, args.rate)
+                _play_once(reader, conns, publishers, clock_pub, args.rate, played)
                 if not args.loop or not rclpy.ok():
                     break
                 node.get_logger().info('looping: starting over')
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.get_logger().info(f'played {played} messages')
+        node.get_logger().info(f'played {played[0]} messages')
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
@@ -161,11 +174,11 @@ def _wait_for_subscribers(node: Any, publishers: dict[int, Any], conns: list[Any
 
 
 def _play_once(reader: Any, conns: list[Any], publishers: dict[int, Any], clock_pub: Any,
-               rate: float) -> int:
+               rate: float, played: list[int]) -> None:
+    """Play the recording once; ``played[0]`` counts every message published."""
     from rosgraph_msgs.msg import Clock
     wall0 = time.monotonic()
     bag0: int | None = None
-    count = 0
 
     def publish_clock(t_ns: int) -> None:
         if clock_pub is not None:
@@ -190,5 +203,4 @@ def _play_once(reader: Any, conns: list[Any], publishers: dict[int, Any], clock_
                 time.sleep(left)
         publish_clock(t_ns)
         publishers[conn.id].publish(bytes(raw))
-        count += 1
-    return count
+        played[0] += 1
