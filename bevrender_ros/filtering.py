@@ -156,9 +156,12 @@ class CorrectionFilter:
     def reset(self, correction: SE2, covariance: np.ndarray) -> None:
         """Set the correction ``T_map_odom`` and its ``(3, 3)`` covariance; clears the counts."""
         cov = np.asarray(covariance, float)
-        if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
-            raise ValueError(f'correction covariance must be a finite (3, 3) array, got '
-                             f'shape {cov.shape}')
+        if cov.shape != (3, 3):
+            raise ValueError(f'correction covariance must be a (3, 3) array, got shape '
+                             f'{cov.shape}')
+        if not np.all(np.isfinite(cov)) or not all(map(math.isfinite, correction.as_tuple())):
+            raise ValueError(f'correction {correction.as_tuple()} or its covariance has '
+                             f'non-finite values (diagonal {np.diag(cov).tolist()})')
         self._c = np.array(correction.as_tuple(), float)
         self._p = 0.5 * (cov + cov.T)
         self._initialized = True

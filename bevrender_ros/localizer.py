@@ -139,8 +139,10 @@ class Localizer:
             odom_pose: the VIO pose at the same instant.
             covariance: 3x3 covariance of (x, y, yaw) of ``map_pose``.
         """
-        self._vio_correction = map_pose @ odom_pose.inverse()
+        # The filter validates first (ValueError for a non-finite result): nothing is changed
+        # when it refuses, so a bad pose is never half-applied.
         self.filter.reset_from_pose(map_pose, np.asarray(covariance, dtype=float), odom_pose)
+        self._vio_correction = map_pose @ odom_pose.inverse()
         self._last_stamp_ns = None
         self._forget_history()
 

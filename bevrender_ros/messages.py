@@ -15,17 +15,18 @@ class MessageError(ValueError):
     """A message carries values the localizer must not use (NaN, non-rotation, ...)."""
 
 
-def pose_to_se2(pose: Any, what: str = 'pose') -> SE2:
+def pose_to_se2(pose: Any, what: str = 'pose', quaternion_tolerance: float = 0.1) -> SE2:
     """``geometry_msgs/Pose`` -> planar ``SE2`` (x, y, ROS yaw).
 
-    Raises :class:`MessageError` for non-finite values or a quaternion far from unit length
-    (more than 10 %: an uninitialised or corrupt orientation, not rounding).
+    Raises :class:`MessageError` for non-finite values or a quaternion whose norm is off 1 by
+    more than ``quaternion_tolerance`` (default 10 %: an uninitialised or corrupt orientation,
+    not rounding).
     """
     p, q = pose.position, pose.orientation
     values = (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
     if not all(math.isfinite(float(v)) for v in values):
         raise MessageError(f'{what}: non-finite value in position/orientation {values}')
     norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
-    if abs(norm - 1.0) > 0.1:
+    if not abs(norm - 1.0) <= quaternion_tolerance:
         raise MessageError(f'{what}: orientation quaternion has norm {norm:.3f}, expected 1')
     return SE2(float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w))

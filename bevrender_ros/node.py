@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import sys
 import threading
 import time
@@ -24,12 +25,15 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.images import ImageDecodeError, image_fields
 from bevrender_ros.localizer import FrameResult, NotInitialized
 from bevrender_ros.maps import MapError
-from bevrender_ros.messages import MessageError, pose_to_se2
+from bevrender_ros.input_guard import (check_image_header, checked_covariance6,
+                                       checked_initialpose, checked_pose, checked_stamp,
+                                       EntryGuard, finite_pose, InputLimits, SpeedGate)
 from bevrender_ros.runtime import configure_process
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
-from bevrender_ros.pipeline import (BACKWARD_JUMP_NS, build_localizer, Counters, covariance6,
-                                    FrameMailbox, pose_msg_fields, STALE_WINDOW_S)
-from bevrender_ros.sync import stamp_to_ns
+from bevrender_ros.pipeline import (build_localizer, Counters, covariance6, FrameMailbox,
+                                    pose_msg_fields)
+from bevrender_ros.time_policy import (after_reset, anchor_odom, Decision, grown,
+                                       InitialPoseRequest, InputClock, JUMP_NS, late_vio_warning)
 
 HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
                'config/localizer.yaml\n\nParameters:\n' + '\n'.join(
@@ -66,9 +70,7 @@ def _build_node_class() -> type:
                 len(self.cameras), int(self.settings['sync_slop_s'] * 1e9),
                 self.settings['sync_queue_size'])
             self.mailbox = FrameMailbox()
-            self._newest_stamp_ns = -1
-            self._last_reset_wall = -math.inf
-            self._pending_initial: tuple[SE2, np.ndarray, int] | None = None
+            self._init_input_policy()
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             self.pub_fix = self.create_publisher(PoseStamped, '~/pose_fix', reliable)
             self.pub_cov = self.create_publisher(PoseWithCovarianceStamped, '~/pose_fix_cov',
@@ -88,7 +90,7 @@ def _build_node_class() -> type:
                                      qos_profile_sensor_data)
             self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                      self._on_initialpose, reliable)
-            self.create_timer(self.settings['diagnostics_period_s'], self._publish_diagnostics)
+            self.create_timer(self.settings['diagnostics_period_s'], self._on_diagnostics_timer)
             self._last_wait_log = 0.0
             self._pending_initial = self._configured_initial_pose()
             self._running = True
@@ -101,128 +103,205 @@ def _build_node_class() -> type:
                 f'renderer {self.settings["renderer"]}, cameras '
                 f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
 
-        def _configured_initial_pose(self) -> tuple[SE2, np.ndarray, int] | None:
-            """(pose, covariance, stamp 0 = "at the first VIO pose") from the parameters."""
+        def _configured_initial_pose(self) -> InitialPoseRequest | None:
+            """``initial_pose`` as a request tied to ``initial_pose_stamp`` (0: the first image's
+            stamp); ConfigError when it lies outside the map."""
             if not self.settings['set_initial_pose']:
                 return None
             x, y, yaw = self.settings['initial_pose']
+            if not self.localizer.geo_map.contains(np.array([x, y])):
+                raise ConfigError(f'parameter initial_pose: ({x:.1f}, {y:.1f}) is outside the '
+                                  'map')
             sigma = np.asarray(self.settings['initial_pose_sigma'])
-            return (SE2(x, y, yaw), np.diag(sigma ** 2), 0)
+            stamp_s = self.settings['initial_pose_stamp']
+            return InitialPoseRequest(SE2(x, y, yaw), np.diag(sigma ** 2),
+                                      'stamp' if stamp_s > 0 else 'first_image',
+                                      int(round(stamp_s * 1e9)), 'initial_pose')
+
+        def _init_input_policy(self) -> None:
+            """The entry guard, the input clock, the plausibility limits (ROS-free policy)."""
+            logger = self.get_logger()
+            self.guard = EntryGuard(self.counters, logger.warning, logger.error)
+            self.limits = InputLimits(self.settings['max_position_m'],
+                                      self.settings['max_vio_speed_mps'],
+                                      self.settings['quaternion_norm_tolerance'])
+            self.clock = InputClock(len(self.cameras) + 1)  # streams: cameras, then VIO
+            self.speed_gate = SpeedGate(self.limits.max_speed_mps)
+            self._pending_initial: InitialPoseRequest | None = None
+            self._last_filtered: tuple[SE2, np.ndarray] | None = None
+            self._first_image_ns: int | None = None
+            self._first_odom_ns: int | None = None
+            self._last_wait_log = 0.0
+            if self.get_parameter('use_sim_time').value:
+                from rclpy.clock import JumpThreshold
+                from rclpy.duration import Duration
+                self._jump_handle = self.get_clock().create_jump_callback(
+                    JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-JUMP_NS),
+                                  on_clock_change=False),
+                    post_callback=self._on_clock_jump)
+
+        def _stream_name(self, stream: int) -> str:
+            return (self.cameras[stream].topic if stream < len(self.cameras)
+                    else self.settings['odom_topic'])
 
         # --- input (executor thread) -------------------------------------------------------------
-        def _check_time(self, stamp_ns: int) -> bool:
-            """Reset on a backward jump of message time (a looping bag, a restarted source).
+        def _on_image(self, index: int, msg: Any) -> None:
+            topic = self._stream_name(index)
+            with self.guard.entry(topic):
+                stamp = checked_stamp(msg.header.stamp, topic, 'images_rejected')
+                check_image_header(msg, self.cameras[index], topic)
+                self._admit(index, stamp, msg)
 
-            Returns False for a stale message from before a jump that arrives just after it
-            (other topics' messages still in flight): it must neither move the clock forward
-            again (a second reset) nor enter the buffers, so it is dropped and counted.
-            """
-            if (stamp_ns - self._newest_stamp_ns > BACKWARD_JUMP_NS
-                    and time.monotonic() - self._last_reset_wall < STALE_WINDOW_S):
-                self.counters.dropped_stale += 1
-                return False
-            if self._newest_stamp_ns - stamp_ns > BACKWARD_JUMP_NS:
+        def _on_odom(self, msg: Any) -> None:
+            topic = self.settings['odom_topic']
+            with self.guard.entry(topic):
+                stamp = checked_stamp(msg.header.stamp, topic, 'bad_odom')
+                pose = checked_pose(msg.pose.pose, topic, self.limits, 'bad_odom',
+                                    'odometry_out_of_bounds')
+                checked_covariance6(msg.pose.covariance, topic, 'odometry_bad_covariance')
+                self._admit(len(self.cameras), stamp, pose)
+
+        def _admit(self, stream: int, stamp_ns: int, payload: Any) -> None:
+            """Pass a message through the input clock; use what it releases."""
+            decision = self.clock.offer(stream, stamp_ns, payload, time.monotonic())
+            self._follow(decision, f'every input ({self._stream_name(stream)} last)')
+
+        def _follow(self, decision: Decision, evidence: str) -> None:
+            if decision.dropped:
+                self.counters.dropped_stale += decision.dropped
+                if self.guard.throttle.ready('dropped_stale'):
+                    self.get_logger().warning(
+                        f'dropped {decision.dropped} message(s) stamped more than '
+                        f'{JUMP_NS * 1e-9:.0f} s off the input clock that no other input '
+                        'confirmed (stray stamps or leftovers from before a jump) '
+                        '[dropped_stale]')
+            if decision.kind == 'jump_back':
+                self._reset(decision, evidence)
+            elif decision.kind == 'jump_forward':
+                self.counters.clock_jumps_forward += 1
                 self.get_logger().warning(
-                    f'time jumped back by {(self._newest_stamp_ns - stamp_ns) * 1e-9:.1f} s: '
-                    'resetting window, buffers and filter')
-                self._reset()
-                self._newest_stamp_ns = stamp_ns
-            else:
-                self._newest_stamp_ns = max(self._newest_stamp_ns, stamp_ns)
-            return True
+                    f'time jumped forward by {decision.jump_ns * 1e-9:.1f} s on {evidence}: '
+                    'following it (frames across the jump are dropped)')
+            for held in decision.release:
+                with self.guard.entry(self._stream_name(held.stream)):
+                    self._use(held.stream, held.stamp_ns, held.payload)
 
-        def _reset(self) -> None:
-            self._last_reset_wall = time.monotonic()
+        def _use(self, stream: int, stamp_ns: int, payload: Any) -> None:
+            """A message on the clock: into the camera sync or the VIO buffer."""
+            if stream < len(self.cameras):
+                if self._first_image_ns is None:
+                    self._first_image_ns = stamp_ns
+                    self._warn_if_vio_late()
+                frames = self.assembler.add_image(stream, stamp_ns, payload)
+            else:
+                topic = self.settings['odom_topic']
+                if self.speed_gate.check(stamp_ns, payload, topic):
+                    self._vio_jumped(payload)
+                if self._first_odom_ns is None:
+                    self._first_odom_ns = stamp_ns
+                    self._warn_if_vio_late()
+                frames = self.assembler.add_odom(stamp_ns, payload)
+            self._apply_pending_initial()
+            for frame in frames:
+                self._offer(frame)
+
+        def _warn_if_vio_late(self) -> None:
+            if self._first_image_ns is not None and self._first_odom_ns is not None:
+                line = late_vio_warning(self._first_image_ns, self._first_odom_ns)
+                if line:
+                    self.get_logger().warning(line)
+
+        def _vio_jumped(self, pose: SE2) -> None:
+            """The VIO re-initialised (consistent poses far from the old track)."""
+            self.counters.vio_jumps += 1
+            with self._lock:
+                self.assembler.odom.clear()  # never interpolate across the jump
+                if self._last_filtered is not None and self.localizer.initialized:
+                    last, cov = self._last_filtered
+                    self._pending_initial = InitialPoseRequest(
+                        last, grown(cov, np.asarray(self.settings['initial_pose_sigma'])),
+                        'newest', source='last filtered pose')
+            self.get_logger().warning(
+                f'VIO jumped to ({pose.x:.1f}, {pose.y:.1f}) and stays there: taking it as a VIO '
+                're-initialisation; re-anchoring the last filtered pose [vio_jumps]')
+
+        def _on_clock_jump(self, jump: Any) -> None:
+            """/clock went back under use_sim_time: the evidence for a reset."""
+            with self.guard.entry('/clock'):
+                now = self.get_clock().now().nanoseconds
+                current = self.clock.clock_ns()
+                if current is not None and abs(current - now) <= JUMP_NS:
+                    return  # the inputs already jumped (and reset) together
+                self._follow(self.clock.restart_at(now, time.monotonic()), '/clock')
+
+        def _reset(self, decision: Decision, evidence: str) -> None:
             with self._lock:
                 self.assembler.reset()
                 if self.mailbox.clear():
                     self.counters.dropped_reset += 1
                 self.localizer.reset()
+                self.speed_gate.reset()
                 self.counters.resets += 1
-                # A looping bag restarts at the initial pose: start over from the configured
-                # one if there is one; else wait for initialpose again.
-                self._pending_initial = self._configured_initial_pose()
-
-        def _on_image(self, index: int, msg: Any) -> None:
-            stamp = stamp_to_ns(msg.header.stamp)
-            if not self._check_time(stamp):
-                return
-            for frame in self.assembler.add_image(index, stamp, msg):
-                self._offer(frame)
-
-        def _on_odom(self, msg: Any) -> None:
-            stamp = stamp_to_ns(msg.header.stamp)
-            try:
-                pose = pose_to_se2(msg.pose.pose, self.settings['odom_topic'])
-            except MessageError as exc:
-                self.counters.bad_odom += 1
-                self.get_logger().warning(f'dropping odometry: {exc}',
-                                          throttle_duration_sec=5.0)
-                return
-            if not self._check_time(stamp):
-                return
-            frames = self.assembler.add_odom(stamp, pose)
-            self._apply_pending_initial()
-            for frame in frames:
-                self._offer(frame)
+                request, line = after_reset(
+                    decision.start_ns, self.clock.first_stamp_ns,
+                    self._configured_initial_pose(), self._last_filtered,
+                    self._pending_initial, np.asarray(self.settings['initial_pose_sigma']))
+                self._pending_initial = request
+                self._last_filtered = None
+                self._first_image_ns = self._first_odom_ns = None
+                self.counters.last_reset = line
+            self.get_logger().warning(
+                f'time jumped back by {-decision.jump_ns * 1e-9:.1f} s on {evidence}: reset '
+                f'window, buffers and filter; {line}')
 
         def _on_initialpose(self, msg: Any) -> None:
-            try:
-                pose = pose_to_se2(msg.pose.pose, 'initialpose')
-            except MessageError as exc:
-                self.get_logger().error(f'ignoring initialpose: {exc}')
-                return
-            if msg.header.frame_id not in ('', self.settings['map_frame']):
-                self.get_logger().error(f'ignoring initialpose in frame {msg.header.frame_id!r};'
-                                        f' expected {self.settings["map_frame"]!r}')
-                return
-            c = np.asarray(msg.pose.covariance, dtype=float).reshape(6, 6)[np.ix_([0, 1, 5],
-                                                                                  [0, 1, 5])]
-            sig = np.asarray(self.settings['initial_pose_sigma'])
-            if not np.all(np.isfinite(c)) or np.any(np.diag(c) <= 0):
-                c = np.diag(sig ** 2)
-            if not self.localizer.geo_map.contains(np.array([pose.x, pose.y])):
-                self.get_logger().error(f'ignoring initialpose ({pose.x:.1f}, {pose.y:.1f}): '
-                                        'outside the map')
-                return
-            self._pending_initial = (pose, c, stamp_to_ns(msg.header.stamp))
-            self._apply_pending_initial()
+            with self.guard.entry('initialpose'):
+                pose, cov, stamp = checked_initialpose(
+                    msg, self.settings['map_frame'], self.localizer.geo_map.contains,
+                    self.limits, np.asarray(self.settings['initial_pose_sigma']))
+                self._pending_initial = InitialPoseRequest(
+                    pose, cov, 'stamp' if stamp else 'newest', stamp, 'initialpose')
+                self._apply_pending_initial()
 
         def _apply_pending_initial(self) -> None:
-            if self._pending_initial is None:
+            request = self._pending_initial
+            if request is None:
                 return
-            pose, cov, stamp = self._pending_initial
-            buffer = self.assembler.odom
-            newest, oldest = buffer.newest_stamp_ns, buffer.oldest_stamp_ns
-            if newest is None:
-                return  # wait for the first VIO pose
-            if not stamp or stamp - newest > 5 * 1_000_000_000:
-                # No stamp, or one from another clock (wall time against a bag): "now".
-                odom = buffer.newest_pose
-            else:
-                # The VIO pose at the initial pose's stamp (the same lookup frames use); None
-                # until VIO reaches it.
-                odom = buffer.lookup(max(stamp, oldest or stamp))
-            if odom is None:
-                return
-            with self._lock:
-                self.localizer.set_pose(pose, odom, cov)
+            anchored = anchor_odom(request, self.assembler.odom, self._first_image_ns)
+            if anchored is None:
+                return  # VIO has not reached the stamp yet
             self._pending_initial = None
-            self.get_logger().info(f'initial pose set: x={pose.x:.2f} y={pose.y:.2f} '
-                                   f'yaw={math.degrees(pose.yaw):.1f} deg')
+            if anchored.warning:
+                self.get_logger().warning(anchored.warning)
+            try:
+                with self._lock:
+                    self.localizer.set_pose(request.pose, anchored.odom, request.covariance)
+            except ValueError as exc:  # nothing was changed (Localizer.set_pose is atomic)
+                self.counters.initialpose_rejected += 1
+                self.get_logger().error(f'refused {request.source}: {exc} '
+                                        '[initialpose_rejected]')
+                return
+            pose = request.pose
+            self.get_logger().info(f'initial pose set from {request.source}: x={pose.x:.2f} '
+                                   f'y={pose.y:.2f} yaw={math.degrees(pose.yaw):.1f} deg at '
+                                   f'{anchored.stamp_ns * 1e-9:.3f} s')
 
         def _offer(self, frame: Frame) -> None:
             self.counters.frames_received += 1
             if self.mailbox.put(frame):
                 self.counters.dropped_busy += 1
 
+        def _on_diagnostics_timer(self) -> None:
+            with self.guard.entry('diagnostics timer'):
+                self._publish_diagnostics()
+
         # --- processing (worker thread) ----------------------------------------------------------
         def _work(self) -> None:
             while self._running:
-                frame = self.mailbox.take()
-                if frame is None:
-                    continue
-                self._process(frame)
+                with self.guard.entry('worker'):
+                    frame = self.mailbox.take()
+                    if frame is not None:
+                        self._process(frame)
 
         def _process(self, frame: Frame) -> None:
             t0 = time.perf_counter()
@@ -261,6 +340,8 @@ def _build_node_class() -> type:
                     self.get_logger().error(f'dropping frame: {type(exc).__name__}: {exc}',
                                             throttle_duration_sec=5.0)
                     return
+                if finite_pose(result.filtered):
+                    self._last_filtered = (result.filtered, result.filtered_covariance)
             self.counters.frames_processed += 1
             self._publish(result)
             self.counters.latency_ms.append(1e3 * (time.perf_counter() - t0))
@@ -278,7 +359,13 @@ def _build_node_class() -> type:
             o.x, o.y, o.z, o.w = qx, qy, qz, qw
 
         def _publish(self, result: FrameResult) -> None:
-            if result.fix is not None and result.fix_covariance is not None:
+            fix_ok = (result.fix is not None and result.fix_covariance is not None
+                      and finite_pose(result.fix) and bool(np.all(np.isfinite(
+                          result.fix_covariance))))
+            if result.fix is not None and not fix_ok:
+                self._suppress('fix', result)
+            if fix_ok:
+                assert result.fix is not None and result.fix_covariance is not None
                 self.counters.fixes += 1
                 fix = PoseStamped()
                 self._header(fix, result.stamp_ns)
@@ -297,6 +384,9 @@ def _build_node_class() -> type:
                 reason = result.match.reason if result.match is not None else 'no match'
                 self.counters.reasons[reason] = self.counters.reasons.get(reason, 0) + 1
             self.counters.last_score = result.score
+            if not finite_pose(result.filtered):
+                self._suppress('filtered pose', result)
+                return
             filtered = PoseWithCovarianceStamped()
             self._header(filtered, result.stamp_ns)
             self._fill_pose(filtered.pose.pose, result.filtered)
@@ -310,6 +400,12 @@ def _build_node_class() -> type:
                 image.header.frame_id = self.settings['base_frame']
                 self.pub_bev.publish(image)
                 self.counters.bev_images += 1
+
+        def _suppress(self, what: str, result: FrameResult) -> None:
+            self.counters.outputs_non_finite += 1
+            if self.guard.throttle.ready(f'non-finite {what}'):
+                self.get_logger().error(f'not publishing a non-finite {what} at '
+                                        f'{result.stamp_ns * 1e-9:.3f} s [outputs_non_finite]')
 
         def _publish_diagnostics(self) -> None:
             c = self.counters
@@ -345,6 +441,20 @@ def _build_node_class() -> type:
                 'last_score': f'{c.last_score:.3f}',
                 'latency_ms_median': f'{lat[len(lat) // 2]:.1f}' if lat else 'n/a',
                 'rejection_reasons': ', '.join(f'{k}: {v}' for k, v in c.reasons.items()),
+                # Hostile input and stray stamps (input_guard, time_policy).
+                'messages_held_off_clock': self.clock.held,
+                'clock_jumps_forward': c.clock_jumps_forward,
+                'images_rejected': c.images_rejected,
+                'odometry_out_of_order': self.assembler.stats.odom_rejected,
+                'odometry_out_of_bounds': c.odometry_out_of_bounds,
+                'odometry_too_fast': c.odometry_too_fast,
+                'odometry_bad_covariance': c.odometry_bad_covariance,
+                'vio_jumps': c.vio_jumps, 'initialpose_rejected': c.initialpose_rejected,
+                'outputs_non_finite': c.outputs_non_finite,
+                'callback_errors': c.callback_errors,
+                'callback_error_sources': ', '.join(
+                    f'{k}: {v}' for k, v in c.callback_error_sources.items()),
+                'last_reset': c.last_reset,
             }
             status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             array = DiagnosticArray()
@@ -376,17 +486,31 @@ def main(argv: list[str] | None = None) -> int:
                         '(PoseWithCovarianceStamped), ~/bev_image (Image, only when subscribed) '
                         'and /diagnostics.', epilog=HELP_EPILOG).print_help()
         return 0
+    missing = missing_params_files(argv)
+    if missing:
+        print(f'localizer: cannot start: params file {missing[0]} does not exist',
+              file=sys.stderr)
+        return 2
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from bevrender_ros.dds import use_large_image_profile
     use_large_image_profile()  # before the first participant exists
-    rclpy.init(args=argv)
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # noqa: BLE001 - rcl's argument / params-file errors (RCLError)
+        print(f'localizer: cannot start: {one_line(exc)}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
     try:
         node = _build_node_class()()
     except (ConfigError, MapError, CalibrationError, ValueError, OSError) as exc:
         print(f'localizer: cannot start: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    except KeyboardInterrupt:
+        rclpy.try_shutdown()
+        return 130
     except Exception as exc:  # rclpy's parameter exceptions; still a start-up message
         print(f'localizer: cannot start: {type(exc).__name__}: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
@@ -396,10 +520,39 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+        shut_down_quietly([node.shutdown, node.destroy_node, rclpy.try_shutdown])
     return 0
+
+
+def missing_params_files(argv: list[str]) -> list[str]:
+    """The ``--params-file`` arguments of ``argv`` that are not existing files."""
+    return [argv[i + 1] for i, arg in enumerate(argv[:-1])
+            if arg == '--params-file' and not Path(argv[i + 1]).is_file()]
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message."""
+    text = str(exc).strip().splitlines()
+    return f'{type(exc).__name__}: {text[0] if text else ""}'.rstrip(': ')
+
+
+def shut_down_quietly(steps: list[Any]) -> None:
+    """Run the shutdown steps to the end, whatever signals come in.
+
+    ``ros2 launch`` forwards Ctrl-C to the node, and the terminal sends it too: the second
+    SIGINT lands here. It is ignored from now on (each step is short: the worker joins within
+    5 s), so no KeyboardInterrupt traceback is printed from the cleanup.
+    """
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for step in steps:
+        try:
+            step()
+        except KeyboardInterrupt:
+            pass
+        except Exception as exc:  # noqa: BLE001 - shutting down anyway: one line, go on
+            print(f'localizer: during shutdown: {one_line(exc)}', file=sys.stderr)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # rclpy may have restored its handler
 
 
 if __name__ == '__main__':

@@ -107,6 +107,17 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('base_frame', 'base_link', 'Frame id of the vehicle body.'),
     ParamSpec('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
               min_value=0.1),
+    # --- time and plausibility (input_guard, time_policy) ---------------------------------------
+    ParamSpec('initial_pose_stamp', 0.0, 'ROS time (s) at which initial_pose holds; it is tied '
+              'to the VIO pose interpolated there. 0 = the stamp of the first camera image.',
+              min_value=0.0),
+    ParamSpec('max_position_m', 1e5, 'Refuse VIO and initial poses whose |x|, |y| or |z| is '
+              'beyond this (m).', min_value=1.0),
+    ParamSpec('max_vio_speed_mps', 40.0, 'Refuse a VIO pose that implies a speed above this '
+              'since the last accepted one (m/s); five such poses in a row that agree with each '
+              'other are taken as a VIO re-initialisation.', min_value=0.1),
+    ParamSpec('quaternion_norm_tolerance', 0.1, 'Refuse orientations whose quaternion norm is '
+              'off 1 by more than this.', min_value=1e-6, max_value=0.9),
 )
 
 SPECS = {spec.name: spec for spec in PARAMS}

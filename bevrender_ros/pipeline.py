@@ -20,12 +20,11 @@ from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import load_map
 from bevrender_ros.params import NodeSettings
 from bevrender_ros.renderers import make_renderer
+from bevrender_ros.time_policy import JUMP_NS
 
-#: A ROS-time step backwards larger than this resets everything (a looping bag).
-BACKWARD_JUMP_NS = 1_000_000_000
-#: For this long (wall s) after a reset, messages far ahead of the new time are leftovers from
-#: before the jump (still in flight on other topics) and are dropped.
-STALE_WINDOW_S = 2.0
+#: A ROS-time step backwards larger than this, on every input together, resets everything (a
+#: looping bag); the rules are :mod:`bevrender_ros.time_policy`'s.
+BACKWARD_JUMP_NS = JUMP_NS
 #: Variance published for the axes the fix does not measure (z, roll, pitch); consumers should
 #: not fuse them (robot_localization: set those poseN_config entries false).
 UNMEASURED_VARIANCE = 1e6
@@ -48,7 +47,25 @@ class Counters:
     rejected: int = 0
     bev_images: int = 0
     resets: int = 0
-    bad_odom: int = 0
+    bad_odom: int = 0  # VIO with NaN/Inf or a quaternion off unit length (bad_odometry)
+    #: Plausibility (``input_guard``): VIO beyond max_position_m, faster than
+    #: max_vio_speed_mps, with a bad covariance; VIO re-initialisations accepted; camera
+    #: images not of the calibrated size; refused initial poses.
+    odometry_out_of_bounds: int = 0
+    odometry_too_fast: int = 0
+    odometry_bad_covariance: int = 0
+    vio_jumps: int = 0
+    images_rejected: int = 0
+    initialpose_rejected: int = 0
+    #: Time (``time_policy``): forward jumps of every input accepted.
+    clock_jumps_forward: int = 0
+    #: Exceptions caught at an entry point (callback, timer, worker), total and per entry.
+    callback_errors: int = 0
+    callback_error_sources: dict[str, int] = field(default_factory=dict)
+    #: Outputs not published because a value was not finite.
+    outputs_non_finite: int = 0
+    #: What the last reset did with the pose ('' before any).
+    last_reset: str = ''
     reasons: dict[str, int] = field(default_factory=dict)
     last_score: float = float('nan')
     latency_ms: list[float] = field(default_factory=list)

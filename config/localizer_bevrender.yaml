@@ -64,3 +64,11 @@ localizer:
     base_frame: 'base_link'
     # Period of the /diagnostics status (s).
     diagnostics_period_s: 1.0
+    # ROS time (s) at which initial_pose holds; it is tied to the VIO pose interpolated there. 0 = the stamp of the first camera image.
+    initial_pose_stamp: 0.0
+    # Refuse VIO and initial poses whose |x|, |y| or |z| is beyond this (m).
+    max_position_m: 100000.0
+    # Refuse a VIO pose that implies a speed above this since the last accepted one (m/s); five such poses in a row that agree with each other are taken as a VIO re-initialisation.
+    max_vio_speed_mps: 40.0
+    # Refuse orientations whose quaternion norm is off 1 by more than this.
+    quaternion_norm_tolerance: 0.1
