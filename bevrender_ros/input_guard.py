@@ -252,8 +252,19 @@ class EntryGuard:
         """Count and log a refused message."""
         self.bump(exc.counter)
         if self.throttle.ready(f'{entry}:{exc.counter}:{exc.field}'):
-            log = self.error if entry == 'initialpose' else self.warn
-            log(f'dropping {entry} message ({exc.field}): {exc} [{exc.counter}]')
+            self._log(entry == 'initialpose',
+                      f'dropping {entry} message ({exc.field}): {exc} [{exc.counter}]')
+
+    def _log(self, error: bool, line: str) -> None:
+        # One call site per severity (rclpy's logger refuses a severity change at one site),
+        # and a logger that fails must not take the guard down with it.
+        try:
+            if error:
+                self.error(line)
+            else:
+                self.warn(line)
+        except Exception:  # noqa: BLE001
+            pass
 
     def unexpected(self, entry: str, exc: BaseException) -> None:
         """Count and log an exception nobody expected."""
@@ -261,8 +272,8 @@ class EntryGuard:
         sources = self.counters.callback_error_sources
         sources[entry] = sources.get(entry, 0) + 1
         if self.throttle.ready(f'{entry}:{type(exc).__name__}'):
-            self.error(f'{entry}: {type(exc).__name__}: {exc} (at {where(exc)}); dropped the '
-                       'message, still running [callback_errors]')
+            self._log(True, f'{entry}: {type(exc).__name__}: {exc} (at {where(exc)}); dropped '
+                            'the message, still running [callback_errors]')
 
     @contextmanager
     def entry(self, name: str) -> Iterator[None]:
@@ -271,7 +282,10 @@ class EntryGuard:
         try:
             yield
         except InputRejected as exc:
-            self.reject(name, exc)
+            try:
+                self.reject(name, exc)
+            except Exception as inner:  # noqa: BLE001 - e.g. a counter that does not exist
+                self.unexpected(name, inner)
         except Exception as exc:  # noqa: BLE001 - the point: nothing ends the process
             self.unexpected(name, exc)
 

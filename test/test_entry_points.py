@@ -144,6 +144,15 @@ def test_exceptions_at_every_entry_point_are_caught_counted_and_the_node_goes_on
             assert harness.spin_until(lambda: c.callback_errors > before[0], 5.0), entry
             assert c.callback_error_sources.get(source, 0) >= 1, (entry, c)
         assert node.context.ok()
+    # Refusals log at two severities through one guard (rclpy's logger is strict about that).
+    bad = harness.odom()
+    bad.pose.pose.position.x = math.nan
+    harness.pubs['odom'].publish(bad)
+    wrong = initialpose_msg(SE2(100.0, 100.0, 0.0), 0)
+    wrong.header.frame_id = 'odom'
+    harness.pubs['initialpose'].publish(wrong)
+    assert harness.spin_until(lambda: c.bad_odom >= 1 and c.initialpose_rejected >= 1, 5.0)
+    assert c.callback_errors == len(cases), c.callback_error_sources
     # Unpatched again: the same callbacks work.
     n = len(node.assembler.odom)
     harness.pubs['odom'].publish(harness.odom())

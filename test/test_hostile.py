@@ -1,6 +1,7 @@
 """A seeded fuzz over real DDS: a hostile publisher on every input topic while a bag replays.
 
-The node runs as its own process. While the tiny world (36 frames, 12 s) plays at real time, a
+The node runs as its own process. While the tiny world (36 frames, 12 s) plays at real time (a
+new frame only once the node's worker is idle, so a loaded machine does not drop frames), a
 second participant publishes malformed messages on the node's own input topics: lying image
 sizes, odd encodings, zero step, empty data, noise images, stamps seconds in the past, an hour
 in the future or with nanosec beyond a second; VIO with NaN / Inf / 1e300, teleports, zero or
@@ -31,7 +32,7 @@ from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from test.ros_harness import bag_messages, DOMAIN_ID
-from test.test_faults import Session, stamp_of
+from test.test_faults import Session, settled, stamp_of
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -209,13 +210,18 @@ def run_attack(world: dict[str, Any], tmp_path: Path, rate: float,
     clean_fixes = {r.stamp_ns: r for r in clean if r.fix is not None}
     hostile = Hostile(world['cameras'], seed)
     try:
-        with Session(world, tmp_path) as session:
+        with Session(world, tmp_path, diagnostics_period_s=0.1) as session:
             session.peer.listen(OUT + 'pose_fix_cov', PoseWithCovarianceStamped)
             session.initialpose(world['frames'][0].stamp_ns)
             hostile.start(HOSTILE_HZ)
+            first_camera = world['topics'].cameras[0]
 
             def follow(topic: str, raw: bytes, t_ns: int) -> tuple[str, Any] | None:
                 hostile.now_ns = t_ns
+                if topic == first_camera:
+                    # Paced by the node: a new frame only once the worker is idle, so that on
+                    # a loaded machine frames are lost to the attack, not to a busy worker.
+                    session.peer.spin_until(lambda: settled(session.latest()), 5.0)
                 return topic, raw
             from test import ros_harness
             ros_harness.play(session.peer, world['messages'], rate, follow)

@@ -191,3 +191,15 @@ def test_entry_guard_counts_and_throttles_and_never_raises() -> None:
     with pytest.raises(KeyboardInterrupt):
         with guard.entry('x'):
             raise KeyboardInterrupt
+
+
+def test_a_failing_logger_does_not_take_the_guard_down() -> None:
+    def failing(_line: str) -> None:
+        raise ValueError('Logger severity cannot be changed between calls.')
+    counters = Counters()
+    guard = EntryGuard(counters, failing, failing)
+    with guard.entry('initialpose'):
+        raise InputRejected('initialpose_rejected', 'header.frame_id', 'wrong frame')
+    with guard.entry('vio/odom'):
+        raise RuntimeError('x')
+    assert counters.initialpose_rejected == 1 and counters.callback_errors == 1

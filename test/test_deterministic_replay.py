@@ -1,0 +1,100 @@
+"""Replaying a world into the node gives the same fixes every time (issue 15, point 5).
+
+``bevrender replay --wait-for`` loses no message to discovery, and ``initial_pose`` holds at a
+stamp (the first image's, or ``initial_pose_stamp``) instead of at whichever VIO message came
+first. Three replays of the tiny world: two into one node (the second is a backward jump, a
+restart of the recording, so ``initial_pose`` is re-applied) and one into a fresh node with
+``initial_pose_stamp`` set: identical fixes, stamp for stamp.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+import subprocess
+from typing import Any
+
+import pytest
+
+from bevrender_ros.calibration import load_cameras
+from bevrender_ros.pipeline import localizer_status
+from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from test.ros_harness import Peer, ros_env, start_node, stop_node, VENV_BIN
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+
+NS = 1_000_000_000
+FIX = '/localizer/pose_fix'
+
+
+def replay(world: Path, topics: list[str]) -> None:
+    result = subprocess.run(
+        [str(VENV_BIN / 'bevrender'), 'replay', str(world / 'bag'), '--rate', '2',
+         '--wait-for', *topics, '--wait-timeout', '60'],
+        env=ros_env(), capture_output=True, text=True, timeout=180)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert 'playing anyway' not in result.stderr, result.stderr
+
+
+def fixes(peer: Peer, since: int) -> list[tuple[int, float, float]]:
+    return [(m.header.stamp.sec * NS + m.header.stamp.nanosec, m.pose.position.x,
+             m.pose.position.y) for m in peer.received[FIX][since:]]
+
+
+def settle(peer: Peer) -> dict[str, str]:
+    """Spin until every received frame was processed or dropped."""
+    def done() -> bool:
+        d = localizer_status(peer.received['/diagnostics'])
+        return bool(d) and int(d['frames_received']) == int(d['frames_processed']) + sum(
+            int(d[k]) for k in d if k.startswith('dropped_') and k not in (
+                'dropped_no_odom', 'dropped_unsynchronised', 'dropped_stale'))
+    peer.spin(2.0)
+    peer.spin_until(done, 10.0)
+    return localizer_status(peer.received['/diagnostics'])
+
+
+def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_path: Path) -> None:
+    cameras = load_cameras(tiny_world / 'cameras.yaml')
+    rec = RecordingTopics.for_rig(cameras)
+    topics = [*rec.cameras, rec.odom]
+    frames = list(read_frames(tiny_world / 'bag', rec))
+    first = frames[0].stamp_ns
+    gt = read_truth(tiny_world / 'bag').lookup(first)
+    params: dict[str, Any] = {'map_path': str(tiny_world / 'map.tif'),
+                              'cameras_file': str(tiny_world / 'cameras.yaml'),
+                              'set_initial_pose': True, 'initial_pose': [gt.x, gt.y, gt.yaw]}
+    peer = Peer()
+    peer.listen(FIX, PoseStamped)
+    peer.listen('/diagnostics', DiagnosticArray)
+    runs: list[list[tuple[int, float, float]]] = []
+    try:
+        for node_params, passes in ((params, 2), ({**params, 'initial_pose_stamp': first * 1e-9},
+                                                  1)):
+            node_dir = tmp_path / f'node{len(runs)}'
+            node_dir.mkdir()
+            peer.received['/diagnostics'].clear()
+            node = start_node(node_dir, **node_params)
+            try:
+                assert peer.spin_until(lambda: bool(peer.received['/diagnostics']), 30.0), \
+                    (node_dir / 'node.log').read_text()
+                for _ in range(passes):
+                    since = len(peer.received[FIX])
+                    replay(tiny_world, topics)
+                    diag = settle(peer)
+                    runs.append(fixes(peer, since))
+                log = (node_dir / 'node.log').read_text()
+                assert node.poll() is None, log
+            finally:
+                stop_node(node)
+        assert int(diag['frames_received']) == len(frames), diag
+    finally:
+        peer.close()
+    assert len(runs[0]) > len(frames) // 3
+    for run in runs[1:]:
+        assert [s for s, *_ in run] == [s for s, *_ in runs[0]]
+        for (_, x, y), (_, x0, y0) in zip(run, runs[0]):
+            assert (x, y) == pytest.approx((x0, y0), abs=1e-6)
+    assert 'the recording restarted: re-applying initial_pose' in \
+        (tmp_path / 'node0' / 'node.log').read_text()
