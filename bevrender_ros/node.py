@@ -486,10 +486,9 @@ def main(argv: list[str] | None = None) -> int:
                         '(PoseWithCovarianceStamped), ~/bev_image (Image, only when subscribed) '
                         'and /diagnostics.', epilog=HELP_EPILOG).print_help()
         return 0
-    missing = missing_params_files(argv)
-    if missing:
-        print(f'localizer: cannot start: params file {missing[0]} does not exist',
-              file=sys.stderr)
+    problem = params_file_problem(argv)
+    if problem:
+        print(f'localizer: cannot start: {problem}', file=sys.stderr)
         return 2
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -524,10 +523,25 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def missing_params_files(argv: list[str]) -> list[str]:
-    """The ``--params-file`` arguments of ``argv`` that are not existing files."""
-    return [argv[i + 1] for i, arg in enumerate(argv[:-1])
-            if arg == '--params-file' and not Path(argv[i + 1]).is_file()]
+def params_file_problem(argv: list[str]) -> str | None:
+    """What is wrong with a ``--params-file`` of ``argv`` (missing, unreadable, not YAML), or
+    None: said in one line before rcl parses it (rcl would log its own error first)."""
+    import yaml
+    for i, arg in enumerate(argv[:-1]):
+        if arg != '--params-file':
+            continue
+        path = Path(argv[i + 1])
+        if not path.is_file():
+            return f'params file {path} does not exist'
+        try:
+            yaml.safe_load(path.read_text())
+        except OSError as exc:
+            return f'params file {path} cannot be read ({exc.strerror})'
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, 'problem_mark', None)
+            where = f' at line {mark.line + 1}' if mark is not None else ''
+            return f'params file {path} is not valid YAML{where}: {getattr(exc, "problem", exc)}'
+    return None
 
 
 def one_line(exc: BaseException) -> str:

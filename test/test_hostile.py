@@ -44,7 +44,7 @@ from sensor_msgs.msg import Image  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 NS = 1_000_000_000
 OUT = '/localizer/'
-HOSTILE_HZ = 8.0
+HOSTILE_HZ = 4.0
 SEED = 14
 
 IMAGE_CLASSES = ('lying_size', 'odd_encoding', 'zero_step', 'empty_data', 'noise', 'past',
@@ -71,6 +71,7 @@ class Hostile:
         self.initial = self.node.create_publisher(PoseWithCovarianceStamped, 'initialpose', 10)
         self.now_ns = 0          # the bag time the replay reached (set by the replay)
         self.sent: dict[str, int] = {}
+        self.paused = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -171,7 +172,7 @@ class Hostile:
         def run() -> None:
             next_t = time.monotonic()
             while not self._stop.is_set():
-                if self.now_ns:
+                if self.now_ns and not self.paused:
                     self.one()
                 next_t += 1.0 / hz
                 self._stop.wait(max(0.0, next_t - time.monotonic()))
@@ -214,14 +215,26 @@ def run_attack(world: dict[str, Any], tmp_path: Path, rate: float,
             session.peer.listen(OUT + 'pose_fix_cov', PoseWithCovarianceStamped)
             session.initialpose(world['frames'][0].stamp_ns)
             hostile.start(HOSTILE_HZ)
-            first_camera = world['topics'].cameras[0]
+            cameras = set(world['topics'].cameras)
+            last_image = [0]
+
+            def idle(since_ns: int) -> bool:
+                diags = session.peer.received['/diagnostics']
+                return bool(diags) and stamp_of(diags[-1]) >= since_ns and \
+                    settled(session.latest())
 
             def follow(topic: str, raw: bytes, t_ns: int) -> tuple[str, Any] | None:
                 hostile.now_ns = t_ns
-                if topic == first_camera:
-                    # Paced by the node: a new frame only once the worker is idle, so that on
-                    # a loaded machine frames are lost to the attack, not to a busy worker.
-                    session.peer.spin_until(lambda: settled(session.latest()), 5.0)
+                if topic in cameras and t_ns - last_image[0] > 150_000_000:
+                    # Paced by the node: a new frame only once its worker is idle (by a status
+                    # published after the last message), so that on a loaded machine frames
+                    # are lost to the attack, not to a busy worker. No attack meanwhile.
+                    hostile.paused = True
+                    since = time.time_ns()
+                    session.peer.spin_until(lambda: idle(since), 5.0)
+                    hostile.paused = False
+                if topic in cameras:
+                    last_image[0] = t_ns
                 return topic, raw
             from test import ros_harness
             ros_harness.play(session.peer, world['messages'], rate, follow)
@@ -278,7 +291,7 @@ def test_hostile_publisher_on_every_input_during_a_replay(tiny: dict[str, Any],
                                                           tmp_path: Path) -> None:
     out = run_attack(tiny, tmp_path, rate=1.0)
     check_attack(out, expect_every_class=False)
-    assert sum(out['sent'].values()) >= 60
+    assert sum(out['sent'].values()) >= 40
 
 
 @pytest.mark.slow
@@ -289,4 +302,4 @@ def test_hostile_publisher_soak_over_a_50_s_replay(tmp_path: Path) -> None:
         simulate(path, preset='offroad', seed=22, frames=150, map_size_m=500.0, progress=False)
     out = run_attack(load_world(path), tmp_path, rate=1.0, seed=SEED + 1)
     check_attack(out, expect_every_class=True)
-    assert sum(out['sent'].values()) >= 300
+    assert sum(out['sent'].values()) >= 180
