@@ -111,8 +111,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('initial_pose_stamp', 0.0, 'ROS time (s) at which initial_pose holds; it is tied '
               'to the VIO pose interpolated there. 0 = the stamp of the first camera image.',
               min_value=0.0),
-    ParamSpec('max_position_m', 1e5, 'Refuse VIO and initial poses whose |x|, |y| or |z| is '
-              'beyond this (m).', min_value=1.0),
+    ParamSpec('max_position_m', 1e5, 'Refuse VIO and initial poses whose x, y or z is farther '
+              'than this from 0 (m).', min_value=1.0),
     ParamSpec('max_vio_speed_mps', 40.0, 'Refuse a VIO pose that implies a speed above this '
               'since the last accepted one (m/s); five such poses in a row that agree with each '
               'other are taken as a VIO re-initialisation.', min_value=0.1),

@@ -65,7 +65,7 @@ localizer:
     diagnostics_period_s: 1.0
     # ROS time (s) at which initial_pose holds; it is tied to the VIO pose interpolated there. 0 = the stamp of the first camera image.
     initial_pose_stamp: 0.0
-    # Refuse VIO and initial poses whose |x|, |y| or |z| is beyond this (m).
+    # Refuse VIO and initial poses whose x, y or z is farther than this from 0 (m).
     max_position_m: 100000.0
     # Refuse a VIO pose that implies a speed above this since the last accepted one (m/s); five such poses in a row that agree with each other are taken as a VIO re-initialisation.
     max_vio_speed_mps: 40.0

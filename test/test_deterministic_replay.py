@@ -31,7 +31,7 @@ FIX = '/localizer/pose_fix'
 
 def replay(world: Path, topics: list[str]) -> None:
     result = subprocess.run(
-        [str(VENV_BIN / 'bevrender'), 'replay', str(world / 'bag'), '--rate', '2',
+        [str(VENV_BIN / 'bevrender'), 'replay', str(world / 'bag'), '--rate', '1',
          '--wait-for', *topics, '--wait-timeout', '60'],
         env=ros_env(), capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -84,6 +84,9 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
                     replay(tiny_world, topics)
                     diag = settle(peer)
                     runs.append(fixes(peer, since))
+                    # Identical fixes need every frame processed: a worker too slow for real
+                    # time (an overloaded machine) replaces frames, which no replay can fix.
+                    assert int(diag['dropped_busy']) == 0, f'worker too slow: {diag}'
                 log = (node_dir / 'node.log').read_text()
                 assert node.poll() is None, log
             finally:

@@ -7,9 +7,10 @@ sizes, odd encodings, zero step, empty data, noise images, stamps seconds in the
 in the future or with nanosec beyond a second; VIO with NaN / Inf / 1e300, teleports, zero or
 long quaternions, broken covariances, stray stamps; initial poses with NaN, a zero quaternion,
 another frame, outside the map or with a broken covariance. Every class is drawn at random
-(seeded), HOSTILE_HZ messages a second. The node must stay up, publish nothing non-finite,
-count every class, and keep at least 90 % of the fixes it gives without the attack (the same
-node on the same frames is exactly ``bevrender evaluate``, see test_node.py), as accurately.
+(seeded), HOSTILE_HZ messages per second of recording, interleaved with the replay. The node
+must stay up, publish nothing non-finite, count every class, and keep at least 90 % of the
+fixes it gives without the attack (the same node on the same frames is exactly ``bevrender
+evaluate``, see test_node.py), as accurately.
 
 The opt-in variant (``pytest -m slow test/test_hostile.py``) does the same over a 50 s replay
 (``HOSTILE_WORLD``, default ``.cache/hostile/world150``, simulated when missing).
@@ -21,7 +22,6 @@ import math
 import os
 from pathlib import Path
 import random
-import threading
 import time
 from typing import Any
 
@@ -71,9 +71,7 @@ class Hostile:
         self.initial = self.node.create_publisher(PoseWithCovarianceStamped, 'initialpose', 10)
         self.now_ns = 0          # the bag time the replay reached (set by the replay)
         self.sent: dict[str, int] = {}
-        self.paused = False
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._next_ns: int | None = None
 
     def _stamp(self, msg: Any, offset_ns: int = 0) -> None:
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.now_ns + offset_ns, NS)
@@ -168,21 +166,17 @@ class Hostile:
         pub.publish(msg)
         self.sent[f'{topic}:{kind}'] = self.sent.get(f'{topic}:{kind}', 0) + 1
 
-    def start(self, hz: float) -> None:
-        def run() -> None:
-            next_t = time.monotonic()
-            while not self._stop.is_set():
-                if self.now_ns and not self.paused:
-                    self.one()
-                next_t += 1.0 / hz
-                self._stop.wait(max(0.0, next_t - time.monotonic()))
-        self._thread = threading.Thread(target=run, daemon=True)
-        self._thread.start()
+    def follow(self, t_ns: int, hz: float) -> None:
+        """The replay reached bag time ``t_ns``: publish the messages due by then, ``hz`` per
+        second of bag time (so the attack does not depend on the machine's speed)."""
+        self.now_ns = t_ns
+        if self._next_ns is None:
+            self._next_ns = t_ns
+        while self._next_ns <= t_ns:
+            self.one()
+            self._next_ns += int(NS / hz)
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
         self.node.destroy_node()
         rclpy.shutdown(context=self.context)
 
@@ -214,7 +208,6 @@ def run_attack(world: dict[str, Any], tmp_path: Path, rate: float,
         with Session(world, tmp_path, diagnostics_period_s=0.1) as session:
             session.peer.listen(OUT + 'pose_fix_cov', PoseWithCovarianceStamped)
             session.initialpose(world['frames'][0].stamp_ns)
-            hostile.start(HOSTILE_HZ)
             cameras = set(world['topics'].cameras)
             last_image = [0]
 
@@ -224,17 +217,15 @@ def run_attack(world: dict[str, Any], tmp_path: Path, rate: float,
                     settled(session.latest())
 
             def follow(topic: str, raw: bytes, t_ns: int) -> tuple[str, Any] | None:
-                hostile.now_ns = t_ns
                 if topic in cameras and t_ns - last_image[0] > 150_000_000:
                     # Paced by the node: a new frame only once its worker is idle (by a status
                     # published after the last message), so that on a loaded machine frames
-                    # are lost to the attack, not to a busy worker. No attack meanwhile.
-                    hostile.paused = True
+                    # are lost to the attack, not to a busy worker.
                     since = time.time_ns()
                     session.peer.spin_until(lambda: idle(since), 5.0)
-                    hostile.paused = False
                 if topic in cameras:
                     last_image[0] = t_ns
+                hostile.follow(t_ns, HOSTILE_HZ)
                 return topic, raw
             from test import ros_harness
             ros_harness.play(session.peer, world['messages'], rate, follow)
