@@ -97,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         'cameras_file': str((world / 'cameras.yaml').resolve()),
         'renderer': args.renderer, 'model_path': str(args.model or ''),
         'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
+        'initial_pose_stamp': first_stamp * 1e-9,  # the truth's stamp, not the first image's
         # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
         **(NETWORK_MATCHING if args.renderer == 'bevrender' else {})}))
     env = dict(os.environ)

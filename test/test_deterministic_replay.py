@@ -9,6 +9,7 @@ restart of the recording, so ``initial_pose`` is re-applied) and one into a fres
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 import subprocess
 from typing import Any
@@ -27,11 +28,13 @@ from geometry_msgs.msg import PoseStamped  # noqa: E402
 
 NS = 1_000_000_000
 FIX = '/localizer/pose_fix'
+#: Replay speed; real time, or slower on a machine too loaded for the worker to keep up.
+RATE = os.environ.get('REPLAY_TEST_RATE', '1')
 
 
 def replay(world: Path, topics: list[str]) -> None:
     result = subprocess.run(
-        [str(VENV_BIN / 'bevrender'), 'replay', str(world / 'bag'), '--rate', '1',
+        [str(VENV_BIN / 'bevrender'), 'replay', str(world / 'bag'), '--rate', RATE,
          '--wait-for', *topics, '--wait-timeout', '60'],
         env=ros_env(), capture_output=True, text=True, timeout=180)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -86,7 +89,8 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
                     runs.append(fixes(peer, since))
                     # Identical fixes need every frame processed: a worker too slow for real
                     # time (an overloaded machine) replaces frames, which no replay can fix.
-                    assert int(diag['dropped_busy']) == 0, f'worker too slow: {diag}'
+                    assert int(diag['dropped_busy']) == 0, \
+                        f'worker too slow for --rate {RATE} (REPLAY_TEST_RATE): {diag}'
                 log = (node_dir / 'node.log').read_text()
                 assert node.poll() is None, log
             finally:
