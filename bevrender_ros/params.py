@@ -141,6 +141,17 @@ PARAMS: tuple[ParamSpec, ...] = (
               'window (map_max_pixels then limits PNG/JPG maps only): decoded 256 px tiles '
               'kept per layer (RGB and the gray copy; 64 = 16 MB; a rotated 200 m search '
               'region needs up to 36).', min_value=4, max_value=100_000),
+    # --- time and plausibility (input_guard, time_policy) ---------------------------------------
+    ParamSpec('initial_pose_stamp', 0.0, 'ROS time (s) at which initial_pose holds; it is tied '
+              'to the VIO pose interpolated there. 0 = the stamp of the first camera image.',
+              min_value=0.0),
+    ParamSpec('max_position_m', 1e5, 'Refuse VIO and initial poses whose x, y or z is farther '
+              'than this from 0 (m).', min_value=1.0),
+    ParamSpec('max_vio_speed_mps', 40.0, 'Refuse a VIO pose that implies a speed above this '
+              'since the last accepted one (m/s); five such poses in a row that agree with each '
+              'other are taken as a VIO re-initialisation.', min_value=0.1),
+    ParamSpec('quaternion_norm_tolerance', 0.1, 'Refuse orientations whose quaternion norm is '
+              'off 1 by more than this.', min_value=1e-6, max_value=0.9),
 )
 
 SPECS = {spec.name: spec for spec in PARAMS}

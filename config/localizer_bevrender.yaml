@@ -68,3 +68,11 @@
     diagnostics_period_s: 1.0
     # GeoTIFF, VRT and tile-folder maps are read window by window (map_max_pixels then limits PNG/JPG maps only): decoded 256 px tiles kept per layer (RGB and the gray copy; 64 = 16 MB; a rotated 200 m search region needs up to 36).
     map_cache_tiles: 64
+    # ROS time (s) at which initial_pose holds; it is tied to the VIO pose interpolated there. 0 = the stamp of the first camera image.
+    initial_pose_stamp: 0.0
+    # Refuse VIO and initial poses whose x, y or z is farther than this from 0 (m).
+    max_position_m: 100000.0
+    # Refuse a VIO pose that implies a speed above this since the last accepted one (m/s); five such poses in a row that agree with each other are taken as a VIO re-initialisation.
+    max_vio_speed_mps: 40.0
+    # Refuse orientations whose quaternion norm is off 1 by more than this.
+    quaternion_norm_tolerance: 0.1
