@@ -41,7 +41,10 @@ class BevRenderer(Protocol):
     """What the localizer needs from a BEV renderer (network, IPM, accumulating IPM)."""
 
     name: str
-    geometry: BevGeometry  # the output raster: render_size px at map_resolution m/px
+
+    @property
+    def geometry(self) -> BevGeometry:
+        """The output raster: ``render_size`` px at ``map_resolution`` m/px (read-only)."""
 
     def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
                stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
