@@ -544,7 +544,7 @@ def format_table(record: dict[str, Any]) -> str:
 
 
 def write_record(record: dict[str, Any], json_out: Path | None,
-                 results_dir: Path = RESULTS_DIR) -> list[Path]:
+                 results_dir: Path | None = RESULTS_DIR) -> list[Path]:
     """Write ``bench-<date>.json`` (unless ``results_dir`` is None) and ``json_out``."""
     text = json.dumps(record, indent=2, default=float) + '\n'
     paths = []

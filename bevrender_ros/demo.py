@@ -204,7 +204,7 @@ def _report(records: dict[str, list[tuple[int, SE2]]], truth: Any, world: Path, 
     filtered = dict(records['filtered'])
     gt0 = truth.lookup(frames[0].stamp_ns)
     correction = gt0 @ frames[0].odom_pose.inverse()
-    rows = {'node fixes': [], 'node filtered': [], 'VIO alone': []}
+    rows: dict[str, list[float | None]] = {'node fixes': [], 'node filtered': [], 'VIO alone': []}
     for frame in frames:
         gt = truth.lookup(frame.stamp_ns)
         if gt is None:

@@ -105,7 +105,7 @@ class FrameAssembler:
                 self.stats.frames += 1
                 continue
             oldest, newest = self.odom.oldest_stamp_ns, self.odom.newest_stamp_ns
-            if oldest is not None and (stamp < oldest or stamp <= newest):
+            if oldest is not None and newest is not None and (stamp < oldest or stamp <= newest):
                 # VIO history starts after this stamp, or has a gap across it (outage, forward
                 # time jump): it will never be covered.
                 self._pending.popleft()

@@ -25,6 +25,8 @@ Frames: surfaces are indexed ``(row, col)``; ``cell_to_map`` is the ``(2, 3)`` a
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
@@ -87,11 +89,12 @@ class SurfaceFusion:
         # cv2 arithmetic below: several times faster than numpy's temporaries at ~650 x 650.
         num = surface.copy() if all_valid else np.where(valid, surface, np.float32(0.0))
         den = np.ones_like(num) if all_valid else valid.astype(np.float32)
-        if self._num is not None and self.decay > 0.0:
+        if self._num is not None and self._den is not None and self.decay > 0.0:
             grid = self._previous_cells(cell_to_map, heading, odom_pose)
             h, w = surface.shape
-            warp = {'dsize': (w, h), 'flags': cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                    'borderMode': cv2.BORDER_CONSTANT, 'borderValue': 0.0}
+            warp: dict[str, Any] = {
+                'dsize': (w, h), 'flags': cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                'borderMode': cv2.BORDER_CONSTANT, 'borderValue': 0.0}
             cv2.scaleAdd(cv2.warpAffine(self._num, grid, **warp), self.decay, num, dst=num)
             cv2.scaleAdd(cv2.warpAffine(self._den, grid, **warp), self.decay, den, dst=den)
             if not all_valid:  # evidence where this frame has no placement is dropped

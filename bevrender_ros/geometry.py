@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -355,7 +355,7 @@ class BevGeometry:
         return {name: getattr(self, name) for name in self.__dataclass_fields__}
 
     @staticmethod
-    def from_dict(values: dict[str, object]) -> BevGeometry:
+    def from_dict(values: dict[str, Any]) -> BevGeometry:
         """Build from a dict; unknown keys raise ``ValueError`` naming them."""
         known = set(BevGeometry.__dataclass_fields__)
         unknown = sorted(set(values) - known)

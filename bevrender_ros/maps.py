@@ -261,7 +261,7 @@ def _load_geotiff(path: Path, origin_utm: tuple[float, float] | None,
     import tifffile
     try:
         with tifffile.TiffFile(path) as tif:
-            page = tif.pages[0]
+            page = tif.pages.first
             shape = page.shape
             tags = {tag.code: tag.value for tag in page.tags.values()}
             n_pixels = int(np.prod(shape[:2]))

@@ -60,7 +60,7 @@ def read_truth(path: str | Path, topic: str = DEFAULT_TRUTH_TOPIC) -> PoseBuffer
                                  f'{sorted({c.topic for c in reader.connections})}')
         truth = PoseBuffer(max_age_ns=2**62, max_extrapolation_ns=0)
         for conn, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             truth.add(stamp_to_ns(msg.header.stamp), pose_to_se2(msg.pose, topic))
         return truth
     finally:

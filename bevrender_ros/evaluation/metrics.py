@@ -27,7 +27,7 @@ class ErrorStats:
     median_m: float
     match_rate: float
 
-    def to_dict(self) -> dict[str, float | int]:
+    def to_dict(self) -> dict[str, float | int | None]:
         """JSON-friendly dict (NaN becomes None)."""
         return {k: (None if isinstance(v, float) and math.isnan(v) else v)
                 for k, v in asdict(self).items()}

@@ -81,7 +81,7 @@ def plot_errors(path: Path, runs: dict[str, MethodRun], title: str) -> None:
                     label='VIO alone')
             continue
         fix_t = [ti for ti, r in zip(t, run.records) if r.fix is not None]
-        fix_e = [r.fix_error_m for r in run.records if r.fix is not None]
+        fix_e = [e for e in (r.fix_error_m for r in run.records) if e is not None]
         ax.scatter(fix_t, fix_e, s=5, color=colour, label=f'{method} fixes')
         ax.plot(t, [r.filtered_error_m for r in run.records], '-', color=colour, lw=1,
                 alpha=0.7, label=f'{method} filtered')

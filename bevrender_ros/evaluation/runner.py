@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 import time
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -100,7 +100,7 @@ class MethodRun:
     records: list[FrameRecord] = field(default_factory=list)
     examples: list[tuple[list[np.ndarray], FrameResult]] = field(default_factory=list)
 
-    def summary(self) -> dict[str, object]:
+    def summary(self) -> dict[str, Any]:
         """Per-method metrics for the table and the JSON report."""
         fixes = error_stats([r.fix_error_m for r in self.records])
         peaks = error_stats([r.peak_error_m for r in self.records])

@@ -47,10 +47,10 @@ class EncoderLayer(nn.Module):
         self.norm_mlp_sca = ChannelLayerNorm(c)
         self.mlp_sca = ConvMlp(c, config.mlp_ratio)
         if config.attention == 'global':
-            self.tsa = GlobalTemporalAttention(c, heads, cells[0], cells[1],
-                                               config.tsa_offset_range)
-            self.sca = GlobalSpatialAttention(c, heads, cells, projection,
-                                              config.sca_offset_range)
+            self.tsa: nn.Module = GlobalTemporalAttention(c, heads, cells[0], cells[1],
+                                                          config.tsa_offset_range)
+            self.sca: nn.Module = GlobalSpatialAttention(c, heads, cells, projection,
+                                                         config.sca_offset_range)
         else:
             self.tsa = LocalTemporalAttention(c, heads, cells[0], cells[1],
                                               config.tsa_offset_range, config.tsa_points)

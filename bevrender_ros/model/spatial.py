@@ -25,7 +25,7 @@ Shared by both variants:
 
 from __future__ import annotations
 
-from typing import List
+from typing import List, TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -46,6 +46,14 @@ class GlobalViewKeys(nn.Module):
     ``key_rpe`` ``(M,)`` / ``query_rpe`` ``(l w,)`` whose sum is the flat index of
     ``rpe_table[head, k', r - r' + l - 1, c - c' + w - 1]``.
     """
+
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        key_grid: Tensor
+        key_mask: Tensor
+        pillars: Tensor
+        key_point: Tensor
+        key_rpe: Tensor
+        query_rpe: Tensor
 
     def __init__(self, channels: int, heads: int, cells: tuple[int, int, int],
                  grid: np.ndarray, valid: np.ndarray) -> None:
@@ -83,6 +91,11 @@ class LocalViewKeys(nn.Module):
     (slice, sample point).
     """
 
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        pillars: Tensor
+        ref_grid: Tensor
+        ref_valid: Tensor
+
     def __init__(self, channels: int, heads: int, cells_h: int, points: int,
                  grid: np.ndarray, valid: np.ndarray) -> None:
         super().__init__()
@@ -99,6 +112,9 @@ class LocalViewKeys(nn.Module):
 
 class _SpatialBase(nn.Module):
     """Projections shared by both variants."""
+
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        feat_to_norm: Tensor
 
     def __init__(self, channels: int, heads: int, cells: tuple[int, int, int],
                  projection: ReferenceProjection, offset_range: float) -> None:
@@ -158,6 +174,7 @@ class GlobalSpatialAttention(_SpatialBase):
         outs: List[Tensor] = []
         tokens = query.flatten(2).transpose(1, 2)                               # (B, N, C)
         for view, keys in enumerate(self.views):
+            assert isinstance(keys, GlobalViewKeys)  # for mypy; TorchScript resolves it
             m = keys.key_grid.shape[0]
             off = keys.offset_net(tokens[:, keys.pillars])                      # (B, A, 2h)
             off = torch.tanh(off).reshape(b, -1, 2)[:, keys.key_point] * self.offset_range
@@ -195,6 +212,9 @@ class LocalSpatialAttention(_SpatialBase):
     Cost: ``A h points`` logits per head and view (A = pillars seen by the view).
     """
 
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        pattern: Tensor
+
     def __init__(self, channels: int, heads: int, cells: tuple[int, int, int],
                  projection: ReferenceProjection, offset_range: float, points: int) -> None:
         super().__init__(channels, heads, cells, projection, offset_range)
@@ -215,6 +235,7 @@ class LocalSpatialAttention(_SpatialBase):
         tokens = query.flatten(2).transpose(1, 2)                               # (B, N, C)
         outs: List[Tensor] = []
         for view, keys in enumerate(self.views):
+            assert isinstance(keys, LocalViewKeys)  # for mypy; TorchScript resolves it
             a = keys.pillars.shape[0]
             off = keys.offset_net(tokens[:, keys.pillars])                      # (B, A, 2hP)
             off = torch.tanh(off).reshape(b, a, ch, p, 2) * self.offset_range

@@ -13,6 +13,8 @@ grid edge are real cells; there is nothing to mask).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 from torch import nn, Tensor
 import torch.nn.functional as F
@@ -30,6 +32,10 @@ def _cell_positions(cells_l: int, cells_w: int) -> Tensor:
 
 class _TemporalBase(nn.Module):
     """Projections and grid bookkeeping shared by both variants."""
+
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        cell_pos: Tensor
+        cell_to_norm: Tensor
 
     def __init__(self, channels: int, heads: int, cells_l: int, cells_w: int,
                  offset_range: float, offset_channels: int) -> None:
@@ -59,6 +65,9 @@ class GlobalTemporalAttention(_TemporalBase):
     ``(heads, 2l - 1, 2w - 1)`` table at the (query cell - sample position) displacement in cells.
     Cost: ``(l w)^2`` logits per head.
     """
+
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        disp_to_table: Tensor
 
     def __init__(self, channels: int, heads: int, cells_l: int, cells_w: int,
                  offset_range: float) -> None:
@@ -96,6 +105,9 @@ class LocalTemporalAttention(_TemporalBase):
     the centre plus a radius-1 ring). Logits are ``q . k`` plus a learned bias per (head, point).
     Cost: ``l w points`` logits per head.
     """
+
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        pattern: Tensor
 
     def __init__(self, channels: int, heads: int, cells_l: int, cells_w: int,
                  offset_range: float, points: int) -> None:

@@ -18,7 +18,7 @@ grid extent, so the whole warp is the single affine ``theta = N @ T_prev_cur @ N
 
 from __future__ import annotations
 
-from typing import Sequence, Tuple
+from typing import Sequence, Tuple, TYPE_CHECKING
 
 import torch
 from torch import nn, Tensor
@@ -45,6 +45,10 @@ def window_motions(poses: Sequence[SE2]) -> torch.Tensor:
 
 class BevWarp(nn.Module):
     """Warp a BEV state ``(bev, valid)`` from the previous frame into the current one."""
+
+    if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
+        to_norm: Tensor
+        from_norm: Tensor
 
     def __init__(self, geometry: BevGeometry) -> None:
         super().__init__()

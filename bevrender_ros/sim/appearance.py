@@ -65,7 +65,7 @@ def draw_appearance(params: AppearanceParams, map_sun_yaw_deg: float, map_sun_el
         sun_yaw = map_sun_yaw_deg + float(rng.uniform(-jitter, jitter))
         sun_el = float(rng.uniform(*params.sun_elevation_range_deg))
     gains = np.exp(params.white_balance_sigma * rng.standard_normal((n_cameras, 3)))
-    wb = tuple(tuple(float(v) for v in row) for row in gains)
+    wb = tuple((float(r), float(g), float(b)) for r, g, b in gains)
     return SequenceAppearance(
         hue_deg=float(k * rng.uniform(-1, 1) * params.hue_shift_deg),
         saturation=float(1.0 + k * (rng.uniform(*params.saturation_range) - 1.0)),
@@ -106,7 +106,7 @@ def season_shift(rgb: np.ndarray, vegetation: np.ndarray | None, app: SequenceAp
     Args:
         vegetation: ``(...)`` 0..1 share of live vegetation (where grass dries), or None.
     """
-    out = rgb.astype(np.float32, copy=True)
+    out: np.ndarray = rgb.astype(np.float32, copy=True)
     lum = out @ np.array(LUMA_WEIGHTS, np.float32)
     if vegetation is not None and app.dry_grass != 0.0:
         if app.dry_grass > 0:

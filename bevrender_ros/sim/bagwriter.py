@@ -74,7 +74,7 @@ def _pose(xyz: Sequence[float], quat: Sequence[float]) -> Any:
                                                        z=float(quat[2]), w=float(quat[3])))
 
 
-def _vector3(v: Sequence[float]) -> Any:
+def _vector3(v: Sequence[float] | np.ndarray) -> Any:
     return _T['geometry_msgs/msg/Vector3'](x=float(v[0]), y=float(v[1]), z=float(v[2]))
 
 

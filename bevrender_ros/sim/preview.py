@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -46,7 +47,7 @@ def read_frame(world_dir: str | Path, frame: int | None = None
         conns = [c for c in reader.connections if c.topic in topics + [TOPIC_GT_POSE]]
         stamp_ns = None
         for conn, _t, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+            msg: Any = reader.deserialize(raw, conn.msgtype)
             ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
             if conn.topic == TOPIC_GT_POSE:
                 q = msg.pose.orientation
@@ -114,9 +115,9 @@ def save_preview(world_dir: str | Path, png_path: str | Path, frame: int | None 
         tile = img.copy()
         _label(tile, cam.name)
         tiles.append(tile)
-    side = cv2.resize(crop, (h, h), interpolation=cv2.INTER_AREA)
-    _label(side, f'map, heading-up, {crop_px * res:.0f} m')
-    panel = np.hstack(tiles + [side])
+    map_tile = cv2.resize(crop, (h, h), interpolation=cv2.INTER_AREA)
+    _label(map_tile, f'map, heading-up, {crop_px * res:.0f} m')
+    panel = np.hstack(tiles + [map_tile])
     out = Path(png_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), cv2.cvtColor(panel, cv2.COLOR_RGB2BGR)):

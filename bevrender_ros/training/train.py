@@ -33,7 +33,7 @@ import platform
 import random
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, cast
 
 import numpy as np
 import torch
@@ -339,7 +339,7 @@ def train(cfg: dict[str, Any], resume: str | Path | None = None, progress: bool 
     ddp_model: nn.Module = (nn.parallel.DistributedDataParallel(trained) if distributed
                             else trained)
     opt = torch.optim.AdamW(model.parameters(), lr=float(tc['lr']),
-                            betas=tuple(float(b) for b in tc['betas']),
+                            betas=cast(tuple[float, float], tuple(float(b) for b in tc['betas'])),
                             eps=float(tc['eps']), weight_decay=float(tc['weight_decay']))
     max_steps = int(tc['max_steps'])
     min_ratio = float(tc['min_lr']) / float(tc['lr'])
