@@ -7,7 +7,8 @@ at the centre (so the node localizes on them exactly as on the world's map) insi
 to compress; it only has to exist, the drive never leaves the world's part). The largest size is
 also written as a folder of GeoTIFF tiles (``--folder-tile-m``) with identical pixels.
 
-Then it starts the real node (the ``localizer`` console script, its own process, IPM renderer,
+Then it starts the real node (the ``localizer`` console script, its own process, IPM renderer
+with the matcher settings tuned for it on the validation world,
 :mod:`test.ros_harness` via ``bench/bench_node.py``) once per map, with ``map_origin_utm`` set
 to the world's map frame, sets the initial pose and replays the first ``--frames`` camera
 frames (+ VIO) at ``--rate`` Hz, and reports per map: the node's peak and final RSS, its
@@ -48,6 +49,8 @@ from bevrender_ros.provenance import provenance  # noqa: E402
 #: Issue 17 targets.
 TARGET_RSS_DELTA_MB = 100.0
 TARGET_STARTUP_S = 5.0
+#: The IPM matcher settings tuned on the validation world (Makefile IPM_MATCHING).
+IPM_TUNED = {'gray_weights': [1.0, 0.0, 0.0], 'fusion_frames': 40.0}
 #: Side of the synthetic texture's random fields (px) and their detail (cells per field).
 SYNTH_TILE = 256
 SYNTH_CELLS = 6
@@ -277,14 +280,16 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, path) in enumerate(maps):
             params = {'map_path': str(path), 'cameras_file': str(world / 'cameras.yaml'),
-                      'renderer': 'ipm', 'map_origin_utm': origin}
+                      'renderer': 'ipm', 'map_origin_utm': origin, **IPM_TUNED}
             row = {'map': label, 'path': str(path), **open_cost(path)}
             geo = load_map(path, origin_utm=world_map.origin_utm, resolution=0.229)
             row.update(map_side_cost(geo, priors))
             del geo
             row.update(run_rate(world, messages, native_hz, first, args.rate, params,
                                 Path(tmp) / f'map{i}'))
-            row.pop('diagnostics', None)
+            diag = row.pop('diagnostics', {})
+            row['fixes_rejected'] = diag.get('fixes_rejected')
+            row['rejection_reasons'] = diag.get('rejection_reasons')
             rows.append(row)
             print(f'  {label:<34} peak RSS {row["peak_rss_mb"]:6.0f} MB, start-up '
                   f'{row["startup_s"]:5.2f} s (load_map {row["load_map_s"]:.3f} s), latency '
@@ -310,6 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     record = {'benchmark': 'maps', 'provenance': provenance(), 'world': str(world),
               'frames': n_frames, 'rate_hz': args.rate, 'renderer': 'ipm',
+              'node_params': IPM_TUNED,
               'texture': 'world map at the centre of a synthetic blocky random-colour texture',
               'written': written, 'loadavg_before': load_before, 'loadavg_after': load_after,
               'readers': readers, 'map_side_in_memory': reference, 'maps': rows,
