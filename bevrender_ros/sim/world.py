@@ -534,7 +534,7 @@ def ground_from_image(geo_map: GeoMap, params: WorldParams, rng: np.random.Gener
 
     The map frame is re-anchored at the raster's south-west corner (the simulator's convention).
     """
-    image = geo_map.image
+    image = np.asarray(geo_map.image)  # the whole orthophoto (a windowed map is read here)
     albedo = image.astype(np.float32) / 255.0
     r, g, b = albedo[..., 0], albedo[..., 1], albedo[..., 2]
     # Greenness as a proxy for live vegetation (where a season shift acts).

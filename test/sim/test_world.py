@@ -61,7 +61,7 @@ def test_speed_within_range(offroad_bag):
 
 
 def test_map_has_texture_at_all_scales(offroad_world):
-    img = cv2.cvtColor(load_map(offroad_world.map_path).image, cv2.COLOR_RGB2GRAY)
+    img = cv2.cvtColor(np.asarray(load_map(offroad_world.map_path).image), cv2.COLOR_RGB2GRAY)
     img = img.astype(np.float32)
     win = 224  # a 51 m BEV
     stds = [img[r:r + win, c:c + win].std()
