@@ -51,6 +51,7 @@ def test_replay_without_subscribers_warns_and_plays_anyway(tiny_world: Path) -> 
 
 def test_interrupted_replay_reports_what_it_played_and_leaks_no_legacy_remaps(
         tiny_world: Path) -> None:
+    import select
     import signal
     replay = subprocess.Popen([str(VENV_BIN / 'bevrender'), 'replay', str(tiny_world / 'bag'),
                                '--rate', '0.5', '--delay', '0', '--topics', CAMERA,
@@ -58,10 +59,21 @@ def test_interrupted_replay_reports_what_it_played_and_leaks_no_legacy_remaps(
                               env=ros_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                               text=True)
     try:
-        time.sleep(8.0)  # start-up, then a few seconds of the 12 s recording at half speed
-        assert replay.poll() is None, replay.communicate()[0]
+        # Start-up (slow on a loaded machine), then 3 s of the 12 s recording at half speed.
+        lines = []
+        deadline = time.monotonic() + 120.0
+        while not any('playing' in line for line in lines) and time.monotonic() < deadline:
+            ready, _, _ = select.select([replay.stdout], [], [], 1.0)
+            if ready:
+                line = replay.stdout.readline()
+                if not line:
+                    break
+                lines.append(line)
+        assert any('playing' in line for line in lines), ''.join(lines)
+        time.sleep(3.0)
+        assert replay.poll() is None, ''.join(lines) + replay.communicate()[0]
         replay.send_signal(signal.SIGINT)
-        out = replay.communicate(timeout=30)[0]
+        out = ''.join(lines) + replay.communicate(timeout=30)[0]
     finally:
         if replay.poll() is None:
             replay.kill()
