@@ -108,7 +108,10 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=[sys.argv[0] if sys.argv else 'bevrender'],
                signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # Installed explicitly: a process started in the background of a script inherits SIGINT
+    # ignored, and Python then leaves it so.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.default_int_handler)
     node = rclpy.create_node('bevrender_replay')
     played = [0]  # counted as messages go out, so an interrupted replay reports the truth
     try:
