@@ -125,7 +125,7 @@ def _build_node_class() -> type:
             self.limits = InputLimits(self.settings['max_position_m'],
                                       self.settings['max_vio_speed_mps'],
                                       self.settings['quaternion_norm_tolerance'])
-            self.clock = InputClock(len(self.cameras) + 1)  # streams: cameras, then VIO
+            self.input_clock = InputClock(len(self.cameras) + 1)  # streams: cameras, then VIO
             self.speed_gate = SpeedGate(self.limits.max_speed_mps)
             self._pending_initial: InitialPoseRequest | None = None
             self._last_filtered: tuple[SE2, np.ndarray] | None = None
@@ -163,7 +163,7 @@ def _build_node_class() -> type:
 
         def _admit(self, stream: int, stamp_ns: int, payload: Any) -> None:
             """Pass a message through the input clock; use what it releases."""
-            decision = self.clock.offer(stream, stamp_ns, payload, time.monotonic())
+            decision = self.input_clock.offer(stream, stamp_ns, payload, time.monotonic())
             self._follow(decision, f'every input ({self._stream_name(stream)} last)')
 
         def _follow(self, decision: Decision, evidence: str) -> None:
@@ -229,10 +229,10 @@ def _build_node_class() -> type:
             """/clock went back under use_sim_time: the evidence for a reset."""
             with self.guard.entry('/clock'):
                 now = self.get_clock().now().nanoseconds
-                current = self.clock.clock_ns()
+                current = self.input_clock.clock_ns()
                 if current is not None and abs(current - now) <= JUMP_NS:
                     return  # the inputs already jumped (and reset) together
-                self._follow(self.clock.restart_at(now, time.monotonic()), '/clock')
+                self._follow(self.input_clock.restart_at(now, time.monotonic()), '/clock')
 
         def _reset(self, decision: Decision, evidence: str) -> None:
             with self._lock:
@@ -243,7 +243,7 @@ def _build_node_class() -> type:
                 self.speed_gate.reset()
                 self.counters.resets += 1
                 request, line = after_reset(
-                    decision.start_ns, self.clock.first_stamp_ns,
+                    decision.start_ns, self.input_clock.first_stamp_ns,
                     self._configured_initial_pose(), self._last_filtered,
                     self._pending_initial, np.asarray(self.settings['initial_pose_sigma']))
                 self._pending_initial = request
@@ -442,7 +442,7 @@ def _build_node_class() -> type:
                 'latency_ms_median': f'{lat[len(lat) // 2]:.1f}' if lat else 'n/a',
                 'rejection_reasons': ', '.join(f'{k}: {v}' for k, v in c.reasons.items()),
                 # Hostile input and stray stamps (input_guard, time_policy).
-                'messages_held_off_clock': self.clock.held,
+                'messages_held_off_clock': self.input_clock.held,
                 'clock_jumps_forward': c.clock_jumps_forward,
                 'images_rejected': c.images_rejected,
                 'odometry_out_of_order': self.assembler.stats.odom_rejected,

@@ -133,7 +133,7 @@ def test_exceptions_at_every_entry_point_are_caught_counted_and_the_node_goes_on
         ('timer', 'node', '_publish_diagnostics', 'diagnostics timer', lambda: None),
         ('worker', 'node', '_process', 'worker',
          lambda: node.mailbox.put(_frame())),
-        ('clock', 'clock', 'restart_at', '/clock', lambda: node._on_clock_jump(None)),
+        ('clock', 'input_clock', 'restart_at', '/clock', lambda: node._on_clock_jump(None)),
     ]
     for entry, owner, attribute, source, trigger in cases:
         target = node if owner == 'node' else getattr(node, owner)
