@@ -63,29 +63,47 @@ class ImageDecodeError(ValueError):
     """An image message cannot be decoded; the message says which field is wrong."""
 
 
-def decode_image(msg: Any) -> np.ndarray:
-    """Decode a ``sensor_msgs/Image`` into an ``(H, W, 3)`` uint8 RGB array (a new array).
-
-    16-bit encodings are scaled to 8 bits. Raises :class:`ImageDecodeError`.
-    """
+def check_image_layout(msg: Any) -> None:
+    """Check a ``sensor_msgs/Image``'s encoding, size, ``step`` and data length without
+    touching its pixels (cheap: the node checks every image on arrival). Raises
+    :class:`ImageDecodeError` naming the field; :func:`decode_image` checks the same."""
     encoding = str(msg.encoding)
     if encoding not in _ENCODINGS:
         raise ImageDecodeError(f'unsupported encoding {encoding!r}; supported: '
                                f'{", ".join(sorted(_ENCODINGS))}')
-    channels, kind, conversion = _ENCODINGS[encoding]
+    channels, kind, _ = _ENCODINGS[encoding]
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
         raise ImageDecodeError(f'empty image: width={width}, height={height}')
     if height * width > MAX_PIXELS:
         raise ImageDecodeError(f'image of {width}x{height} px exceeds {MAX_PIXELS} pixels')
-    itemsize = 2 if kind == 'u2' else 1
-    row_bytes = width * channels * itemsize
+    row_bytes = width * channels * (2 if kind == 'u2' else 1)
     if step < row_bytes:
         raise ImageDecodeError(f'step {step} is smaller than width*bytes_per_pixel = {row_bytes}'
                                f' for {encoding}')
     if channels == 2 and width % 2:
-        # 4:2:2 packs two pixels per 4 bytes: OpenCV raises (cv2.error) on an odd width.
         raise ImageDecodeError(f'{encoding} needs an even width, got width={width}')
+    try:
+        size = len(msg.data)
+    except TypeError:
+        raise ImageDecodeError(f'data is not a byte sequence ({type(msg.data).__name__})') \
+            from None
+    if size < step * (height - 1) + row_bytes:
+        raise ImageDecodeError(f'data has {size} bytes, expected step*height = '
+                               f'{step * height} ({width}x{height} {encoding})')
+
+
+def decode_image(msg: Any) -> np.ndarray:
+    """Decode a ``sensor_msgs/Image`` into an ``(H, W, 3)`` uint8 RGB array (a new array).
+
+    16-bit encodings are scaled to 8 bits. Raises :class:`ImageDecodeError`.
+    """
+    check_image_layout(msg)
+    encoding = str(msg.encoding)
+    channels, kind, conversion = _ENCODINGS[encoding]
+    height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    itemsize = 2 if kind == 'u2' else 1
+    row_bytes = width * channels * itemsize
     data = msg.data
     buffer = np.frombuffer(data if isinstance(data, (bytes, bytearray, memoryview))
                            else np.asarray(data, dtype=np.uint8), dtype=np.uint8)

@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from bevrender_ros.geometry import PinholeCamera, SE2
+from bevrender_ros.images import check_image_layout, ImageDecodeError
 from bevrender_ros.messages import MessageError, pose_to_se2
 
 #: Variances above this (m^2 or rad^2: a standard deviation of 1000 km) are not a measurement.
@@ -135,11 +136,12 @@ def checked_stamp(stamp: Any, what: str, counter: str) -> int:
 
 
 def check_image_header(msg: Any, camera: PinholeCamera, what: str) -> None:
-    """A ``sensor_msgs/Image`` must have the calibrated size (counted in ``images_rejected``).
+    """A ``sensor_msgs/Image`` must have the calibrated size and a layout its data can hold
+    (encoding, ``step``, data length); counted in ``images_rejected``. Checked on arrival, so a
+    bad image never takes the synchronisation slot of the good one of the same instant.
 
-    ``CompressedImage`` carries no size outside its data: its size is checked after decoding
-    (the renderer names the camera; counted in ``dropped_error``). Encoding, ``step`` and data
-    length are the decoder's (``dropped_decode``).
+    ``CompressedImage`` carries no size outside its data: it is checked when decoded (the
+    decoder names the problem, ``dropped_decode``; the renderer a wrong size, ``dropped_error``).
     """
     if hasattr(msg, 'format'):
         return
@@ -148,6 +150,10 @@ def check_image_header(msg: Any, camera: PinholeCamera, what: str) -> None:
         raise InputRejected('images_rejected', 'height/width',
                             f'{what}: image is {width}x{height} px, camera {camera.name} is '
                             f'calibrated for {camera.width}x{camera.height}')
+    try:
+        check_image_layout(msg)
+    except ImageDecodeError as exc:
+        raise InputRejected('images_rejected', 'encoding/step/data', f'{what}: {exc}') from None
 
 
 class SpeedGate:

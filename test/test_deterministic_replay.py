@@ -63,7 +63,8 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     rec = RecordingTopics.for_rig(cameras)
     topics = [*rec.cameras, rec.odom]
     frames = list(read_frames(tiny_world / 'bag', rec))
-    first = frames[0].stamp_ns
+    # initial_pose holds at the first image's stamp (the earliest camera of the first frame).
+    first = min(m.header.stamp.sec * NS + m.header.stamp.nanosec for m in frames[0].images)
     gt = read_truth(tiny_world / 'bag').lookup(first)
     params: dict[str, Any] = {'map_path': str(tiny_world / 'map.tif'),
                               'cameras_file': str(tiny_world / 'cameras.yaml'),

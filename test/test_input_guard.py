@@ -100,14 +100,31 @@ def test_stamps_with_nanosec_beyond_a_second_are_refused() -> None:
         checked_stamp(SimpleNamespace(sec=3, nanosec=2_000_000_000), 'x', 'c')
 
 
+def raw(cam: PinholeCamera, **fields: Any) -> SimpleNamespace:
+    base = {'height': cam.height, 'width': cam.width, 'encoding': 'rgb8', 'is_bigendian': 0,
+            'step': cam.width * 3, 'data': bytes(cam.width * cam.height * 3)}
+    return SimpleNamespace(**{**base, **fields})
+
+
 def test_images_must_have_the_calibrated_size(rig: list[PinholeCamera]) -> None:
     cam = rig[0]
-    check_image_header(SimpleNamespace(height=cam.height, width=cam.width), cam, 'cam')
+    check_image_header(raw(cam), cam, 'cam')
     for h, w in ((cam.height * 10, cam.width), (0, 0), (cam.height, cam.width + 1)):
         with pytest.raises(InputRejected, match='calibrated for') as info:
-            check_image_header(SimpleNamespace(height=h, width=w), cam, 'cam')
+            check_image_header(raw(cam, height=h, width=w), cam, 'cam')
         assert info.value.counter == 'images_rejected'
     check_image_header(SimpleNamespace(format='jpeg', data=b''), cam, 'cam')  # after decoding
+
+
+@pytest.mark.parametrize('fields, match', [
+    ({'encoding': '32FC1'}, 'unsupported encoding'), ({'step': 0}, 'step 0 is smaller'),
+    ({'data': b''}, 'data has 0 bytes'), ({'encoding': 'yuv422', 'width': 321}, 'calibrated'),
+])
+def test_an_image_its_data_cannot_hold_is_refused_on_arrival(
+        rig: list[PinholeCamera], fields: dict[str, Any], match: str) -> None:
+    with pytest.raises(InputRejected, match=match) as info:
+        check_image_header(raw(rig[0], **fields), rig[0], 'cam')
+    assert info.value.counter == 'images_rejected'
 
 
 def test_speed_gate_refuses_teleports_and_accepts_a_real_vio_jump() -> None:
@@ -203,3 +220,21 @@ def test_a_failing_logger_does_not_take_the_guard_down() -> None:
     with guard.entry('vio/odom'):
         raise RuntimeError('x')
     assert counters.initialpose_rejected == 1 and counters.callback_errors == 1
+
+
+def test_a_pose_the_filter_refuses_leaves_the_localizer_as_it_was(small_map: Any,
+                                                                  rig: list[Any]) -> None:
+    """The issue's crash: set_pose raising from the filter must not half-apply the pose."""
+    from bevrender_ros.geometry import BevGeometry
+    from bevrender_ros.ipm import IpmRenderer
+    from bevrender_ros.localizer import Localizer
+    loc = Localizer(small_map, IpmRenderer(BevGeometry(), rig))
+    loc.set_pose(SE2(200.0, 250.0, 0.3), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    before = loc.prior(SE2(1.0, 2.0, 0.0))
+    with pytest.raises(ValueError, match='non-finite'):
+        loc.set_pose(SE2(10.0, 10.0, 0.0), SE2(1e300, 1e300, 0.0), np.diag([9.0, 9.0, 1.0]))
+    assert loc.prior(SE2(1.0, 2.0, 0.0)) == before
+    fresh = Localizer(small_map, IpmRenderer(BevGeometry(), rig))
+    with pytest.raises(ValueError):
+        fresh.set_pose(SE2(10.0, 10.0, 0.0), SE2(), np.diag([math.inf, 9.0, 1.0]))
+    assert not fresh.initialized
