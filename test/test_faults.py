@@ -130,7 +130,8 @@ def assert_accounted(diag: dict[str, int], images_sent: int | None = None) -> No
                                        + diag['dropped_unsynchronised']
                                        + diag['images_queued']), diag
     if images_sent is not None:
-        assert diag['images_received'] == images_sent, diag
+        # Images refused on arrival (not of the calibrated layout) never reach the sync.
+        assert diag['images_received'] + diag['images_rejected'] == images_sent, diag
 
 
 def images_in(messages: list[Any], world: dict[str, Any]) -> int:
@@ -274,11 +275,10 @@ def test_corrupt_images_mid_stream_are_counted_and_publish_nothing(world: dict[s
         diag = session.diagnostics()
     assert_accounted(diag, images_in(world['messages'], world))
     assert len(corrupted) == 4
-    # Three undecodable images (dropped_decode) and one of the wrong size (dropped_error), less
-    # any the busy worker replaced before decoding.
-    assert 1 <= diag['dropped_decode'] <= 3 and diag['dropped_error'] <= 1, diag
-    if diag['dropped_busy'] == 0:
-        assert (diag['dropped_decode'], diag['dropped_error']) == (3, 1), diag
+    # All four are refused on arrival (their layout or size does not fit the calibration), so
+    # they never take the place of a frame: those frames are unsynchronised, nothing decodes.
+    assert diag['images_rejected'] == 4, diag
+    assert diag['dropped_decode'] == 0 and diag['dropped_error'] == 0, diag
     outputs = session.stamps('filtered_pose') + session.stamps('pose_fix')
     for bad in corrupted:
         assert not [s for s in outputs if abs(s - bad) <= SLOP_NS], (bad, corrupted[bad])
