@@ -127,7 +127,7 @@ def _build_node_class() -> type:
                                       self.settings['quaternion_norm_tolerance'])
             self.input_clock = InputClock(len(self.cameras) + 1)  # streams: cameras, then VIO
             self.speed_gate = SpeedGate(self.limits.max_speed_mps)
-            self._pending_initial: InitialPoseRequest | None = None
+            self._pending_initial = None  # then _configured_initial_pose() in __init__
             self._last_filtered: tuple[SE2, np.ndarray] | None = None
             self._first_image_ns: int | None = None
             self._first_odom_ns: int | None = None
