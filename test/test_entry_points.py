@@ -158,6 +158,11 @@ def test_exceptions_at_every_entry_point_are_caught_counted_and_the_node_goes_on
     harness.pubs['odom'].publish(harness.odom())
     assert harness.spin_until(lambda: len(node.assembler.odom) > n, 5.0)
     assert node._worker.is_alive()
+    # The /clock evidence (use_sim_time) resets through the same path as a jump of every input.
+    resets = c.resets
+    node._on_clock_jump(None)
+    assert c.resets == resets + 1 and c.last_reset, c
+    assert len(node.assembler.odom) == 0 and not node.localizer.initialized
     assert math.isfinite(float(c.callback_errors))
 
 
