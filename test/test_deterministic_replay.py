@@ -4,7 +4,8 @@
 stamp (the first image's, or ``initial_pose_stamp``) instead of at whichever VIO message came
 first. Three replays of the tiny world: two into one node (the second is a backward jump, a
 restart of the recording, so ``initial_pose`` is re-applied) and one into a fresh node with
-``initial_pose_stamp`` set: identical fixes, stamp for stamp.
+``initial_pose_stamp`` set: identical fixes, stamp for stamp (the fresh node to 1 mm: the
+parameter is a double of seconds).
 """
 
 from __future__ import annotations
@@ -100,9 +101,12 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     finally:
         peer.close()
     assert len(runs[0]) > len(frames) // 3
-    for run in runs[1:]:
-        assert [s for s, *_ in run] == [s for s, *_ in runs[0]]
-        for (_, x, y), (_, x0, y0) in zip(run, runs[0]):
-            assert (x, y) == pytest.approx((x0, y0), abs=1e-6)
+    # The same node after the loop: bit for bit (to 1e-6 m). A fresh node given
+    # initial_pose_stamp in seconds (a double: +-0.12 us at today's epoch): to 1 mm.
+    for index, (run, tolerance) in enumerate(zip(runs[1:], (1e-6, 1e-3)), 1):
+        assert [s for s, *_ in run] == [s for s, *_ in runs[0]], index
+        worst = max(max(abs(x - x0), abs(y - y0))
+                    for (_, x, y), (_, x0, y0) in zip(run, runs[0]))
+        assert worst <= tolerance, (index, worst)
     assert 'the recording restarted: re-applying initial_pose' in \
         (tmp_path / 'node0' / 'node.log').read_text()
