@@ -72,6 +72,7 @@ from bevrender_ros.provenance import provenance
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.registration import MapMatcher
 from bevrender_ros.renderers import make_renderer
+from bevrender_ros.world_folder import WorldFolder
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_WORLD = ROOT / '.cache' / 'worlds' / 'offroad-11'
@@ -213,8 +214,8 @@ class Case:
 def node_settings(world: Path, search_m: float, renderer: str = 'ipm',
                   model: Path | None = None, **overrides: Any) -> NodeSettings:
     """The node's default settings for ``world`` with a renderer, search size and overrides."""
-    values: dict[str, Any] = {'map_path': str(world / 'map.tif'),
-                              'cameras_file': str(world / 'cameras.yaml'),
+    values: dict[str, Any] = {'map_path': str(WorldFolder(world).map_path),
+                              'cameras_file': str(WorldFolder(world).cameras_path),
                               'search_m': float(search_m), 'renderer': renderer, **overrides}
     if model is not None:
         values['model_path'] = str(model)
@@ -313,9 +314,9 @@ def _matcher_case(world: Path, geo_map: GeoMap, geometry: BevGeometry, source: s
 def load_frames(world: Path, cameras: list[PinholeCamera], count: int
                 ) -> tuple[list[Frame], list[SE2]]:
     """The first ``count`` frames of the world's bag with ground truth, and that truth."""
-    truth = read_truth(world / 'bag')
+    truth = read_truth(WorldFolder(world).bag_path)
     frames, poses = [], []
-    for frame in read_frames(world / 'bag', RecordingTopics.for_rig(cameras)):
+    for frame in read_frames(WorldFolder(world).bag_path, RecordingTopics.for_rig(cameras)):
         gt = truth.lookup(frame.stamp_ns)
         if gt is None:
             continue
@@ -358,11 +359,11 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
     world = Path(world)
     t_setup = time.perf_counter()
     settings = node_settings(world, 200.0)
-    cameras = load_cameras(world / 'cameras.yaml')
+    cameras = load_cameras(WorldFolder(world).cameras_path)
     if len(cameras) != 3:
         raise ValueError(f'{world}: the bench expects a 3-camera rig, got {len(cameras)}')
     origin = settings['map_origin_utm']
-    geo_map = load_map(world / 'map.tif', max_pixels=settings['map_max_pixels'],
+    geo_map = load_map(WorldFolder(world).map_path, max_pixels=settings['map_max_pixels'],
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
     cases = build_cases(world, cameras, geo_map, model, quick, network, say)
     source = next(c for c in cases if c.name == 'ipm 3cam 200m')
@@ -595,7 +596,7 @@ def run_cli(args: argparse.Namespace) -> int:
     if model is not None and not Path(model).is_file():
         print(f'bevrender bench: model {model} does not exist', file=sys.stderr)
         return 2
-    if not (Path(args.world) / 'bag').exists():
+    if not WorldFolder(args.world).has_recording():
         print(f'bevrender bench: {args.world} is not a world folder (bevrender simulate --out '
               'DIR)', file=sys.stderr)
         return 2

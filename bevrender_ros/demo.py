@@ -26,6 +26,7 @@ from bevrender_ros.evaluation.metrics import error_stats
 from bevrender_ros.geometry import SE2
 from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.params import NETWORK_MATCHING, yaml_template
+from bevrender_ros.world_folder import WorldFolder
 
 DEMO_SEED = 7
 DEMO_FRAMES = 300
@@ -54,7 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _ensure_world(world: Path, frames: int, seed: int) -> None:
-    if (world / 'bag').exists() and (world / 'map.tif').exists():
+    if WorldFolder(world).has_recording() and WorldFolder(world).map_path.exists():
         print(f'demo: using the cached world in {world}')
         return
     from bevrender_ros.sim.simulate import simulate
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = args.out or world / 'demo_results'
     out.mkdir(parents=True, exist_ok=True)
-    truth = read_truth(world / 'bag')
+    truth = read_truth(WorldFolder(world).bag_path)
     first_stamp = truth.oldest_stamp_ns
     start = truth.lookup(first_stamp) if first_stamp is not None else None
     if start is None:
@@ -93,8 +94,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     params = out / 'localizer.yaml'
     params.write_text(yaml_template({
-        'map_path': str((world / 'map.tif').resolve()),
-        'cameras_file': str((world / 'cameras.yaml').resolve()),
+        'map_path': str(WorldFolder(world).map_path.resolve()),
+        'cameras_file': str(WorldFolder(world).cameras_path.resolve()),
         'renderer': args.renderer, 'model_path': str(args.model or ''),
         'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
         # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
@@ -112,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         recorder = _Recorder(env['ROS_DOMAIN_ID'], records)
         # The node subscribes to its inputs once it has loaded the map (and model): frames
         # played before that are lost, and a loaded machine can take longer than a fixed wait.
-        topics = RecordingTopics.for_rig(load_cameras(world / 'cameras.yaml'))
+        topics = RecordingTopics.for_rig(load_cameras(WorldFolder(world).cameras_path))
         inputs = [*topics.cameras, topics.odom]
         deadline = time.monotonic() + NODE_START_TIMEOUT_S
         while not recorder.subscribed(inputs) and node.poll() is None \
@@ -126,7 +127,8 @@ def run(args: argparse.Namespace) -> int:
                   f'{NODE_START_TIMEOUT_S:.0f} s', file=sys.stderr)
             return 2
         t0 = time.monotonic()
-        replay = subprocess.Popen([_executable('bevrender'), 'replay', str(world / 'bag'),
+        replay = subprocess.Popen([_executable('bevrender'), 'replay',
+                                   str(WorldFolder(world).bag_path),
                                    '--clock', '--rate', str(args.rate),
                                    '--wait-for', *inputs], env=env)
         while replay.poll() is None:
@@ -198,8 +200,8 @@ def _report(records: dict[str, list[tuple[int, SE2]]], truth: Any, world: Path, 
     from bevrender_ros.recording import read_frames, RecordingTopics
     from bevrender_ros.calibration import load_cameras
     # Score per camera frame, as evaluate does: frames without a fix count as misses.
-    cameras = load_cameras(world / 'cameras.yaml')
-    frames = list(read_frames(world / 'bag', RecordingTopics.for_rig(cameras)))
+    cameras = load_cameras(WorldFolder(world).cameras_path)
+    frames = list(read_frames(WorldFolder(world).bag_path, RecordingTopics.for_rig(cameras)))
     fixes = dict(records['fix'])
     filtered = dict(records['filtered'])
     gt0 = truth.lookup(frames[0].stamp_ns)
@@ -228,7 +230,7 @@ def _report(records: dict[str, list[tuple[int, SE2]]], truth: Any, world: Path, 
           + ', '.join(f'{k}={v}' for k, v in diagnostics.items()
                       if k.startswith(('frames', 'dropped', 'fixes', 'latency'))))
     plot = out / 'demo_trajectory.png'
-    _plot(plot, load_map(world / 'map.tif'), frames, truth, correction, fixes, filtered)
+    _plot(plot, load_map(WorldFolder(world).map_path), frames, truth, correction, fixes, filtered)
     (out / 'demo_results.json').write_text(json.dumps(
         {'summary': summary, 'wall_s': wall_s, 'diagnostics': diagnostics}, indent=2))
     print(f'trajectory plot: {plot}\nresults: {out / "demo_results.json"}')

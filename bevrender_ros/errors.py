@@ -17,6 +17,7 @@ code that catches those keeps working.
     ├── ModelLoadError     an exported model is missing, unreadable or does not fit the rig
     ├── NotInitialized     the localizer has no initial pose yet
     ├── SimError           ``bevrender simulate``: bad output folder, map image or parameters
+    ├── WorldError         a world folder's world.yaml is unreadable or not ``complete``
     └── TrajectoryError    no simulated trajectory fits the map
 
 The classes are defined here and re-exported by the modules that raise them
@@ -67,6 +68,11 @@ class NotInitialized(BevrenderError, RuntimeError):
 class SimError(BevrenderError, ValueError):
     """A simulation user error: bad output directory, unusable map image, impossible
     parameters."""
+
+
+class WorldError(BevrenderError, ValueError):
+    """A world folder (:mod:`bevrender_ros.world_folder`) cannot be used: its world.yaml is
+    unreadable, or says the simulation has not finished."""
 
 
 class TrajectoryError(BevrenderError, RuntimeError):

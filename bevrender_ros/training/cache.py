@@ -38,6 +38,7 @@ from bevrender_ros.maps import crop_heading_up, load_map, MapError
 from bevrender_ros.model.preprocess import resize_view
 from bevrender_ros.recording import read_frames, RecordingError, RecordingTopics
 from bevrender_ros.training.truth import read_truth_any
+from bevrender_ros.world_folder import WorldFolder
 
 CACHE_FORMAT = 1
 _ARRAYS = ('images', 'labels', 'label_valid', 'stamps', 'truth', 'odom')
@@ -66,9 +67,9 @@ class SequenceSource:
     @staticmethod
     def from_world(world: str | Path, truth_topic: str | None = None) -> SequenceSource:
         """A ``bevrender simulate`` output folder."""
-        world = Path(world)
-        return SequenceSource(world.name, world / 'bag', world / 'map.tif',
-                              world / 'cameras.yaml', truth_topic)
+        folder = WorldFolder(world)
+        return SequenceSource(folder.name, folder.bag_path, folder.map_path,
+                              folder.cameras_path, truth_topic)
 
 
 @dataclass

@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-import yaml
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.geometry import BevGeometry, PinholeCamera
@@ -22,6 +21,7 @@ from bevrender_ros.training.cache import build_cache, SequenceCache, SequenceSou
 from bevrender_ros.training.config import ConfigError
 from bevrender_ros.training.dataset import (SampleConfig, split_frames, TRAIN, VAL,
                                             WindowDataset)
+from bevrender_ros.world_folder import WorldFolder
 
 #: Simulator seeds kept for evaluation; training on them would leak the test worlds.
 EVAL_SEEDS = range(1, 21)
@@ -43,12 +43,8 @@ def ensure_world(worlds_dir: str | Path, spec: dict[str, Any],
     folder = world_folder(worlds_dir, spec)
     preset = str(spec.get('preset', 'offroad'))
     frames = int(spec.get('frames', 450))
-    meta_path = folder / 'world.yaml'
-    if meta_path.is_file():
-        meta = yaml.safe_load(meta_path.read_text()) or {}
-        if (meta.get('status') == 'complete' and int(meta.get('seed', -1)) == seed
-                and meta.get('preset') == preset and int(meta.get('frames', -1)) == frames):
-            return folder
+    if WorldFolder(folder).was_made_with(preset, seed, frames):
+        return folder
     from bevrender_ros.sim.simulate import simulate
     say(f'generating world {folder} (preset {preset}, seed {seed}, {frames} frames)')
     simulate(folder, preset, seed, frames, map_size_m=spec.get('map_size'), progress=False)
@@ -73,10 +69,9 @@ def _sources(cfg: dict[str, Any], key_worlds: str, key_seqs: str,
     data = cfg['data']
     out = []
     for spec in data[key_worlds]:
-        folder = ensure_world(data['worlds_dir'], spec, log)
-        out.append(SequenceSource(folder.name, folder / 'bag', folder / 'map.tif',
-                                  folder / 'cameras.yaml', data['truth_topic'],
-                                  data['odom_topic']))
+        world = WorldFolder(ensure_world(data['worlds_dir'], spec, log))
+        out.append(SequenceSource(world.name, world.bag_path, world.map_path,
+                                  world.cameras_path, data['truth_topic'], data['odom_topic']))
     for spec in data[key_seqs]:
         try:
             out.append(SequenceSource(str(spec['name']), Path(spec['bag']), Path(spec['map']),

@@ -23,16 +23,17 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.maps import crop_heading_up, load_map
 from bevrender_ros.model.renderer import ModelRenderer
 from bevrender_ros.training.cache import build_cache, SequenceSource
+from bevrender_ros.world_folder import WorldFolder
 
 
 def panel(model: Path, world: Path, frames: list[int], cache_dir: str = '.cache/datasets'
           ) -> np.ndarray:
     """``(rows * 224, 5 * 224, 3)`` uint8 RGB panel for the given frame indices."""
-    cameras = load_cameras(world / 'cameras.yaml')
+    cameras = load_cameras(WorldFolder(world).cameras_path)
     renderer = ModelRenderer.load(model, cameras)
     g = renderer.geometry
     cache = build_cache(SequenceSource.from_world(world), g, renderer.input_size, cache_dir)
-    geo_map = load_map(world / 'map.tif')
+    geo_map = load_map(WorldFolder(world).map_path)
     size = g.render_size
     rows = []
     for i in range(max(frames) + 1):
