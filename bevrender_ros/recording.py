@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Collection, Iterator
 
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
@@ -38,6 +38,14 @@ class RecordingTopics:
                 truth: str = DEFAULT_TRUTH_TOPIC) -> RecordingTopics:
         """Camera topics from the calibration (relative names are taken as global)."""
         return RecordingTopics(tuple('/' + c.topic.lstrip('/') for c in cameras), odom, truth)
+
+
+def recorded_camera_topic(recorded: Collection[str], topic: str) -> str:
+    """The topic a camera's images are recorded on: ``topic`` itself (``sensor_msgs/Image``), or
+    else ``<topic>/compressed`` (``CompressedImage``, image_transport's name) when only that is
+    in ``recorded``; ``topic`` when neither is (the caller reports it missing)."""
+    compressed = topic.rstrip('/') + '/compressed'
+    return compressed if topic not in recorded and compressed in recorded else topic
 
 
 def open_recording(path: Path) -> AnyReader:
@@ -74,19 +82,22 @@ def read_frames(path: str | Path, topics: RecordingTopics, slop_ns: int = 50_000
                 assembler: FrameAssembler | None = None) -> Iterator[Frame]:
     """Yield the localizer frames of a recording, in order, as the node would assemble them.
 
-    Camera messages stay raw (``sensor_msgs/Image`` or ``CompressedImage`` objects).
+    Camera messages stay raw (``sensor_msgs/Image`` or ``CompressedImage`` objects): a camera
+    topic that the recording lacks is read from ``<topic>/compressed`` when that is recorded
+    (:func:`recorded_camera_topic`); decode them with :func:`bevrender_ros.images.decode_any`.
     """
     path = Path(path)
     reader = open_recording(path)
     assembler = assembler or FrameAssembler(len(topics.cameras), slop_ns)
     try:
         by_topic = {c.topic: c for c in reader.connections}
-        missing = [t for t in (*topics.cameras, topics.odom) if t not in by_topic]
+        cameras = [recorded_camera_topic(by_topic, t) for t in topics.cameras]
+        missing = [t for t in (*cameras, topics.odom) if t not in by_topic]
         if missing:
             raise RecordingError(f'{path}: missing topics {missing}; recording has '
                                  f'{sorted(by_topic)}')
-        index = {t: i for i, t in enumerate(topics.cameras)}
-        conns = [by_topic[t] for t in (*topics.cameras, topics.odom)]
+        index = {t: i for i, t in enumerate(cameras)}
+        conns = [by_topic[t] for t in (*cameras, topics.odom)]
         for conn, _, raw in reader.messages(connections=conns):
             msg: Any = reader.deserialize(raw, conn.msgtype)
             stamp = stamp_to_ns(msg.header.stamp)

@@ -8,10 +8,11 @@ from pathlib import Path
 import sys
 
 from bevrender_ros.calibration import CalibrationError
-from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence, METHODS, MethodRun
+from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
+                                             node_settings_for)
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.maps import load_map, MapError
-from bevrender_ros.params import NETWORK_MATCHING
+from bevrender_ros.params import ConfigError, NETWORK_MATCHING, SPECS
 from bevrender_ros.provenance import provenance
 from bevrender_ros.recording import RecordingError
 from bevrender_ros.registration import MatcherConfig
@@ -25,35 +26,45 @@ def register(sub: argparse._SubParsersAction) -> None:
                     'per method and sequence: frames, fixes published, mean/std of the absolute '
                     'position error of the gated fixes and of the filtered estimate, match rate '
                     '(share of camera frames with error < 10 m; gated frames count as misses) '
-                    'and milliseconds per frame. Give --world DIR (a `bevrender simulate` '
-                    'output; repeatable) or --bag/--map/--cameras for one recording.')
+                    'and milliseconds per frame; max error, share of time under 2/5/10 m and the '
+                    'NEES (x/y against ground truth) of fixes and filtered pose. Give --world '
+                    'DIR (a `bevrender simulate` output; repeatable) or --bag/--map/--cameras '
+                    'for one recording. With --params FILE the localizer is built from the '
+                    "node's parameter file exactly as the node builds it (renderer, model, "
+                    'matching, gates, filter, initial sigma; map and calibration from the '
+                    'sequence); flags given explicitly override the file.')
     p.add_argument('--world', type=Path, action='append', default=[],
                    help='simulated world folder with bag/, map.tif, cameras.yaml (repeatable)')
     p.add_argument('--bag', type=Path, help='rosbag2 recording (with --map and --cameras)')
     p.add_argument('--map', type=Path, help='aerial map: GeoTIFF or PNG/JPG + YAML')
     p.add_argument('--cameras', type=Path, help='camera calibration YAML')
+    p.add_argument('--params', type=Path, metavar='FILE',
+                   help="the node's ROS 2 parameter file (e.g. config/localizer.yaml): evaluate "
+                        'what the node runs with it; the methods default to its renderer and vio')
     p.add_argument('--model', type=Path, help='exported TorchScript model (method bevrender)')
-    p.add_argument('--method', default='ipm,ipm-accum,vio',
-                   help=f'comma-separated methods from {",".join(METHODS)} (default: %(default)s)')
-    p.add_argument('--search-m', type=float, default=200.0,
+    p.add_argument('--method', default=None,
+                   help=f'comma-separated methods from {",".join(METHODS)} (default: '
+                        f'{DEFAULT_METHODS}; with --params: its renderer,vio)')
+    p.add_argument('--search-m', type=float, default=None,
                    help='side of the square search region around the prior, m (default 200)')
-    p.add_argument('--ncc', choices=('ccoeff_normed', 'ccorr_normed'), default='ccoeff_normed',
+    p.add_argument('--ncc', choices=('ccoeff_normed', 'ccorr_normed'), default=None,
                    help="NCC variant: zero-mean TM_CCOEFF_NORMED (default) or the paper's "
                         'TM_CCORR_NORMED')
-    p.add_argument('--min-sharpness', type=float, default=MatcherConfig.min_sharpness,
+    p.add_argument('--min-sharpness', type=float, default=None,
                    help='gate: reject matches whose peak-to-sidelobe ratio is below this (the '
-                        "node's min_sharpness; default %(default)s, tuned on IPM BEVs)")
-    p.add_argument('--gray-weights', type=_weights, default=MatcherConfig.gray_weights,
+                        f"node's min_sharpness; default {MatcherConfig.min_sharpness}, tuned on "
+                        'IPM BEVs)')
+    p.add_argument('--gray-weights', type=_weights, default=None,
                    metavar='R,G,B',
                    help='weights of the red, green and blue channels in the matched image (the '
                         "node's gray_weights; default: luma 0.299,0.587,0.114)")
-    p.add_argument('--map-blur-m', type=float, default=MatcherConfig.map_blur_m,
+    p.add_argument('--map-blur-m', type=float, default=None,
                    help='Gaussian low-pass of the map before matching, sigma in m (the node\'s '
-                        'map_blur_m; default %(default)s = none)')
-    p.add_argument('--fusion-frames', type=float, default=MatcherConfig.fusion_frames,
+                        f'map_blur_m; default {MatcherConfig.map_blur_m} = none)')
+    p.add_argument('--fusion-frames', type=float, default=None,
                    help='average the NCC surfaces over this effective number of frames, '
                         'carried by the VIO motion (the node\'s fusion_frames; default '
-                        '%(default)s = every frame alone, as in the paper)')
+                        f'{MatcherConfig.fusion_frames} = every frame alone, as in the paper)')
     p.add_argument('--network-matching', action='store_true',
                    help='use the matcher settings chosen for the shipped network ('
                         + ', '.join(f'{k} {v}' for k, v in NETWORK_MATCHING.items())
@@ -79,11 +90,31 @@ def _sequences(args: argparse.Namespace) -> list[EvalSequence]:
     return seqs
 
 
+def _m(value: float | None) -> str:
+    return '-' if value is None else f'{value:.2f}'
+
+
+def _pct(value: float | None) -> str:
+    return '-' if value is None else f'{100 * value:.0f}'
+
+
+def _nees(d: dict) -> str:
+    if d.get('nees_mean') is None:
+        return '-'
+    return f'{d["nees_mean"]:.1f} ({100 * d["nees_inside_95"]:.0f}%)'
+
+
 def format_table(results: dict[str, dict[str, MethodRun]]) -> str:
-    """The evaluation table as fixed-width text (also used in the README)."""
-    head = (f'{"sequence":<14} {"method":<10} {"frames":>6} {"fixes":>6} '
-            f'{"fix APE m":>15} {"match %":>8} {"filtered APE m":>15} {"match %":>8} '
-            f'{"ms/frame":>9}')
+    """The evaluation table as fixed-width text (also used in the README).
+
+    Per method and sequence: fixes; fix APE mean/median/max and match rate; filtered APE
+    mean/median/max and share of time under 2/5/10 m; NEES mean (share inside the 95 % bound)
+    of fixes and of the filtered pose; milliseconds per frame.
+    """
+    head = (f'{"sequence":<16} {"method":<10} {"frames":>6} {"fixes":>6} '
+            f'{"fix APE m mean/med/max":>22} {"match%":>6} '
+            f'{"filtered APE m mean/med/max":>27} {"<2/<5/<10 m %":>13} '
+            f'{"fix NEES":>10} {"filt NEES":>11} {"ms/frame":>8}')
     lines = [head, '-' * len(head)]
     for seq, runs in results.items():
         for method, run in runs.items():
@@ -91,11 +122,12 @@ def format_table(results: dict[str, dict[str, MethodRun]]) -> str:
             fix, filt = s['fix'], s['filtered']
 
             def ape(d: dict) -> str:
-                return '-' if d['mean_m'] is None else f'{d["mean_m"]:.2f} ± {d["std_m"]:.2f}'
-            lines.append(f'{seq:<14} {method:<10} {s["frames"]:>6} {s["fixes"]:>6} '
-                         f'{ape(fix):>15} {100 * fix["match_rate"]:>8.1f} '
-                         f'{ape(filt):>15} {100 * filt["match_rate"]:>8.1f} '
-                         f'{s["ms_per_frame_median"]:>9.1f}')
+                return f'{_m(d["mean_m"])}/{_m(d["median_m"])}/{_m(d["max_m"])}'
+            under = '/'.join(_pct(filt[f'under_{t}m']) for t in (2, 5, 10))
+            lines.append(f'{seq:<16} {method:<10} {s["frames"]:>6} {s["fixes"]:>6} '
+                         f'{ape(fix):>22} {100 * fix["match_rate"]:>6.1f} '
+                         f'{ape(filt):>27} {under:>13} {_nees(fix):>10} {_nees(filt):>11} '
+                         f'{s["ms_per_frame_median"]:>8.1f}')
     return '\n'.join(lines)
 
 
@@ -111,48 +143,115 @@ def _weights(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
+#: Methods evaluated without --method or --params.
+DEFAULT_METHODS = 'ipm,ipm-accum,vio'
+
+
+def _flag_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """Node parameter values of the flags given on the command line (None = not given)."""
+    values: dict[str, object] = {}
+    for flag, name in (('search_m', 'search_m'), ('ncc', 'ncc_method'),
+                       ('min_sharpness', 'min_sharpness'), ('map_blur_m', 'map_blur_m'),
+                       ('fusion_frames', 'fusion_frames')):
+        if getattr(args, flag) is not None:
+            values[name] = getattr(args, flag)
+    if args.gray_weights is not None:
+        values['gray_weights'] = list(args.gray_weights)
+    if args.network_matching:
+        values.update(NETWORK_MATCHING)
+    if args.no_filter:
+        values['use_filter'] = False
+    if args.model is not None:
+        values['model_path'] = str(args.model)
+    return values
+
+
+def node_values_for(args: argparse.Namespace) -> dict[str, object] | None:
+    """The node parameter values ``--params`` and the explicit flags give (None without
+    ``--params``). Parameters the node does not declare are left out with a warning, as the
+    node ignores them (``use_sim_time`` is rclpy's own, silently)."""
+    if args.params is None:
+        return None
+    from bevrender_ros.evaluation.params_file import node_values
+    values = node_values(args.params)
+    unknown = sorted(k for k in values if k not in SPECS and k != 'use_sim_time')
+    if unknown:
+        print(f'bevrender evaluate: {args.params}: the node ignores unknown parameters '
+              f'{unknown}', file=sys.stderr)
+    values = {k: v for k, v in values.items() if k in SPECS}
+    values.update(_flag_overrides(args))
+    return values
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender evaluate``."""
-    methods = [m.strip() for m in args.method.split(',') if m.strip()]
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        print(f'bevrender evaluate: unknown method(s) {unknown}; choose from {METHODS}',
-              file=sys.stderr)
-        return 2
     results: dict[str, dict[str, MethodRun]] = {}
     try:
-        matching = {'fusion_frames': args.fusion_frames, 'gray_weights': args.gray_weights,
-                    'map_blur_m': args.map_blur_m}
+        node_values = node_values_for(args)
+        if args.method is not None:
+            method_text = args.method
+        elif node_values is not None:
+            method_text = f'{node_values.get("renderer", SPECS["renderer"].default)},vio'
+        else:
+            method_text = DEFAULT_METHODS
+        methods = list(dict.fromkeys(m.strip() for m in method_text.split(',') if m.strip()))
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            print(f'bevrender evaluate: unknown method(s) {unknown}; choose from {METHODS}',
+                  file=sys.stderr)
+            return 2
+        matching = {'fusion_frames': _given(args.fusion_frames, MatcherConfig.fusion_frames),
+                    'gray_weights': _given(args.gray_weights, MatcherConfig.gray_weights),
+                    'map_blur_m': _given(args.map_blur_m, MatcherConfig.map_blur_m)}
         if args.network_matching:
             matching.update(NETWORK_MATCHING)
-        matcher = MatcherConfig(search_m=args.search_m, method=args.ncc,
-                                min_sharpness=args.min_sharpness, **matching)
+        matcher = MatcherConfig(search_m=_given(args.search_m, 200.0),
+                                method=_given(args.ncc, 'ccoeff_normed'),
+                                min_sharpness=_given(args.min_sharpness,
+                                                     MatcherConfig.min_sharpness), **matching)
         filter_config = None if args.no_filter else FilterConfig()
+        settings = None
         for seq in _sequences(args):
             geo_map = load_map(seq.map_path)
+            if node_values is not None:
+                # What the node runs: the same validator, the same construction.
+                settings = node_settings_for(seq, node_values, methods[0] if methods[0] != 'vio'
+                                             else str(node_values.get('renderer', 'ipm')))
+                matcher, filter_config = settings.matcher, settings.filter
             runs = evaluate_sequence(seq, methods, matcher_config=matcher,
                                      filter_config=filter_config, model_path=args.model,
                                      max_frames=args.frames, progress=not args.quiet,
-                                     example_every=40 if args.plots else 0, geo_map=geo_map)
+                                     example_every=40 if args.plots else 0, geo_map=geo_map,
+                                     node_values=node_values)
             results[seq.name] = runs
             if args.plots:
                 _write_plots(args.plots, seq.name, runs, geo_map)
-    except (MapError, RecordingError, CalibrationError, ValueError) as exc:
+    except (MapError, RecordingError, CalibrationError, ConfigError, ValueError) as exc:
         print(f'bevrender evaluate: {exc}', file=sys.stderr)
         return 2
     print(format_table(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
-            'provenance': provenance(), 'search_m': args.search_m, 'ncc': args.ncc,
+        record = {
+            'provenance': provenance(), 'search_m': matcher.search_m, 'ncc': matcher.method,
             'matcher': {'min_sharpness': matcher.min_sharpness,
                         'gray_weights': list(matcher.gray_weights),
                         'map_blur_m': matcher.map_blur_m, 'fusion_frames': matcher.fusion_frames},
-            'filter': not args.no_filter,
+            'filter': filter_config is not None,
+            'params_file': None if args.params is None else str(args.params),
             'sequences': {seq: {m: r.summary() for m, r in runs.items()}
-                          for seq, runs in results.items()}}, indent=2))
+                          for seq, runs in results.items()}}
+        if settings is not None:
+            record['node_parameters'] = {k: v for k, v in settings.values.items()
+                                         if k not in ('map_path', 'cameras_file')}
+        args.json.write_text(json.dumps(record, indent=2))
         print(f'wrote {args.json}')
     return 0
+
+
+def _given(value: object, default: object) -> object:
+    """A flag's value, or ``default`` when the flag was not given (None)."""
+    return default if value is None else value
 
 
 def _write_plots(folder: Path, name: str, runs: dict[str, MethodRun], geo_map) -> None:

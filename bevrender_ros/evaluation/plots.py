@@ -10,7 +10,7 @@ matplotlib.use('Agg')  # files only; never needs a display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from bevrender_ros.evaluation.metrics import MATCH_THRESHOLD_M  # noqa: E402
+from bevrender_ros.evaluation.metrics import MATCH_THRESHOLD_M, sigma_radius  # noqa: E402
 from bevrender_ros.evaluation.runner import MethodRun  # noqa: E402
 from bevrender_ros.maps import crop_heading_up, GeoMap  # noqa: E402
 
@@ -68,7 +68,13 @@ def plot_trajectories(path: Path, runs: dict[str, MethodRun], geo_map: GeoMap, t
 
 
 def plot_errors(path: Path, runs: dict[str, MethodRun], title: str) -> None:
-    """Position error over time: per-frame fixes (dots), filtered estimates (lines), VIO."""
+    """Position error over time: per-frame fixes (dots), filtered estimates (lines), VIO.
+
+    Under each fix a vertical bar up to its 2-sigma radius (the semi-major axis of the fix
+    covariance's 2-sigma ellipse), and a shaded band up to the filtered pose's: an error above
+    its bar or band is one the covariance does not admit (about 14 % of consistent 2-D errors
+    fall outside the 2-sigma ellipse, fewer outside its semi-major axis).
+    """
     fig, ax = plt.subplots(figsize=(11, 4.5))
     for method, run in runs.items():
         if not run.records:
@@ -82,6 +88,14 @@ def plot_errors(path: Path, runs: dict[str, MethodRun], title: str) -> None:
             continue
         fix_t = [ti for ti, r in zip(t, run.records) if r.fix is not None]
         fix_e = [r.fix_error_m for r in run.records if r.fix is not None]
+        fix_cov = [r.fix_cov for r in run.records if r.fix is not None]
+        if fix_cov and all(c is not None for c in fix_cov):
+            ax.vlines(fix_t, 0.0, sigma_radius(np.array(fix_cov)), color=colour, lw=0.6,
+                      alpha=0.3, label=f'{method} fix 2-sigma')
+        filt_cov = [r.filtered_cov for r in run.records]
+        if all(c is not None for c in filt_cov):
+            ax.fill_between(t, 0.0, sigma_radius(np.array(filt_cov)), color=colour, alpha=0.1,
+                            lw=0, label=f'{method} filtered 2-sigma')
         ax.scatter(fix_t, fix_e, s=5, color=colour, label=f'{method} fixes')
         ax.plot(t, [r.filtered_error_m for r in run.records], '-', color=colour, lw=1,
                 alpha=0.7, label=f'{method} filtered')

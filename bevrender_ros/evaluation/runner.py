@@ -9,19 +9,21 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 import time
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from tqdm import tqdm
 import yaml
 
 from bevrender_ros.calibration import load_cameras
-from bevrender_ros.evaluation.metrics import error_stats, ErrorStats
+from bevrender_ros.evaluation.metrics import error_stats, ErrorStats, nees_2d, nees_stats
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, FrameResult, Localizer
 from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.params import NodeSettings, settings_from_values
+from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.renderers import make_renderer, RENDERERS
@@ -74,6 +76,8 @@ class FrameRecord:
     filtered: SE2
     score: float
     ms: float
+    fix_cov: np.ndarray | None = None       # (2, 2) x/y covariance of the fix (m^2)
+    filtered_cov: np.ndarray | None = None  # (2, 2) x/y covariance of the filtered pose
 
     @property
     def fix_error_m(self) -> float | None:
@@ -100,14 +104,34 @@ class MethodRun:
     records: list[FrameRecord] = field(default_factory=list)
     examples: list[tuple[list[np.ndarray], FrameResult]] = field(default_factory=list)
 
+    def nees(self, which: str) -> np.ndarray:
+        """``(M,)`` 2-DoF x/y NEES against the truth of the ``'fix'``es (gated frames left out)
+        or of the ``'filtered'`` pose (every frame), in frame order."""
+        pairs = [(getattr(r, which), getattr(r, f'{which}_cov'), r.truth) for r in self.records]
+        pairs = [(p, c, t) for p, c, t in pairs if p is not None and c is not None]
+        if not pairs:
+            return np.zeros(0)
+        err = np.array([[p.x - t.x, p.y - t.y] for p, _, t in pairs])
+        return nees_2d(err, np.array([c for _, c, _ in pairs]))
+
     def summary(self) -> dict[str, object]:
-        """Per-method metrics for the table and the JSON report."""
+        """Per-method metrics for the table and the JSON report.
+
+        ``fix`` and ``filtered`` hold the APE statistics (:class:`ErrorStats`) and the NEES
+        (``nees_mean``, ``nees_median``, ``nees_inside_95``, ``nees_count``; None without
+        covariances, as for VIO alone).
+        """
         fixes = error_stats([r.fix_error_m for r in self.records])
         peaks = error_stats([r.peak_error_m for r in self.records])
         filtered = error_stats([r.filtered_error_m for r in self.records])
         ms = np.array([r.ms for r in self.records]) if self.records else np.array([np.nan])
-        return {'frames': fixes.frames, 'fixes': fixes.estimates, 'fix': fixes.to_dict(),
-                'peak': peaks.to_dict(), 'filtered': filtered.to_dict(),
+        fix_d, filt_d = fixes.to_dict(), filtered.to_dict()
+        for d, which in ((fix_d, 'fix'), (filt_d, 'filtered')):
+            n = nees_stats(self.nees(which)).to_dict()
+            d.update({'nees_mean': n['nees_mean'], 'nees_median': n['nees_median'],
+                      'nees_inside_95': n['inside_95'], 'nees_count': n['count']})
+        return {'frames': fixes.frames, 'fixes': fixes.estimates, 'fix': fix_d,
+                'peak': peaks.to_dict(), 'filtered': filt_d,
                 'ms_per_frame_median': float(np.median(ms)),
                 'ms_per_frame_mean': float(np.mean(ms))}
 
@@ -116,25 +140,47 @@ class MethodRun:
         return error_stats([r.fix_error_m for r in self.records])
 
 
+def node_settings_for(seq: EvalSequence, values: dict[str, Any], renderer: str
+                      ) -> NodeSettings:
+    """The node's settings for ``seq``: the parameter ``values`` (those of a params file) with
+    the sequence's map and calibration and ``renderer``, validated by the node's own
+    :func:`~bevrender_ros.params.settings_from_values` (raises ``ConfigError``)."""
+    return settings_from_values({**values, 'map_path': str(seq.map_path),
+                                 'cameras_file': str(seq.cameras_path), 'renderer': renderer})
+
+
 def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
                       geometry: BevGeometry | None = None,  # of the IPM renderers
                       matcher_config: MatcherConfig | None = None,
                       filter_config: FilterConfig | None = FilterConfig(),
                       model_path: Path | None = None, max_frames: int | None = None,
                       example_every: int = 0, progress: bool = True,
-                      geo_map: GeoMap | None = None) -> dict[str, MethodRun]:
+                      geo_map: GeoMap | None = None,
+                      node_values: dict[str, Any] | None = None) -> dict[str, MethodRun]:
     """Run the methods over one recording; returns a :class:`MethodRun` per method.
 
     The initial pose of every method is the ground truth at the first frame with the node's
     default uncertainty :data:`DEFAULT_INITIAL_SIGMAS`, as an operator's initial pose would be;
     afterwards only VIO and the map are used.
+
+    With ``node_values`` (node parameters, as from a params file) each method's localizer is
+    built exactly as the node builds it (:func:`~bevrender_ros.pipeline.build_localizer` on
+    :func:`node_settings_for`: renderer = the method, model, window, matcher, gates, filter)
+    and starts with the parameters' ``initial_pose_sigma``; ``geometry``, ``matcher_config``,
+    ``filter_config`` and ``model_path`` are then not used.
     """
     cameras = load_cameras(seq.cameras_path)
     geo_map = geo_map or load_map(seq.map_path)
     truth = read_truth(seq.bag)
     localizers: dict[str, Localizer] = {}
+    sigmas = DEFAULT_INITIAL_SIGMAS
     for method in methods:
         if method == 'vio':
+            continue
+        if node_values is not None:
+            settings = node_settings_for(seq, node_values, method)
+            localizers[method], _ = build_localizer(settings)
+            sigmas = tuple(settings['initial_pose_sigma'])
             continue
         renderer = make_renderer(method, cameras, model_path, geometry)
         localizers[method] = Localizer(geo_map, renderer, matcher_config, filter_config)
@@ -144,7 +190,7 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
     frames = read_frames(seq.bag, RecordingTopics.for_rig(cameras))
     bar = tqdm(frames, desc=f'evaluate {seq.name}', unit='frame', disable=not progress,
                total=max_frames)
-    cov0 = np.diag(np.square(DEFAULT_INITIAL_SIGMAS))
+    cov0 = np.diag(np.square(sigmas))
     for i, frame in enumerate(bar):
         if max_frames is not None and i >= max_frames:
             break
@@ -168,9 +214,10 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
             result = loc.process_images(images, frame.stamp_ns, frame.odom_pose)
             ms = decode_ms + 1e3 * (time.perf_counter() - t0)
             peak = result.match.pose if result.match is not None else None
-            runs[method].records.append(FrameRecord(frame.stamp_ns, gt, vio, result.prior,
-                                                    result.fix, peak, result.filtered,
-                                                    result.score, ms))
+            fix_cov = None if result.fix_covariance is None else result.fix_covariance[:2, :2]
+            runs[method].records.append(FrameRecord(
+                frame.stamp_ns, gt, vio, result.prior, result.fix, peak, result.filtered,
+                result.score, ms, fix_cov, np.asarray(result.filtered_covariance)[:2, :2]))
             if example_every and i % example_every == 0:
                 runs[method].examples.append((images, result))
     return runs

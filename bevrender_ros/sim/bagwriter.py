@@ -37,6 +37,12 @@ QOS_RELIABLE = _qos(QosReliability.RELIABLE, 10)
 QOS_STATIC = _qos(QosReliability.RELIABLE, 1, QosDurability.TRANSIENT_LOCAL)
 
 IMAGE = 'sensor_msgs/msg/Image'
+COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
+#: Image formats of the bag: ``raw`` (``Image`` rgb8 on the camera topic) or ``jpeg``
+#: (``CompressedImage`` on ``<camera topic>/compressed``, as image_transport records it).
+IMAGE_FORMATS = ('raw', 'jpeg')
+#: JPEG quality of ``jpeg`` bags (OpenCV's 0-100 scale): compressed_image_transport's default.
+JPEG_QUALITY = 80
 CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
@@ -52,6 +58,15 @@ TOPIC_TF_STATIC = '/tf_static'
 def image_topic(cam: PinholeCamera) -> str:
     """Absolute image topic of a camera, e.g. ``/cam_left/image_raw``."""
     return '/' + cam.topic.lstrip('/')
+
+
+def recorded_image_topic(cam: PinholeCamera, image_format: str = 'raw') -> str:
+    """The topic the images of ``cam`` are recorded on: the camera topic (``raw``) or
+    ``<camera topic>/compressed`` (``jpeg``), what the node subscribes to with
+    ``image_transport: raw`` / ``compressed``."""
+    if image_format not in IMAGE_FORMATS:
+        raise ValueError(f'unknown image format {image_format!r}; choose from {IMAGE_FORMATS}')
+    return image_topic(cam) + ('/compressed' if image_format == 'jpeg' else '')
 
 
 def info_topic(cam: PinholeCamera) -> str:
@@ -89,6 +104,24 @@ def image_msg(stamp_ns: int, frame_id: str, image: np.ndarray) -> Any:
     return _T[IMAGE](header=_header(stamp_ns, frame_id), height=h, width=w, encoding='rgb8',
                      is_bigendian=0, step=3 * w,
                      data=np.ascontiguousarray(image, np.uint8).reshape(-1))
+
+
+def compressed_image_msg(stamp_ns: int, frame_id: str, image: np.ndarray,
+                         quality: int = JPEG_QUALITY) -> Any:
+    """``sensor_msgs/CompressedImage`` (JPEG) from an ``(H, W, 3)`` uint8 RGB array; ``format``
+    as compressed_image_transport writes it for an rgb8 source."""
+    from bevrender_ros.images import jpeg_bytes
+    data = np.frombuffer(jpeg_bytes(np.ascontiguousarray(image, np.uint8), quality), np.uint8)
+    return _T[COMPRESSED_IMAGE](header=_header(stamp_ns, frame_id),
+                                format='rgb8; jpeg compressed bgr8', data=data)
+
+
+def camera_msg(stamp_ns: int, frame_id: str, image: np.ndarray, image_format: str = 'raw'
+               ) -> tuple[Any, str]:
+    """The camera message of ``image_format`` and its type: ``Image`` or ``CompressedImage``."""
+    if image_format == 'jpeg':
+        return compressed_image_msg(stamp_ns, frame_id, image), COMPRESSED_IMAGE
+    return image_msg(stamp_ns, frame_id, image), IMAGE
 
 
 def camera_info_msg(stamp_ns: int, cam: PinholeCamera) -> Any:
@@ -162,10 +195,11 @@ class BagWriter:
         path: the bag directory to create (must not exist).
         cameras: the rig (one image and one camera_info topic each).
         storage: ``'mcap'`` or ``'sqlite3'``.
+        image_format: ``'raw'`` or ``'jpeg'`` (see :func:`recorded_image_topic`).
     """
 
-    def __init__(self, path: str | Path, cameras: list[PinholeCamera], storage: str = 'mcap'
-                 ) -> None:
+    def __init__(self, path: str | Path, cameras: list[PinholeCamera], storage: str = 'mcap',
+                 image_format: str = 'raw') -> None:
         plugins = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
         if storage not in plugins:
             raise ValueError(f'unknown storage {storage!r}; choose mcap or sqlite3')
@@ -175,7 +209,8 @@ class BagWriter:
         self._conns: dict[str, Any] = {}
         add = self._add
         for cam in cameras:
-            add(image_topic(cam), IMAGE, QOS_SENSOR)
+            add(recorded_image_topic(cam, image_format),
+                COMPRESSED_IMAGE if image_format == 'jpeg' else IMAGE, QOS_SENSOR)
             add(info_topic(cam), CAMERA_INFO, QOS_SENSOR)
         add(TOPIC_ODOM, ODOMETRY, QOS_RELIABLE)
         add(TOPIC_GT_POSE, POSE_STAMPED, QOS_RELIABLE)

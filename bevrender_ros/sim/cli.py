@@ -15,8 +15,10 @@ def register(subparsers: Any) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description='Generate a synthetic off-road world and drive through it.\n\n'
                     'Writes into --out: map.tif (georeferenced GeoTIFF, UTM 17N, 0.229 m/px), '
-                    'bag/ (rosbag2:\n/cam_{left,front,right}/image_raw + camera_info at 3 Hz, '
-                    '/vio/odom at 20 Hz with drift,\n/ground_truth/pose, /ground_truth/fix, '
+                    'bag/ (rosbag2:\n/cam_{left,front,right}/image_raw (or '
+                    '.../image_raw/compressed with --image-format jpeg)\n+ camera_info at 3 Hz, '
+                    '/vio/odom at 20 Hz with drift (--vio-drift),\n/ground_truth/pose, '
+                    '/ground_truth/fix, '
                     '/tf_static), cameras.yaml (the rig) and world.yaml\n(everything needed to '
                     'reproduce the world). Same seed -> identical output.',
         epilog='presets:\n'
@@ -26,7 +28,9 @@ def register(subparsers: Any) -> None:
                'examples:\n'
                '  bevrender simulate --out worlds/w1 --seed 1\n'
                '  bevrender simulate --out worlds/ortho --map-image ortho.tif --frames 300\n'
-               '  bevrender simulate --out worlds/w1 --frames 300 --preview docs/sim_frame.png')
+               '  bevrender simulate --out worlds/w1 --frames 300 --preview docs/sim_frame.png\n'
+               '  bevrender simulate --out worlds/long --seed 16 --frames 3600 --map-size 1500 '
+               '--vio-drift 2 --image-format jpeg')
     p.add_argument('--out', required=True, metavar='DIR',
                    help='output directory: new, empty, or a previous world (replaced)')
     p.add_argument('--preset', default='offroad', choices=sorted(PRESETS),
@@ -39,6 +43,17 @@ def register(subparsers: Any) -> None:
                         'ground instead of a generated world')
     p.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'),
                    help='rosbag2 storage plugin (default: mcap)')
+    p.add_argument('--image-format', default='raw', choices=('raw', 'jpeg'),
+                   help='raw: sensor_msgs/Image rgb8 on the camera topics (default); jpeg: '
+                        'sensor_msgs/CompressedImage on <camera topic>/compressed, what real rigs '
+                        'record (the node reads it with image_transport: compressed); about 10x '
+                        'smaller')
+    p.add_argument('--vio-drift', type=float, default=None, metavar='P',
+                   help='realistic VIO drift: P %% of the distance travelled (scale error '
+                        'P/sqrt(2) %% along track and a heading random walk in distance whose '
+                        'cross-track error is P/sqrt(2) %% after 1 km; RMS P %% at 1 km, '
+                        'growing faster beyond; real VIO on rough ground: 1-3). Default: the '
+                        "preset's model (1-3 %% scale error, nearly exact heading), as before")
     p.add_argument('--map-size', type=float, default=None, metavar='M',
                    help='side of the generated map in metres (default: 700; at least 360)')
     p.add_argument('--workers', type=int, default=None,
@@ -64,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         summary = simulate(args.out, preset=args.preset, seed=args.seed, frames=args.frames,
                            map_image=args.map_image, storage=args.storage,
                            map_size_m=args.map_size, workers=args.workers,
+                           vio_drift=args.vio_drift, image_format=args.image_format,
                            progress=not args.quiet, log=log)
         if args.preview:
             from bevrender_ros.sim.preview import save_preview

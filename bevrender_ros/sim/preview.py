@@ -16,7 +16,9 @@ import numpy as np
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.geometry import BevGeometry, SE2, yaw_from_quaternion
+from bevrender_ros.images import decode_any
 from bevrender_ros.maps import crop_heading_up, load_map
+from bevrender_ros.recording import recorded_camera_topic
 from bevrender_ros.sim.simulate import is_world_dir, SimError
 
 
@@ -31,9 +33,9 @@ def read_frame(world_dir: str | Path, frame: int | None = None
     from bevrender_ros.sim.bagwriter import TOPIC_GT_POSE, TYPESTORE
     world = Path(world_dir)
     cameras = load_cameras(world / 'cameras.yaml')
-    topics = ['/' + c.topic.lstrip('/') for c in cameras]
     with AnyReader([world / 'bag'], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+        topics = [recorded_camera_topic(counts, '/' + c.topic.lstrip('/')) for c in cameras]
         n = min(counts.get(t, 0) for t in topics)
         if n == 0:
             raise SimError(f'{world}: the bag has no images on {topics}')
@@ -56,8 +58,7 @@ def read_frame(world_dir: str | Path, frame: int | None = None
                     break
                 continue
             if seen[conn.topic] == k:
-                images[conn.topic] = np.frombuffer(msg.data, np.uint8).reshape(
-                    msg.height, msg.width, 3).copy()
+                images[conn.topic] = decode_any(msg)
                 if conn.topic == topics[0]:
                     stamp_ns = ns
             seen[conn.topic] += 1

@@ -3,7 +3,8 @@
 Output directory layout::
 
     map.tif        georeferenced aerial map (GeoTIFF, UTM); the map frame is its SW corner
-    bag/           rosbag2 (mcap or sqlite3): cameras, camera infos, /vio/odom, ground truth, tf
+    bag/           rosbag2 (mcap or sqlite3): cameras (raw Image, or JPEG CompressedImage on
+                   <camera topic>/compressed), camera infos, /vio/odom, ground truth, tf
     cameras.yaml   the rig (calibration.save_cameras), read by the node and by training
     world.yaml     everything that was generated, enough to reproduce it
 
@@ -74,6 +75,7 @@ class SimSummary:
     total_s: float
     workers: int
     message_counts: dict[str, int] = field(default_factory=dict)
+    bag_bytes: int = 0
 
     def describe(self) -> str:
         """Human-readable lines for the CLI."""
@@ -82,7 +84,7 @@ class SimSummary:
             f'  map     {self.map_path.name}: {self.map_size_m[0]:.0f} x '
             f'{self.map_size_m[1]:.0f} m',
             f'  bag     {self.bag_path.name}/: {self.frames} frames, {self.duration_s:.1f} s, '
-            f'{sum(self.message_counts.values())} messages',
+            f'{sum(self.message_counts.values())} messages, {self.bag_bytes / 1e6:.0f} MB',
             f'  path    {self.trajectory_length_m:.0f} m',
             f'  time    world {self.world_s:.1f} s, render {self.render_s:.1f} s '
             f'({self.workers} workers), total {self.total_s:.1f} s'])
@@ -217,6 +219,7 @@ def _pose_matrix(s: dict[str, np.ndarray], i: int) -> np.ndarray:
 def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames: int = 600,
              map_image: str | Path | None = None, storage: str = 'mcap', *,
              map_size_m: float | None = None, workers: int | None = None,
+             vio_drift: float | None = None, image_format: str = 'raw',
              progress: bool = True, log: Callable[[str], None] | None = None) -> SimSummary:
     """Generate a synthetic world and its camera/odometry bag into ``out_dir``.
 
@@ -231,6 +234,12 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
         map_size_m: side of the generated map (default: the preset's, 700 m); must leave room
             for the trajectory margin (170 m each side).
         workers: render processes (default: one per core, at most 4).
+        vio_drift: VIO drift in percent of the distance travelled, with its heading random walk
+            (:mod:`bevrender_ros.sim.vio`); None (default) keeps the preset's drift model, and
+            with it every existing seed's odometry, bit for bit.
+        image_format: ``raw`` (``sensor_msgs/Image`` rgb8 on the camera topics, default) or
+            ``jpeg`` (``CompressedImage`` on ``<camera topic>/compressed``, quality
+            :data:`~bevrender_ros.sim.bagwriter.JPEG_QUALITY`: about 10x smaller).
         progress: show a tqdm progress bar while rendering.
         log: where to report stages (default: nowhere).
 
@@ -244,6 +253,11 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
         raise SimError(f'--frames must be at least 1, got {frames}')
     if storage not in ('mcap', 'sqlite3'):
         raise SimError(f'unknown storage {storage!r}; choose mcap or sqlite3')
+    if image_format not in bw.IMAGE_FORMATS:
+        raise SimError(f'unknown image format {image_format!r}; choose from '
+                       f'{", ".join(bw.IMAGE_FORMATS)}')
+    if vio_drift is not None and not (math.isfinite(vio_drift) and 0.0 <= vio_drift <= 100.0):
+        raise SimError(f'--vio-drift must be a percentage in 0..100, got {vio_drift}')
     try:
         overrides = {} if map_size_m is None else {'size_m': float(map_size_m)}
         params = get_preset(preset, **overrides)
@@ -296,7 +310,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     texture = ground_texture(ground, objects, aerial, app)
     renderer = Renderer(cameras, texture, geo_map, ground.terrain, objects, app, seed)
     del texture
-    vio = simulate_vio(truth, stamps.odom, params.vio, rng_vio)
+    vio = simulate_vio(truth, stamps.odom, params.vio, rng_vio, drift_percent=vio_drift)
     world_s = time.perf_counter() - t_start
 
     # Exposure per camera and frame: fixed offset plus a slow drift.
@@ -313,7 +327,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     say(f'rendering {frames} frames x {len(cameras)} cameras')
     t_render = time.perf_counter()
     bag_path = out / 'bag'
-    with bw.BagWriter(bag_path, cameras, storage) as writer:
+    with bw.BagWriter(bag_path, cameras, storage, image_format) as writer:
         pending = iter(small)
         nxt = next(pending, None)
         bar = _progress(frames, progress)
@@ -322,9 +336,9 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
             for c, (cam, image) in enumerate(zip(cameras, images)):
                 stamp = int(stamps.ns(stamps.camera[k, c]))
                 log_ns = stamp + _LATENCY_NS['image']
-                image_msgs.append((log_ns, bw.image_topic(cam),
-                                   bw.serialize(bw.image_msg(stamp, cam.frame_id, image),
-                                                bw.IMAGE)))
+                image_msgs.append((log_ns, bw.recorded_image_topic(cam, image_format),
+                                   bw.serialize(*bw.camera_msg(stamp, cam.frame_id, image,
+                                                               image_format))))
                 image_msgs.append((log_ns, bw.info_topic(cam),
                                    bw.serialize(bw.camera_info_msg(stamp, cam), bw.CAMERA_INFO)))
             image_msgs.sort(key=lambda m: m[0])
@@ -347,9 +361,10 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     summary = SimSummary(out, preset, int(seed), int(frames), out / 'map.tif', bag_path,
                          out / 'cameras.yaml', out / 'world.yaml', (x1 - x0, y1 - y0),
                          truth.length_m, stamps.duration, world_s, render_s, total_s,
-                         n_workers, counts)
+                         n_workers, counts,
+                         sum(f.stat().st_size for f in bag_path.rglob('*') if f.is_file()))
     _write_world_yaml(summary, params, geo_map, truth, vio, stamps, app, objects, cameras,
-                      map_image, storage)
+                      map_image, storage, vio_drift, image_format)
     return summary
 
 
@@ -395,7 +410,8 @@ def _r(v: float, nd: int = 4) -> float:
 def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, truth: Trajectory,
                       vio: Any, stamps: Stamps, app: Any, objects: sim_world.Objects,
                       cameras: list[PinholeCamera], map_image: str | Path | None,
-                      storage: str) -> None:
+                      storage: str, vio_drift: float | None = None,
+                      image_format: str = 'raw') -> None:
     x0, y0, x1, y1 = geo_map.bounds_map
     edge = np.minimum.reduce([truth.x - x0, x1 - truth.x, truth.y - y0, y1 - truth.y])
     data = {
@@ -406,6 +422,7 @@ def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, trut
         'seed': summary.seed,
         'frames': summary.frames,
         'storage': storage,
+        'image_format': image_format,
         'map_image': None if map_image is None else str(map_image),
         'files': {'map': 'map.tif', 'bag': 'bag', 'cameras': 'cameras.yaml'},
         'map': {
@@ -435,6 +452,7 @@ def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, trut
         'vio': {
             'T_map_odom': {'x': _r(vio.origin_map[0], 4), 'y': _r(vio.origin_map[1], 4),
                            'z': _r(vio.origin_map[2], 4), 'yaw': 0.0},
+            'drift_percent': vio_drift,
             'scale_error': _r(vio.scale_error, 6),
             'final_position_error_m': _r(vio.position_error(truth)[-1], 3),
             'final_yaw_error_deg': _r(math.degrees(vio.yaw_error[-1]), 5),
@@ -449,10 +467,12 @@ def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, trut
             'latency_ns': dict(_LATENCY_NS),
         },
         'appearance': app.to_dict(),
-        'rig': [{'name': c.name, 'topic': bw.image_topic(c), 'info_topic': bw.info_topic(c),
+        'rig': [{'name': c.name, 'topic': bw.recorded_image_topic(c, image_format),
+                 'info_topic': bw.info_topic(c),
                  'frame_id': c.frame_id} for c in cameras],
         'params': params.to_dict(),
         'topics': summary.message_counts,
+        'bag_bytes': summary.bag_bytes,
         'render': {'world_s': _r(summary.world_s, 2), 'render_s': _r(summary.render_s, 2),
                    'total_s': _r(summary.total_s, 2), 'workers': summary.workers},
     }

@@ -12,6 +12,19 @@ the paper's accurate-heading assumption) and its origin at the vehicle's start p
   displacements are integrated with the drifted heading, as a real VIO does;
 * roll/pitch: truth plus small smooth noise (a VIO observes gravity).
 
+Realistic drift (``bevrender simulate --vio-drift P``, ``drift_percent=P``): real VIO on rough
+ground drifts 1-3 % of the distance travelled, with heading. With ``P`` given, the preset's scale
+error is replaced by one of magnitude ``P / 100 / sqrt(2)`` (random sign, along-track error), and
+a heading random walk in *distance* is added, of ``sigma_psi = (P / 100) * sqrt(3 / 2) /
+sqrt(1000 m)`` rad per sqrt(m): integrated along the path it gives a cross-track error whose RMS is
+``P / 100 / sqrt(2)`` of the distance after 1 km. Together the RMS position error is ``P %`` of
+the distance travelled at 1 km (less before, from ~``0.7 P %`` at short range, and more after: the
+cross-track part grows as ``d^1.5``, e.g. ``~1.3 P %`` at 3 km), and the heading is off by
+``sigma_psi * sqrt(d)`` (1.4 deg after 1 km at ``P = 2``). Everything else (position and
+time-based heading random walks, attitude noise) is the preset's and draws the same random
+numbers: the heading walk in distance comes from a child stream (``Generator.spawn``), so the
+default (``P`` not given) is exactly the preset's model, bit for bit.
+
 Covariances grow with distance travelled; twists are in ``base_link`` (child frame).
 """
 
@@ -25,6 +38,9 @@ import numpy as np
 from bevrender_ros.sim.noise import noise_1d
 from bevrender_ros.sim.presets import VioParams
 from bevrender_ros.sim.trajectory import Trajectory
+
+#: Distance at which the ``--vio-drift`` heading walk's cross-track error matches its share (m).
+DRIFT_REFERENCE_M = 1000.0
 
 
 @dataclass
@@ -60,9 +76,21 @@ class VioTrack:
                         self.position[:, 1] + self.origin_map[1] - s['y'])
 
 
+def drift_heading_sigma(drift_percent: float) -> float:
+    """Heading random walk of ``--vio-drift P`` (rad per sqrt(m) travelled), see the module."""
+    return drift_percent / 100.0 * math.sqrt(1.5) / math.sqrt(DRIFT_REFERENCE_M)
+
+
 def simulate_vio(truth: Trajectory, times: np.ndarray, params: VioParams,
-                 rng: np.random.Generator) -> VioTrack:
-    """Run the drift model over ``truth`` at the odometry ``times`` (s, increasing)."""
+                 rng: np.random.Generator, drift_percent: float | None = None) -> VioTrack:
+    """Run the drift model over ``truth`` at the odometry ``times`` (s, increasing).
+
+    Args:
+        drift_percent: ``None`` for the preset's model; otherwise the realistic drift of ``P``
+            percent of the distance travelled with its heading random walk (module docstring).
+    """
+    if drift_percent is not None and not (math.isfinite(drift_percent) and drift_percent >= 0):
+        raise ValueError(f'VIO drift must be a finite percentage >= 0, got {drift_percent}')
     times = np.asarray(times, float)
     k = len(times)
     s = truth.sample(times)
@@ -74,6 +102,12 @@ def simulate_vio(truth: Trajectory, times: np.ndarray, params: VioParams,
     yaw_error = np.cumsum(rng.standard_normal(k) * sigma_yaw * np.sqrt(dt))
     d_true = np.diff(pos, axis=0, prepend=pos[:1])
     ds = np.hypot(d_true[:, 0], d_true[:, 1])
+    sigma_psi = 0.0
+    if drift_percent is not None:
+        scale_error = math.copysign(drift_percent / 100.0 / math.sqrt(2.0), scale_error)
+        sigma_psi = drift_heading_sigma(drift_percent)
+        (child,) = rng.spawn(1)  # leaves rng's own draws as in the preset's model
+        yaw_error = yaw_error + np.cumsum(child.standard_normal(k) * sigma_psi * np.sqrt(ds))
     c, sn = np.cos(yaw_error), np.sin(yaw_error)
     d_odom = np.empty_like(d_true)
     d_odom[:, 0] = c * d_true[:, 0] - sn * d_true[:, 1]
@@ -99,6 +133,11 @@ def simulate_vio(truth: Trajectory, times: np.ndarray, params: VioParams,
     sigma_scale = 0.5 * (lo + hi)  # the typical |scale error|
     var_xy = 0.05 ** 2 + params.position_rw ** 2 * dist + (sigma_scale * dist) ** 2
     var_yaw = math.radians(0.1) ** 2 + sigma_yaw ** 2 * (times - times[0])
+    if drift_percent is not None:
+        # Per axis: half of the (P % of distance)^2 budget; the heading walk's variance.
+        var_xy = (0.05 ** 2 + params.position_rw ** 2 * dist
+                  + 0.5 * (drift_percent / 100.0 * dist) ** 2)
+        var_yaw = var_yaw + sigma_psi ** 2 * dist
     pose_cov = np.zeros((k, 36))
     pose_cov[:, 0] = pose_cov[:, 7] = var_xy
     pose_cov[:, 14] = 2.0 * var_xy
