@@ -212,12 +212,12 @@ def run(args: argparse.Namespace) -> int:
         filter_config = None if args.no_filter else FilterConfig()
         settings = None
         for seq in _sequences(args):
-            geo_map = load_map(seq.map_path)
             if node_values is not None:
                 # What the node runs: the same validator, the same construction.
                 settings = node_settings_for(seq, node_values, methods[0] if methods[0] != 'vio'
                                              else str(node_values.get('renderer', 'ipm')))
                 matcher, filter_config = settings.matcher, settings.filter
+            geo_map = load_map(seq.map_path)
             runs = evaluate_sequence(seq, methods, matcher_config=matcher,
                                      filter_config=filter_config, model_path=args.model,
                                      max_frames=args.frames, progress=not args.quiet,

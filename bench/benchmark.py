@@ -1,0 +1,266 @@
+"""The held-out closed-loop benchmark: node configs on worlds that informed no decision.
+
+Every world is simulated from a held-out seed (1-20 are refused by training; none of them was
+used to tune matcher settings, gates or filter noise) and evaluated with ``bevrender evaluate
+--params CONFIG``, i.e. exactly what the node runs with that parameter file (the method is the
+config's renderer, beside VIO alone):
+
+=========  ===============================================================================
+suite      worlds
+=========  ===============================================================================
+short      offroad, seeds 1-10, 150 frames (50 s), raw images (the issue's setting)
+hard       hard preset, seeds 1-5, 150 frames
+long       offroad, seeds 16-18, 3600 frames (20 min, about 3.6 km) on a 1000 m map,
+           ``--vio-drift 2``, JPEG (``CompressedImage``)
+ortho      one world on a real orthophoto (``simulate --map-image``), seed 19, 600 frames,
+           ``--vio-drift 2``, JPEG; needs ``--ortho FILE`` or ``BENCH_ORTHO=FILE`` and is
+           skipped (with a note in the JSON) without one
+=========  ===============================================================================
+
+::
+
+    python bench/benchmark.py --suite short --suite long          # or: make benchmark
+    python bench/benchmark.py --suite short --config config/localizer.yaml --frames 30
+    python bench/benchmark.py --table bench/results/benchmark-localizer.json  # README table
+
+Worlds go to ``--worlds`` (default ``$BENCH_WORLDS`` or ``.cache/benchmark``) and are made when
+missing or unfinished (``bevrender simulate``, its exact command recorded). Results go to
+``bench/results/benchmark-<config stem>.json`` (one per config; every world's entry is written
+as soon as it is evaluated, so an interrupted run keeps what it finished and ``--resume`` skips
+those): the provenance (command, git revision, CPU, date), the config's node parameters, and
+per world its simulate command, length, duration, VIO drift and ``bevrender evaluate``'s
+summary per method (APE mean/median/max, share of time under 2/5/10 m, NEES of fixes and of the
+filtered pose).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import json
+import os
+from pathlib import Path
+import shlex
+import subprocess
+import sys
+import time
+from typing import Any
+
+import yaml
+
+from bevrender_ros.evaluation.cli import node_values_for
+from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
+from bevrender_ros.provenance import provenance
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIGS = ('config/localizer.yaml', 'config/localizer_bevrender.yaml')
+RESULTS = ROOT / 'bench' / 'results'
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """One benchmark world: its name and the ``bevrender simulate`` arguments that make it."""
+
+    suite: str
+    name: str
+    args: tuple[str, ...]
+
+
+def suite_worlds(suite: str, ortho: str | None = None) -> list[WorldSpec]:
+    """The worlds of a suite (see the module docstring)."""
+    if suite == 'short':
+        return [WorldSpec(suite, f'offroad-{s}', ('--preset', 'offroad', '--seed', str(s),
+                                                  '--frames', '150')) for s in range(1, 11)]
+    if suite == 'hard':
+        return [WorldSpec(suite, f'hard-{s}', ('--preset', 'hard', '--seed', str(s),
+                                               '--frames', '150')) for s in range(1, 6)]
+    if suite == 'long':
+        return [WorldSpec(suite, f'long-{s}', ('--preset', 'offroad', '--seed', str(s),
+                                               '--frames', '3600', '--map-size', '1000',
+                                               '--vio-drift', '2', '--image-format', 'jpeg'))
+                for s in (16, 17, 18)]
+    if suite == 'ortho':
+        if not ortho:
+            return []
+        return [WorldSpec(suite, 'ortho-19', ('--map-image', str(ortho), '--seed', '19',
+                                              '--frames', '600', '--vio-drift', '2',
+                                              '--image-format', 'jpeg'))]
+    raise ValueError(f'unknown suite {suite!r}; choose from {SUITES}')
+
+
+SUITES = ('short', 'hard', 'long', 'ortho')
+
+
+def _complete(world: Path) -> bool:
+    try:
+        return (yaml.safe_load((world / 'world.yaml').read_text()) or {}).get(
+            'status') == 'complete'
+    except (OSError, yaml.YAMLError):
+        return False
+
+
+def simulate_command(spec: WorldSpec, world: Path) -> list[str]:
+    """The ``bevrender simulate`` command line of a world (run with this Python)."""
+    return [sys.executable, '-m', 'bevrender_ros.cli', 'simulate', *spec.args, '--quiet',
+            '--out', str(world)]
+
+
+def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
+    """Simulate the world unless it is complete; returns what the JSON records about it."""
+    command = simulate_command(spec, world)
+    if not _complete(world):
+        print(f'simulating {spec.name}: {shlex.join(command[1:])}', flush=True)
+        subprocess.run(command, check=True, cwd=ROOT)
+    meta = yaml.safe_load((world / 'world.yaml').read_text())
+    return {'suite': spec.suite, 'path': str(world),
+            'simulate': 'bevrender ' + shlex.join(command[3:]),
+            'preset': meta.get('preset'), 'seed': meta.get('seed'), 'frames': meta.get('frames'),
+            'map_image': meta.get('map_image'), 'image_format': meta.get('image_format', 'raw'),
+            'length_m': meta['trajectory']['length_m'],
+            'duration_s': meta['trajectory']['duration_s'],
+            'vio_drift_percent': meta['vio'].get('drift_percent'),
+            'vio_final_error_m': meta['vio']['final_position_error_m'],
+            'bag_bytes': meta.get('bag_bytes')}
+
+
+def results_path(config: str) -> Path:
+    """``bench/results/benchmark-<config stem>.json``."""
+    return RESULTS / f'benchmark-{Path(config).stem}.json'
+
+
+def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: int | None,
+               resume: bool, out: Path, notes: list[str]) -> None:
+    """Evaluate every world with one params file; the JSON is rewritten after each world."""
+    args = argparse.Namespace(params=Path(config), search_m=None, ncc=None, min_sharpness=None,
+                              map_blur_m=None, fusion_frames=None, gray_weights=None,
+                              network_matching=False, no_filter=False, model=None)
+    values = node_values_for(args)
+    assert values is not None
+    renderer = str(values.get('renderer', 'ipm'))
+    record: dict[str, Any] = {}
+    if resume and out.is_file():
+        record = json.loads(out.read_text())
+    record.update({'provenance': provenance(), 'config': config,
+                   'node_parameters': {k: v for k, v in values.items()
+                                       if k not in ('map_path', 'cameras_file')},
+                   'methods': [renderer, 'vio'], 'frames_limit': frames,
+                   'notes': notes})
+    record.setdefault('worlds', {})
+    for spec in specs:
+        if resume and spec.name in record['worlds']:
+            print(f'{config}: {spec.name} already evaluated, skipped (--resume)', flush=True)
+            continue
+        world = worlds_dir / spec.name
+        info = ensure_world(spec, world)
+        t0 = time.perf_counter()
+        runs = evaluate_sequence(EvalSequence.from_world(world), [renderer, 'vio'],
+                                 max_frames=frames, progress=False, node_values=values)
+        info['evaluate_s'] = round(time.perf_counter() - t0, 1)
+        info['provenance'] = provenance()  # of this world's evaluation (--resume adds worlds)
+        info['methods'] = {m: r.summary() for m, r in runs.items()}
+        record['worlds'][spec.name] = info
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(record, indent=2))
+        s = info['methods'][renderer]
+        print(f'{config}: {spec.name}: filtered APE {s["filtered"]["mean_m"]:.2f} m '
+              f'(VIO {info["methods"]["vio"]["filtered"]["mean_m"]:.2f} m) in '
+              f'{info["evaluate_s"]:.0f} s -> {out}', flush=True)
+
+
+# --- the README table ------------------------------------------------------------------------------
+def _f(value: float | None, fmt: str = '.2f') -> str:
+    return '-' if value is None else format(value, fmt)
+
+
+def _nees(d: dict[str, Any]) -> str:
+    if d.get('nees_mean') is None:
+        return '-'
+    return f'{d["nees_mean"]:.1f} ({100 * d["nees_inside_95"]:.0f} %)'
+
+
+def table_rows(record: dict[str, Any]) -> list[str]:
+    """Markdown rows, one per world, and a worst / mean row per suite."""
+    renderer = record['methods'][0]
+    rows = []
+    by_suite: dict[str, list[tuple[float, float, float]]] = {}
+    for name, w in record['worlds'].items():
+        m, vio = w['methods'][renderer], w['methods']['vio']['filtered']
+        filt, fix = m['filtered'], m['fix']
+        delta = filt['mean_m'] - vio['mean_m']
+        by_suite.setdefault(w['suite'], []).append((filt['mean_m'], vio['mean_m'], delta))
+        rows.append(
+            f'| {name} | {w["length_m"]:.0f} m, {w["duration_s"] / 60:.1f} min | '
+            f'{_f(vio["mean_m"])} / {_f(vio["max_m"])} | {m["fixes"]} / {m["frames"]} | '
+            f'{_f(fix["mean_m"])} / {_f(fix["median_m"])} | '
+            f'**{_f(filt["mean_m"])}** / {_f(filt["max_m"])} | {delta:+.2f} | '
+            + ' / '.join(_f(None if filt[f'under_{t}m'] is None else 100 * filt[f'under_{t}m'],
+                            '.0f') for t in (2, 5, 10))
+            + f' | {_nees(fix)} | {_nees(filt)} |')
+    for suite, values in by_suite.items():
+        worst = max(values, key=lambda v: v[2])
+        mean = [sum(v[i] for v in values) / len(values) for i in range(3)]
+        rows.append(f'| {suite}: mean of {len(values)} | | {mean[1]:.2f} | | | **{mean[0]:.2f}** '
+                    f'| {mean[2]:+.2f} | | | |')
+        rows.append(f'| {suite}: worst (filtered - VIO) | | {worst[1]:.2f} | | | '
+                    f'**{worst[0]:.2f}** | {worst[2]:+.2f} | | | |')
+    return rows
+
+
+def render_table(record: dict[str, Any]) -> str:
+    """The README table of one results file, with its provenance line."""
+    p = record['provenance']
+    head = ['| world | path | VIO alone mean / max (m) | fixes / frames | fix APE mean / '
+            'median (m) | filtered APE mean / max (m) | filtered - VIO (m) | time under '
+            '2 / 5 / 10 m (%) | fix NEES mean (inside 95 %) | filtered NEES mean (inside '
+            '95 %) |', '|---|---|---|---|---|---|---|---|---|---|']
+    foot = (f'\n`{record["config"]}` ({record["methods"][0]}), git {p["git_revision"]}, '
+            f'{p["cpu"]}, {p["date"][:10]}; `{p["command"]}`'
+            + (f'; first {record["frames_limit"]} frames' if record.get('frames_limit') else ''))
+    return '\n'.join(head + table_rows(record)) + '\n' + foot
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the suites (or print the README table of a results file)."""
+    p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    p.add_argument('--suite', action='append', choices=(*SUITES, 'all'),
+                   help='suites to run (repeatable; default: all)')
+    p.add_argument('--config', action='append',
+                   help=f'node params files (repeatable; default: {", ".join(DEFAULT_CONFIGS)})')
+    p.add_argument('--worlds', type=Path,
+                   default=Path(os.environ.get('BENCH_WORLDS', ROOT / '.cache' / 'benchmark')),
+                   help='folder of the benchmark worlds (default: $BENCH_WORLDS or '
+                        '.cache/benchmark)')
+    p.add_argument('--ortho', default=os.environ.get('BENCH_ORTHO'),
+                   help='real orthophoto (GeoTIFF, or PNG+YAML) of the ortho suite (default: '
+                        '$BENCH_ORTHO)')
+    p.add_argument('--world', action='append', default=[],
+                   help='only these worlds of the suites, by name (e.g. offroad-3, long-16)')
+    p.add_argument('--frames', type=int, help='evaluate only the first N frames of each world')
+    p.add_argument('--resume', action='store_true',
+                   help='keep the worlds already in the results file and skip them')
+    p.add_argument('--out', type=Path, help='results file (only with one --config)')
+    p.add_argument('--table', type=Path, metavar='JSON',
+                   help='print the README table of a results file and exit')
+    args = p.parse_args(argv)
+    if args.table:
+        print(render_table(json.loads(args.table.read_text())))
+        return 0
+    suites = SUITES if not args.suite or 'all' in args.suite else tuple(args.suite)
+    configs = args.config or list(DEFAULT_CONFIGS)
+    if args.out and len(configs) > 1:
+        p.error('--out needs exactly one --config')
+    notes = []
+    if 'ortho' in suites and not args.ortho:
+        notes.append('ortho suite skipped: no real orthophoto given (--ortho or BENCH_ORTHO)')
+        print(notes[-1], file=sys.stderr)
+    specs = [w for s in suites for w in suite_worlds(s, args.ortho)]
+    if args.world:
+        specs = [w for w in specs if w.name in args.world]
+    for config in configs:
+        run_config(config, specs, args.worlds, args.frames, args.resume,
+                   args.out or results_path(config), notes)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""``bevrender evaluate --params FILE``: the localizer the node builds from that file; the
+held-out benchmark on a short JPEG world."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+import sys
+
+import pytest
+import yaml
+
+from bevrender_ros import cli
+from bevrender_ros.evaluation import runner
+from bevrender_ros.evaluation.params_file import node_values
+from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = (ROOT / 'config' / 'localizer.yaml', ROOT / 'config' / 'localizer_bevrender.yaml')
+
+
+def _file_values(path: Path) -> dict:
+    return yaml.safe_load(path.read_text())['localizer']['ros__parameters']
+
+
+@pytest.mark.parametrize('config', SHIPPED, ids=lambda p: p.name)
+def test_params_build_the_nodes_localizer(config: Path, tiny_world: Path, tmp_path: Path,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    # Every parameter of the shipped file reaches the node's validator unchanged ...
+    values = node_values(config)
+    assert values == _file_values(config) and set(values) == {p.name for p in PARAMS}
+    built = []
+    real = runner.build_localizer
+
+    def spy(settings):
+        built.append(settings)
+        return real(settings)
+    monkeypatch.setattr(runner, 'build_localizer', spy)
+    out = tmp_path / 'eval.json'
+    assert cli.main(['evaluate', '--world', str(tiny_world), '--params', str(config),
+                     '--frames', '3', '--quiet', '--json', str(out)]) == 0
+    # ... and the localizer is built by the node's own function from the node's settings for
+    # that file, with only the map and calibration taken from the world.
+    expected = settings_from_values({**_file_values(config),
+                                     'map_path': str(tiny_world / 'map.tif'),
+                                     'cameras_file': str(tiny_world / 'cameras.yaml')})
+    (settings,) = built
+    assert settings == expected
+    record = json.loads(out.read_text())
+    (seq,) = record['sequences'].values()
+    assert set(seq) == {values['renderer'], 'vio'}  # the config's renderer beside VIO alone
+    assert record['params_file'] == str(config)
+    assert record['node_parameters'] == {k: v for k, v in expected.values.items()
+                                         if k not in ('map_path', 'cameras_file')}
+    assert record['filter'] is True and record['matcher']['fusion_frames'] == \
+        values['fusion_frames']
+
+
+def test_explicit_flags_override_the_params_file(tiny_world: Path, tmp_path: Path) -> None:
+    out = tmp_path / 'eval.json'
+    assert cli.main(['evaluate', '--world', str(tiny_world), '--params', str(SHIPPED[0]),
+                     '--method', 'ipm-accum', '--fusion-frames', '3', '--no-filter',
+                     '--frames', '3', '--quiet', '--json', str(out)]) == 0
+    record = json.loads(out.read_text())
+    params = record['node_parameters']
+    assert params['fusion_frames'] == 3.0 and params['use_filter'] is False
+    assert params['min_sharpness'] == _file_values(SHIPPED[0])['min_sharpness']
+    assert set(next(iter(record['sequences'].values()))) == {'ipm-accum'}
+    assert record['filter'] is False
+
+
+def test_params_file_sections_and_errors(tmp_path: Path, capsys) -> None:
+    f = tmp_path / 'p.yaml'
+    f.write_text("/**:\n  ros__parameters:\n    search_m: 120.0\n    use_sim_time: true\n"
+                 "/robot/localizer:\n  ros__parameters:\n    search_m: 80.0\n")
+    assert node_values(f) == {'search_m': 80.0, 'use_sim_time': True}  # own section wins
+    f.write_text('other_node:\n  ros__parameters: {a: 1}\n')
+    with pytest.raises(ConfigError, match="no section for node 'localizer'"):
+        node_values(f)
+    f.write_text('localizer: [1, 2]\n')
+    with pytest.raises(ConfigError, match='no ros__parameters'):
+        node_values(f)
+    with pytest.raises(ConfigError, match='cannot read'):
+        node_values(tmp_path / 'missing.yaml')
+    # A bad value is the node's own one-line error, and evaluate exits 2.
+    f.write_text('localizer:\n  ros__parameters:\n    search_m: -5.0\n')
+    assert cli.main(['evaluate', '--world', str(tmp_path), '--params', str(f), '--quiet']) == 2
+    assert 'search_m' in capsys.readouterr().err
+
+
+def _benchmark_module():
+    spec = importlib.util.spec_from_file_location('benchmark', ROOT / 'bench' / 'benchmark.py')
+    module = importlib.util.module_from_spec(spec)
+    sys.modules['benchmark'] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_benchmark_on_a_short_jpeg_world(tmp_path: Path) -> None:
+    bench = _benchmark_module()
+    assert [w.name for w in bench.suite_worlds('short')] == [f'offroad-{s}' for s in range(1, 11)]
+    assert all('--vio-drift' in w.args and 'jpeg' in w.args for w in bench.suite_worlds('long'))
+    assert bench.suite_worlds('ortho') == []  # no orthophoto given: skipped
+    spec = bench.WorldSpec('short', 'mini', ('--preset', 'easy', '--seed', '3', '--frames', '9',
+                                             '--map-size', '400', '--vio-drift', '2',
+                                             '--image-format', 'jpeg'))
+    out = tmp_path / 'bench.json'
+    bench.run_config(str(SHIPPED[0]), [spec], tmp_path, None, False, out, [])
+    record = json.loads(out.read_text())
+    world = record['worlds']['mini']
+    assert world['image_format'] == 'jpeg' and world['vio_drift_percent'] == 2.0
+    assert world['simulate'].startswith('bevrender simulate --preset easy')
+    meta = yaml.safe_load((tmp_path / 'mini' / 'world.yaml').read_text())
+    assert meta['topics']['/cam_front/image_raw/compressed'] == 9
+    assert '/cam_front/image_raw' not in meta['topics']
+    ipm = world['methods']['ipm']
+    assert ipm['frames'] == world['methods']['vio']['frames'] >= 8  # every frame was decoded
+    assert ipm['filtered']['nees_count'] == ipm['frames']
+    assert {'provenance', 'config', 'node_parameters'} <= set(record)
+    table = bench.render_table(record)
+    assert '| mini |' in table and 'short: worst' in table
