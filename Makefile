@@ -7,7 +7,7 @@ DEMO_DIR ?= .cache/demo_world
 # The ROS 2 wheels find message packages through the ament index inside the venv.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH),)
 
-.PHONY: venv test test-all demo model evaluate eval-worlds clean
+.PHONY: venv test test-all demo model evaluate eval-worlds benchmark benchmark-table clean
 
 venv: $(STAMP)
 
@@ -87,6 +87,27 @@ evaluate: eval-worlds
 	$(VENV)/bin/bevrender evaluate --world .cache/worlds/offroad-11 --quiet \
 		--method bevrender,ipm,ipm-accum,vio $(MODEL) --plots docs/images/eval
 	$(VENV)/bin/bevrender card $(MODEL) --eval-json $(EVAL_JSON) --command "make model"
+
+# The held-out closed-loop benchmark (opt-in, not in `make test`; many hours on 2 cores): the
+# shipped configs (BENCH_CONFIGS, through `bevrender evaluate --params`) on short offroad worlds
+# (seeds 1-10), hard worlds (1-5), three 20-minute drives with 2 % VIO drift and JPEG images
+# (seeds 16-18) and, with BENCH_ORTHO=FILE, one world on that real orthophoto (seed 19).
+# Worlds are made when missing (BENCH_WORLDS); JSON in bench/results/benchmark-<config>.json,
+# one entry per world, written as it finishes (BENCH_ARGS=--resume continues a run).
+# `make benchmark-table` prints the README tables from that JSON.
+BENCH_WORLDS ?= .cache/benchmark
+BENCH_ORTHO ?=
+BENCH_SUITES ?= short hard long ortho
+BENCH_CONFIGS ?= config/localizer.yaml config/localizer_bevrender.yaml
+BENCH_ARGS ?=
+benchmark: venv
+	$(PY) bench/benchmark.py --worlds $(BENCH_WORLDS) $(foreach s,$(BENCH_SUITES),--suite $(s)) \
+		$(foreach c,$(BENCH_CONFIGS),--config $(c)) $(if $(BENCH_ORTHO),--ortho $(BENCH_ORTHO)) \
+		$(BENCH_ARGS)
+
+benchmark-table: venv
+	for c in $(BENCH_CONFIGS); do $(PY) bench/benchmark.py --table \
+		bench/results/benchmark-$$(basename $$c .yaml).json; echo; done
 
 clean:
 	rm -rf $(VENV) build install log .cache

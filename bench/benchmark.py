@@ -167,7 +167,7 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
               f'{info["evaluate_s"]:.0f} s -> {out}', flush=True)
 
 
-# --- the README table ------------------------------------------------------------------------------
+# --- the README table -------------------------------------------------------------------------
 def _f(value: float | None, fmt: str = '.2f') -> str:
     return '-' if value is None else format(value, fmt)
 

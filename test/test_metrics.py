@@ -50,7 +50,8 @@ def test_nees_of_consistent_gaussian_errors_is_chi_square_2():
 
 
 def test_nees_skips_unusable_covariances():
-    cov = np.array([np.eye(2), np.full((2, 2), np.nan), np.zeros((2, 2)), [[1.0, 2.0], [2.0, 1.0]]])
+    cov = np.array([np.eye(2), np.full((2, 2), np.nan), np.zeros((2, 2)),
+                    [[1.0, 2.0], [2.0, 1.0]]])
     values = nees_2d(np.ones((4, 2)), cov)
     assert values[0] == 2.0 and np.isnan(values[1:]).all()
     assert nees_stats(values).count == 1
