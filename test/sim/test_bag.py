@@ -128,3 +128,7 @@ def test_world_yaml_describes_the_run(offroad_world):
         assert key in data
     assert 0.01 <= abs(data['vio']['scale_error']) <= 0.03
     assert data['timing']['max_camera_spread_ms'] < 6.0
+    # Defaults: raw images on the camera topics, the preset's drift model.
+    assert data['image_format'] == 'raw' and data['vio']['drift_percent'] is None
+    assert data['rig'][0]['topic'] == '/cam_left/image_raw'
+    assert data['bag_bytes'] == offroad_world.bag_bytes > 0

@@ -26,7 +26,7 @@ def test_help_lists_the_options(capsys):
     assert exc.value.code == 0
     out = capsys.readouterr().out
     for option in ('--out', '--preset', '--seed', '--frames', '--map-image', '--storage',
-                   '--preview'):
+                   '--preview', '--vio-drift', '--image-format'):
         assert option in out
 
 
