@@ -14,7 +14,9 @@ long       offroad, seeds 16-18, 3600 frames (20 min, about 3.6 km) on a 1000 m 
            ``--vio-drift 2``, JPEG (``CompressedImage``)
 ortho      one world on a real orthophoto (``simulate --map-image``), seed 19, 600 frames,
            ``--vio-drift 2``, JPEG; needs ``--ortho FILE`` or ``BENCH_ORTHO=FILE`` and is
-           skipped (with a note in the JSON) without one
+           skipped (with a note in the JSON) without one. ``--ortho-world DIR`` instead
+           evaluates a finished world made on a real orthophoto by other tooling (e.g.
+           ``bevrender orthophotos worlds``), as it is
 =========  ===============================================================================
 
 ::
@@ -64,9 +66,11 @@ class WorldSpec:
     suite: str
     name: str
     args: tuple[str, ...]
+    path: Path | None = None  # a finished world made elsewhere: evaluated as it is
 
 
-def suite_worlds(suite: str, ortho: str | None = None) -> list[WorldSpec]:
+def suite_worlds(suite: str, ortho: str | None = None,
+                 ortho_worlds: tuple[Path, ...] = ()) -> list[WorldSpec]:
     """The worlds of a suite (see the module docstring)."""
     if suite == 'short':
         return [WorldSpec(suite, f'offroad-{s}', ('--preset', 'offroad', '--seed', str(s),
@@ -80,11 +84,13 @@ def suite_worlds(suite: str, ortho: str | None = None) -> list[WorldSpec]:
                                                '--vio-drift', '2', '--image-format', 'jpeg'))
                 for s in (16, 17, 18)]
     if suite == 'ortho':
+        given = [WorldSpec(suite, Path(w).name, (), Path(w)) for w in ortho_worlds]
         if not ortho:
-            return []
-        return [WorldSpec(suite, 'ortho-19', ('--map-image', str(ortho), '--seed', '19',
-                                              '--frames', '600', '--vio-drift', '2',
-                                              '--image-format', 'jpeg'))]
+            return given
+        made = WorldSpec(suite, 'ortho-19', ('--map-image', str(ortho), '--seed', '19',
+                                             '--frames', '600', '--vio-drift', '2',
+                                             '--image-format', 'jpeg'))
+        return [*given, made]
     raise ValueError(f'unknown suite {suite!r}; choose from {SUITES}')
 
 
@@ -108,12 +114,15 @@ def simulate_command(spec: WorldSpec, world: Path) -> list[str]:
 def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
     """Simulate the world unless it is complete; returns what the JSON records about it."""
     command = simulate_command(spec, world)
+    if spec.path is not None and not _complete(world):
+        raise SystemExit(f'benchmark: {world} is not a finished world (world.yaml status)')
     if not _complete(world):
         print(f'simulating {spec.name}: {shlex.join(command[1:])}', flush=True)
         subprocess.run(command, check=True, cwd=ROOT)
     meta = yaml.safe_load((world / 'world.yaml').read_text())
     return {'suite': spec.suite, 'path': str(world),
-            'simulate': 'bevrender ' + shlex.join(command[3:]),
+            'simulate': ('bevrender ' + shlex.join(command[3:])) if spec.path is None
+            else f'made elsewhere (see {world / "world.yaml"})',
             'preset': meta.get('preset'), 'seed': meta.get('seed'), 'frames': meta.get('frames'),
             'map_image': meta.get('map_image'), 'image_format': meta.get('image_format', 'raw'),
             'length_m': meta['trajectory']['length_m'],
@@ -150,7 +159,7 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
         if resume and spec.name in record['worlds']:
             print(f'{config}: {spec.name} already evaluated, skipped (--resume)', flush=True)
             continue
-        world = worlds_dir / spec.name
+        world = spec.path or worlds_dir / spec.name
         info = ensure_world(spec, world)
         t0 = time.perf_counter()
         runs = evaluate_sequence(EvalSequence.from_world(world), [renderer, 'vio'],
@@ -233,6 +242,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--ortho', default=os.environ.get('BENCH_ORTHO'),
                    help='real orthophoto (GeoTIFF, or PNG+YAML) of the ortho suite (default: '
                         '$BENCH_ORTHO)')
+    p.add_argument('--ortho-world', action='append', type=Path, default=[],
+                   help='a finished world on a real orthophoto made elsewhere (repeatable; '
+                        'evaluated as it is in the ortho suite)')
     p.add_argument('--world', action='append', default=[],
                    help='only these worlds of the suites, by name (e.g. offroad-3, long-16)')
     p.add_argument('--frames', type=int, help='evaluate only the first N frames of each world')
@@ -250,10 +262,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.out and len(configs) > 1:
         p.error('--out needs exactly one --config')
     notes = []
-    if 'ortho' in suites and not args.ortho:
+    if 'ortho' in suites and not args.ortho and not args.ortho_world:
         notes.append('ortho suite skipped: no real orthophoto given (--ortho or BENCH_ORTHO)')
         print(notes[-1], file=sys.stderr)
-    specs = [w for s in suites for w in suite_worlds(s, args.ortho)]
+    specs = [w for s in suites for w in suite_worlds(s, args.ortho, tuple(args.ortho_world))]
     if args.world:
         specs = [w for w in specs if w.name in args.world]
     for config in configs:
