@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from bevrender_ros.errors import CalibrateError
 from bevrender_ros.calibration import save_cameras
 from bevrender_ros.geometry import PinholeCamera, rotation_from_quaternion, se3
 from bevrender_ros.recording import open_recording, RecordingError
@@ -38,10 +39,6 @@ TF_MESSAGE = 'tf2_msgs/msg/TFMessage'
 IMAGE_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage')
 #: Distortion coefficients smaller than this count as none (the node models pinhole cameras).
 DISTORTION_TOLERANCE = 1e-9
-
-
-class CalibrateError(ValueError):
-    """The recording lacks what the rig file needs (camera_info, a transform, ...)."""
 
 
 @dataclass(frozen=True)

@@ -77,3 +77,16 @@ class WorldError(BevrenderError, ValueError):
 
 class TrajectoryError(BevrenderError, RuntimeError):
     """No trajectory fits the map with the requested margin."""
+
+
+class MapReadError(BevrenderError, ValueError):
+    """Pixels of a map file cannot be read (a damaged tile): not a MapError, whose meaning to
+    the matcher is "outside the map"; the node counts it as a dropped frame and logs it."""
+
+
+class ResourceError(BevrenderError, ValueError):
+    """A ``package://`` path names a package that cannot be found, or is malformed."""
+
+
+class CalibrateError(BevrenderError, ValueError):
+    """The recording lacks what the rig file needs (camera_info, a transform, ...)."""

@@ -33,7 +33,7 @@ from typing import Any, Callable, Sequence
 import cv2
 import numpy as np
 
-from bevrender_ros.errors import BevrenderError, MapError
+from bevrender_ros.errors import MapError, MapReadError
 
 #: Side of a cached tile in working-grid pixels (GeoTIFFs are usually tiled at 256 too).
 TILE_PX = 256
@@ -47,11 +47,6 @@ DEFAULT_MAX_PIXELS = 400_000_000
 GDAL_CACHE_MB = '16'
 
 _EPS = 1e-6
-
-
-class MapReadError(BevrenderError, ValueError):
-    """Pixels of a map file cannot be read (a damaged tile): not a MapError, whose meaning to
-    the matcher is "outside the map"; the node counts it as a dropped frame and logs it."""
 
 
 Tile = tuple[np.ndarray, 'np.ndarray | None']

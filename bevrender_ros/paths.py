@@ -22,12 +22,10 @@ from __future__ import annotations
 from pathlib import Path
 import sys
 
+from bevrender_ros.errors import ResourceError
+
 PACKAGE = 'bevrender_ros'
 PACKAGE_SCHEME = 'package://'
-
-
-class ResourceError(ValueError):
-    """A ``package://`` path names a package that cannot be found, or is malformed."""
 
 
 def _is_package_root(folder: Path, package: str) -> bool:
