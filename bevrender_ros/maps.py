@@ -407,14 +407,14 @@ def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: Tile
     """Write a tiled, deflate-compressed GeoTIFF one tile at a time (bounded memory).
 
     ``tile_fn`` is called once per ``tile_px`` tile, row by row (edge tiles are smaller).
-    BigTIFF is used when the pixels exceed 4 GB. ``crs`` must be an EPSG code. ``nodata``: a
+    BigTIFF is used when the pixels exceed 4 GB. ``crs`` must have an EPSG code. ``nodata``: a
     value GDAL reads as invalid (GDAL_NODATA tag). ``predictor``: horizontal differencing
     (TIFF predictor 2; smaller files of smooth images); ``level``: deflate level 1-9.
     """
     import tifffile
     if tile_px % 16:
         raise ValueError(f'GeoTIFF tiles must be a multiple of 16 px, got {tile_px}')
-    epsg = int(str(crs).split(':')[1])
+    epsg = _epsg_code(crs)
     scale = (float(resolution), float(resolution), 0.0)
     tie = (0.0, 0.0, 0.0, float(corner_utm[0]), float(corner_utm[1]), 0.0)
     geokeys = (1, 1, 0, 3,
@@ -443,6 +443,15 @@ def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: Tile
                      tile=(tile_px, tile_px), compression='zlib', bigtiff=big,
                      compressionargs={'level': int(level)}, predictor=bool(predictor),
                      extratags=extratags)
+
+
+def _epsg_code(crs: str) -> int:
+    """The EPSG code of ``crs`` (``'EPSG:n'`` or WKT that names one); MapError otherwise."""
+    import pyproj
+    code = pyproj.CRS.from_user_input(crs).to_epsg()
+    if code is None:
+        raise MapError(f'writing a GeoTIFF needs a CRS with an EPSG code, got {crs[:80]!r}')
+    return int(code)
 
 
 def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:

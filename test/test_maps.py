@@ -395,3 +395,19 @@ def test_a_damaged_tile_is_a_read_error_not_outside_the_map(tmp_path: Path) -> N
     crop_heading_up(damaged, SE2(20.0, 280.0, 0.0), 41, 0.5)   # tiles elsewhere: fine
     with pytest.raises(MapReadError, match='m.tif: pixels of window'):
         crop_heading_up(damaged, SE2(150.0, 150.0, 0.0), 41, 0.5)
+
+
+def test_a_projected_crs_without_an_epsg_code_is_read(tmp_path: Path) -> None:
+    from affine import Affine
+    import rasterio
+    m = textured_map(100, 120)
+    custom = '+proj=tmerc +lat_0=0 +lon_0=10.3 +k=1 +x_0=500000 +y_0=0 +ellps=GRS80 +units=m'
+    with rasterio.open(tmp_path / 'c.tif', 'w', driver='GTiff', width=120, height=100, count=3,
+                       dtype='uint8', crs=custom,
+                       transform=Affine(0.5, 0.0, 500000.0, 0.0, -0.5, 4000000.0)) as dst:
+        dst.write(np.moveaxis(m.image, -1, 0))
+    c = load_map(tmp_path / 'c.tif')
+    assert 'Transverse_Mercator' in c.crs and c.corner_utm == (500000.0, 4000000.0)
+    np.testing.assert_array_equal(np.asarray(c.image), m.image)
+    with pytest.raises(MapError, match='needs a CRS with an EPSG code'):
+        save_geotiff(tmp_path / 'out.tif', c)
