@@ -4,7 +4,8 @@
   would run a command is refused, and the command does not run.
 * The node loads TorchScript only through ``load_exported`` on the configured ``model_path``;
   a ``torch.save`` pickle (even a malicious one) given there is refused without unpickling it.
-* Map loading reads the size from the header and refuses too large rasters before decoding.
+* Map loading reads the size from the header and refuses too large rasters before decoding
+  (GeoTIFFs are read window by window; decoding one whole is refused over the limit).
 """
 
 from __future__ import annotations
@@ -116,17 +117,16 @@ def small_map() -> GeoMap:
     return GeoMap.create(img, 0.5, (500000.0, 4000000.0), 'EPSG:32617')
 
 
-def test_geotiff_over_the_limit_is_refused_before_decoding(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import tifffile
+def test_geotiff_over_the_limit_is_never_decoded_whole(tmp_path: Path) -> None:
+    # GeoTIFFs are read window by window: loading reads headers only, and the whole raster at
+    # once is refused over the limit before any pixel is decoded.
     save_geotiff(tmp_path / 'map.tif', small_map())
-    assert load_map(tmp_path / 'map.tif', max_pixels=4800).width_px == 80
-
-    def no_decode(*_a: Any, **_k: Any) -> None:
-        raise AssertionError('pixels decoded for a map over the limit')
-    monkeypatch.setattr(tifffile.TiffPage, 'asarray', no_decode)
-    with pytest.raises(MapError, match='80 x 60 px exceeds the limit of 4799 pixels'):
-        load_map(tmp_path / 'map.tif', max_pixels=4799)
+    assert np.asarray(load_map(tmp_path / 'map.tif', max_pixels=4800).image).shape == (60, 80, 3)
+    big = load_map(tmp_path / 'map.tif', max_pixels=4799)
+    assert big.width_px == 80 and big.image.cache_info()['misses'] == 0
+    with pytest.raises(MapError, match='all 80 x 60 px at once exceeds the limit of 4799 pixels'):
+        np.asarray(big.image)
+    assert big.image.cache_info()['misses'] == 0
 
 
 def _png_claiming(png: bytes, width: int, height: int) -> bytes:
