@@ -7,6 +7,11 @@ filter-predicted ``T_map_base``) with :func:`bevrender_ros.maps.crop_heading_up`
 then in the prior's vehicle axes, so the NCC peak is the offset of the BEV centre from the prior
 in metres, which is turned back into a pose in ``map``.
 
+This module orchestrates; each job has a module of its own with public, separately tested
+functions: the NCC core :mod:`bevrender_ros.ncc`, peak analysis :mod:`bevrender_ros.peaks`
+(sub-pixel peak, sharpness, second peak, heading refinement), the covariance
+:mod:`bevrender_ros.match_covariance` and the per-frame gates :mod:`bevrender_ros.gates`.
+
 Steps and choices (costs: ``bench/bench_registration.py``; 200 m search, 224 px BEV, 2 cores:
 about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 
@@ -33,14 +38,14 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 * Sub-pixel peak: least-squares quadratic on the 3x3 neighbourhood, 1D parabolas as fallback.
 * Quality: peak score, peak-to-sidelobe ratio (PSR) and the ratio of the peak to the best score
   outside an exclusion radius; covariance: second moment of ``softmax(surface / temperature)``
-  about the peak, rotated into ``map`` and floored at ``min_sigma_m``.
+  about the peak, rotated into ``map``, scaled by the calibrated ``cov_scale`` and floored at
+  ``min_sigma_m``.
 * Gates: template (valid share, texture), score, PSR, peak ratio, peak on the search border,
   jump from the prior, Mahalanobis distance to the prior given its covariance.
 """
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from dataclasses import dataclass, field, fields
 import math
 import time
@@ -48,25 +53,23 @@ from typing import Any
 
 import cv2
 import numpy as np
-import scipy.fft
 
 from bevrender_ros.fusion import SurfaceFusion
+from bevrender_ros.gates import peak_reasons, prior_reasons, template_reasons
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import LUMA_WEIGHTS, to_gray
 from bevrender_ros.maps import crop_heading_up, GeoMap, MapError
+from bevrender_ros.match_covariance import softmax_covariance, to_map_covariance
+from bevrender_ros.ncc import BACKENDS, MaskSpectra, masked_ncc, METHODS, SearchImage
+from bevrender_ros.peaks import (integer_peak, peak_ratio, sidelobes, subpixel_peak,
+                                 yaw_refinement)
 
-#: Matching methods: the zero-mean NCC (``TM_CCOEFF_NORMED``) and the paper's ``TM_CCORR_NORMED``.
-METHODS = ('ccoeff_normed', 'ccorr_normed')
-#: NCC implementations: own masked FFT correlation, or ``cv2.matchTemplate``.
-BACKENDS = ('fft', 'opencv')
 #: Default ``min_score`` per method: ``ccorr_normed`` of non-negative images is rarely below 0.9.
 DEFAULT_MIN_SCORE = {'ccoeff_normed': 0.3, 'ccorr_normed': 0.95}
 #: Heading variance (rad^2) reported by :meth:`MatchResult.covariance3` when the heading was not
 #: searched (it is then the prior's): large and finite, the convention state estimators such as
 #: robot_localization expect for an unmeasured variable.
 UNMEASURED_YAW_VARIANCE = 1e6
-
-_CV_METHOD = {'ccoeff_normed': cv2.TM_CCOEFF_NORMED, 'ccorr_normed': cv2.TM_CCORR_NORMED}
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,9 @@ class MatcherConfig:
             default: the localizer already runs the map side in a thread of its own beside the
             network, and more FFT threads only contend with it (network path 48.4 vs 50.3 ms,
             IPM path unchanged; paired A/B, 2026-12-14).
+        cov_scale: factor on the standard deviations of the softmax covariance before the
+            ``min_sigma_m`` floor (dimensionless): the calibration that makes the fixes' NEES
+            consistent (``bench/calibrate_covariance.py``).
     """
 
     search_m: float = 200.0
@@ -137,6 +143,7 @@ class MatcherConfig:
     fusion_frames: float = 1.0
     keep_surface: bool = False
     fft_workers: int = 1
+    cov_scale: float = 1.0
 
     def __post_init__(self) -> None:
         method = str(self.method).lower().removeprefix('tm_')
@@ -161,6 +168,7 @@ class MatcherConfig:
         _check(self, 'max_mahalanobis_sq', lambda v: v > 0, 'a positive number or inf')
         _check(self, 'temperature', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'min_sigma_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
         _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
@@ -305,8 +313,8 @@ class MapMatcher:
         # with the same georeference goes through the one crop function unchanged.
         self.gray_map = GeoMap(gray, geo_map.resolution, geo_map.corner_utm, geo_map.crs,
                                geo_map.origin_utm, geo_map.source + ' (gray)')
-        self._mask_cache: OrderedDict[tuple, tuple[np.ndarray, float]] = OrderedDict()
-        self._mask_cache_size = 4  # BEV masks rarely change; the yaw candidates share one
+        # BEV masks rarely change; the yaw candidates share one.
+        self._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
 
     @property
     def search_size_px(self) -> int:
@@ -337,7 +345,7 @@ class MapMatcher:
         res = self.geometry.map_resolution if bev_res is None else float(bev_res)
         return max(1, int(round(n * res / self.geo_map.resolution)))
 
-    def _search_image(self, prior: SE2) -> _SearchImage | None:
+    def _search_image(self, prior: SE2) -> SearchImage | None:
         """The prepared heading-up search crop around ``prior``; None when outside the map."""
         try:
             search_u8, search_valid = crop_heading_up(
@@ -345,7 +353,8 @@ class MapMatcher:
                 centre_offset_m=(float(self.geometry.forward_offset_m), 0.0))
         except MapError:
             return None
-        search = _SearchImage(search_u8, search_valid, self.config)
+        search = SearchImage(search_u8, search_valid, self.config.method, self.config.backend,
+                             self.config.fft_workers)
         return None if search.empty else search
 
     def register(self, bev: np.ndarray, valid: np.ndarray | None, prior: SE2,
@@ -393,12 +402,11 @@ class MapMatcher:
             return MatchResult(False, prior, prior, math.nan, math.nan, math.nan, nan_cov,
                                None, reasons, elapsed_s=time.perf_counter() - t0)
 
-        share = float(mask.mean())
-        if share < cfg.min_valid_fraction:
-            return failed('too_few_valid')
         vals = gray[mask]
-        if float(vals.std()) < cfg.min_template_std:
-            return failed('featureless')
+        bad = template_reasons(float(mask.mean()), float(vals.std()) if vals.size else 0.0,
+                               cfg.min_valid_fraction, cfg.min_template_std)
+        if bad:
+            return failed(*bad)
         # Fill invalid pixels with the valid mean before any interpolation (no leaking).
         gray = np.where(mask, gray, np.float32(vals.mean())).astype(np.float32)
 
@@ -435,40 +443,20 @@ class MapMatcher:
         yaw_sigma = None
         dyaw = best.dyaw
         if len(yaw_scores) > 1:
-            step = math.radians(cfg.yaw_step_deg)
-            i = int(np.argmax(yaw_scores))
-            if 0 < i < len(yaw_scores) - 1 and all(map(math.isfinite, yaw_scores[i - 1:i + 2])):
-                dyaw += step * _parabola_offset(*yaw_scores[i - 1:i + 2])
-            scores = np.asarray(yaw_scores, float)
-            w = np.exp(np.where(np.isfinite(scores), scores - scores.max(), -np.inf)
-                       / cfg.temperature)
-            offs = cfg.yaw_offsets_rad
-            var = float(np.sum(w * (offs - dyaw) ** 2) / np.sum(w))
-            yaw_sigma = math.sqrt(max(var, step * step / 12.0))
+            dyaw, yaw_sigma = yaw_refinement(yaw_scores, cfg.yaw_offsets_rad,
+                                             math.radians(cfg.yaw_step_deg), best.dyaw,
+                                             cfg.temperature)
 
         pose = self._cell_pose(peak.peak, best.offset, dyaw, prior, size_t)
 
-        cov = _rotate_cov(peak.cov_px * res_map ** 2, prior.yaw, cfg.min_sigma_m)
+        cov = to_map_covariance(peak.cov_px * res_map ** 2, prior.yaw, cfg.min_sigma_m,
+                                cfg.cov_scale)
 
         reasons = list(peak.reasons)
-        if best.score < cfg.score_threshold:
-            reasons.append('low_score')
-        if not peak.psr >= cfg.min_sharpness:
-            reasons.append('not_sharp')
-        if peak.peak_ratio < cfg.min_peak_ratio:
-            reasons.append('ambiguous')
-        jump = pose.distance_to(prior)
-        if jump > cfg.max_jump_m:
-            reasons.append('jump')
-        if prior_cov is not None:
-            pc = np.asarray(prior_cov, float)[:2, :2]
-            d = np.array([pose.x - prior.x, pose.y - prior.y])
-            try:
-                m2 = float(d @ np.linalg.solve(pc + cov, d))
-            except np.linalg.LinAlgError:
-                m2 = math.inf
-            if not m2 <= cfg.max_mahalanobis_sq:
-                reasons.append('inconsistent_with_prior')
+        reasons += peak_reasons(best.score, peak.psr, peak.peak_ratio, cfg.score_threshold,
+                                cfg.min_sharpness, cfg.min_peak_ratio)
+        reasons += prior_reasons(pose, prior, cov, prior_cov, cfg.max_jump_m,
+                                 cfg.max_mahalanobis_sq)
         surf = best.surface if cfg.keep_surface else None
         c_t = (size_t - 1) / 2.0
         offset_px = (best.offset[0] + c_t, best.offset[1] + c_t)
@@ -500,12 +488,11 @@ class MapMatcher:
                                        np.array([corners[2].x, corners[2].y]) - origin,
                                        origin])
         fused = fusion.fuse(cand.surface, cell_to_map, prior.yaw + cand.dyaw, odom_pose)
-        idx = int(np.argmax(fused))
-        iy, ix = divmod(idx, fused.shape[1])
-        return _Candidate(cand.dyaw, float(fused[iy, ix]), iy, ix, cand.offset, fused)
+        iy, ix, score = integer_peak(fused)
+        return _Candidate(cand.dyaw, score, iy, ix, cand.offset, fused)
 
     # --- one template against the prepared search image ----------------------------------------
-    def _match(self, search: _SearchImage, tmpl: np.ndarray, tmask: np.ndarray,
+    def _match(self, search: SearchImage, tmpl: np.ndarray, tmask: np.ndarray,
                dyaw: float) -> _Candidate:
         """NCC surface and integer peak of one (warped) template."""
         rows = np.flatnonzero(tmask.any(axis=1))
@@ -513,44 +500,23 @@ class MapMatcher:
         r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
         # Matching only the bounding box of the valid pixels: smaller and often a full mask.
         surface = search.surface(tmpl[r0:r1, c0:c1], tmask[r0:r1, c0:c1], self._mask_spectrum)
-        idx = int(np.argmax(surface))
-        iy, ix = divmod(idx, surface.shape[1])
-        return _Candidate(dyaw, float(surface[iy, ix]), iy, ix, (-float(c0), -float(r0)),
-                          surface)
+        iy, ix, score = integer_peak(surface)
+        return _Candidate(dyaw, score, iy, ix, (-float(c0), -float(r0)), surface)
 
     def _analyse(self, cand: _Candidate, all_valid: bool) -> _Peak:
         """Sub-pixel peak, sharpness and covariance of the chosen candidate's surface."""
         cfg = self.config
         excl = max(1, int(round(cfg.exclusion_radius_m / self.geo_map.resolution)))
-        psr, second = _sidelobes(cand.surface, cand.iy, cand.ix, excl, all_valid)
-        ratio = cand.score / second if second > 0 else math.inf
+        psr, second = sidelobes(cand.surface, cand.iy, cand.ix, excl, all_valid)
+        ratio = peak_ratio(cand.score, second)
         reasons: tuple[str, ...] = ()
-        sub = _subpixel(cand.surface, cand.iy, cand.ix)
+        sub = subpixel_peak(cand.surface, cand.iy, cand.ix)
         if sub is None:
             reasons = ('peak_on_border',)
             sub = (0.0, 0.0)
         peak = (cand.ix + sub[0], cand.iy + sub[1])
-        cov_px = _softmax_cov(cand.surface, cand.score, peak, cfg.temperature)
+        cov_px = softmax_covariance(cand.surface, cand.score, peak, cfg.temperature)
         return _Peak(peak, psr, ratio, cov_px, reasons)
-
-    def _mask_spectrum(self, mask: np.ndarray, fft_shape: tuple[int, int]
-                       ) -> tuple[np.ndarray, float]:
-        """Return the conjugate spectrum of a mask and its pixel count.
-
-        LRU-cached: the BEV mask rarely changes between frames, and the yaw candidates repeat.
-        """
-        key = (fft_shape, mask.shape, np.packbits(mask).tobytes())
-        hit = self._mask_cache.get(key)
-        if hit is not None:
-            self._mask_cache.move_to_end(key)
-            return hit
-        spec = np.conj(scipy.fft.rfft2(mask.astype(np.float32), s=fft_shape,
-                                       workers=self.config.fft_workers))
-        value = (spec, float(mask.sum()))
-        self._mask_cache[key] = value
-        while len(self._mask_cache) > self._mask_cache_size:
-            self._mask_cache.popitem(last=False)
-        return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -580,196 +546,8 @@ class PreparedSearch:
     """
 
     prior: SE2
-    search: _SearchImage | None
+    search: SearchImage | None
     elapsed_s: float
-
-
-class _SearchImage:
-    """The search crop prepared once per frame; its spectra are reused for every template."""
-
-    def __init__(self, image: np.ndarray, valid: np.ndarray, cfg: MatcherConfig) -> None:
-        self.cfg = cfg
-        self.all_valid = bool(valid.all())
-        self.empty = not valid.any()
-        if self.empty:
-            return
-        h, w = image.shape
-        # Valid-mode correlation never wraps when the FFT is at least the image size.
-        self.fft_shape = (scipy.fft.next_fast_len(h), scipy.fft.next_fast_len(w, real=True))
-        # The image lives in the top-left of a zero-padded FFT buffer (scipy's own padding is
-        # slower than this copy).
-        self._buf = np.zeros(self.fft_shape, np.float32)
-        view = self._buf[:h, :w]
-        view[...] = image
-        if self.all_valid:
-            mean = cv2.mean(view)[0]
-        else:
-            mean = cv2.mean(view, mask=valid.astype(np.uint8))[0]
-            view[~valid] = mean
-            # Integral image of the invalid pixels: placements touching them are excluded.
-            self._invalid_sum = cv2.integral((~valid).astype(np.uint8))
-        if cfg.method == 'ccoeff_normed':
-            # Shift-invariant for the zero-mean NCC; smaller magnitudes keep float32 sums exact.
-            view -= np.float32(mean)
-        self.image = view
-        self._spec: np.ndarray | None = None
-        self._spec2: np.ndarray | None = None
-        self._moments: dict[tuple, tuple[np.ndarray, np.ndarray, float]] = {}
-        self._std: dict[tuple, np.ndarray] = {}
-
-    def precompute(self, full_template_px: int | None) -> None:
-        """Compute now what :meth:`surface` would compute lazily: the image spectrum and the
-        window moments of an all-valid ``full_template_px`` square template (None: the
-        spectrum of the squared image, which masked templates need, instead)."""
-        if self.empty:
-            return
-        self._image_spectrum()
-        h, w = self.image.shape
-        size = full_template_px
-        if size is not None and size <= min(h, w):
-            self._window_std(np.ones((size, size), bool), (h - size + 1, w - size + 1), None)
-        elif self._spec2 is None:
-            self._spec2 = scipy.fft.rfft2(self._buf * self._buf, workers=self.cfg.fft_workers)
-
-    def _image_spectrum(self) -> np.ndarray:
-        if self._spec is None:
-            self._spec = scipy.fft.rfft2(self._buf, workers=self.cfg.fft_workers)
-        return self._spec
-
-    def _rfft(self, a: np.ndarray) -> np.ndarray:
-        """Return the spectrum of a small kernel at the FFT size.
-
-        Rows first, then the zero-padded columns: skips the transforms of the all-zero rows.
-        """
-        rows = scipy.fft.rfft(a, n=self.fft_shape[1], axis=1, workers=self.cfg.fft_workers)
-        return scipy.fft.fft(rows, n=self.fft_shape[0], axis=0, workers=self.cfg.fft_workers)
-
-    def _corr(self, prod: np.ndarray, out: tuple[int, int]) -> np.ndarray:
-        """Inverse of a (scratch) product spectrum, cropped to the valid placements."""
-        full = scipy.fft.irfft2(prod, s=self.fft_shape, workers=self.cfg.fft_workers,
-                                overwrite_x=True)
-        return full[:out[0], :out[1]]
-
-    def _window_moments(self, mask: np.ndarray, out: tuple[int, int], mask_spectrum: Any
-                        ) -> tuple[np.ndarray, np.ndarray, float]:
-        """Mean of I and of I^2 under the mask at every placement, and the mask's pixel count.
-
-        Both ``out``-shaped float32, cached per mask (the yaw candidates share one mask); the
-        caller must not modify them.
-        """
-        h, w = mask.shape
-        full = bool(mask.all())
-        key = _mask_key(mask)
-        if key in self._moments:
-            return self._moments[key]
-        if full:
-            # Box filters (OpenCV sums float input in double precision) instead of FFTs.
-            kw = {'ksize': (w, h), 'anchor': (0, 0), 'normalize': True,
-                  'borderType': cv2.BORDER_REPLICATE}
-            moments = (cv2.boxFilter(self.image, -1, **kw)[:out[0], :out[1]],
-                       cv2.sqrBoxFilter(self.image, -1, **kw)[:out[0], :out[1]], float(h * w))
-        else:
-            spec = self._image_spectrum()
-            if self._spec2 is None:
-                self._spec2 = scipy.fft.rfft2(self._buf * self._buf,
-                                              workers=self.cfg.fft_workers)
-            m_conj, count = mask_spectrum(mask, self.fft_shape)
-            mean = self._corr(spec * m_conj, out)
-            sqm = self._corr(self._spec2 * m_conj, out)
-            mean *= np.float32(1.0 / count)
-            sqm *= np.float32(1.0 / count)
-            moments = (mean, sqm, count)
-        self._moments[key] = moments
-        return moments
-
-    def _window_std(self, mask: np.ndarray, out: tuple[int, int], mask_spectrum: Any
-                    ) -> tuple[np.ndarray, float]:
-        """Standard deviation (zero-mean NCC; else root mean square) of I under the mask at
-        every placement, floored at 0.1 gray, and the mask's pixel count; cached per mask."""
-        mean, sqm, count = self._window_moments(mask, out, mask_spectrum)
-        key = _mask_key(mask)
-        if key not in self._std:
-            if self.cfg.method == 'ccoeff_normed':
-                var = np.multiply(mean, mean)
-                np.subtract(sqm, var, out=var)
-                np.maximum(var, np.float32(1e-2), out=var)
-            else:
-                var = np.maximum(sqm, np.float32(1e-2))
-            self._std[key] = np.sqrt(var, out=var)
-        return self._std[key], count
-
-    def surface(self, tmpl: np.ndarray, mask: np.ndarray, mask_spectrum: Any) -> np.ndarray:
-        """NCC for every placement of ``tmpl`` (h, w) fully inside the search image.
-
-        Returns ``(H - h + 1, W - w + 1)`` float32; ``-inf`` where the placement touches search
-        pixels outside the map. Windows of (almost) constant image get a score near 0: their
-        variance is floored at 0.01 gray^2, which bounds ``|NCC|`` by ``sqrt(var / 0.01)``.
-        """
-        h, w = tmpl.shape
-        out = (self.image.shape[0] - h + 1, self.image.shape[1] - w + 1)
-        zero_mean = self.cfg.method == 'ccoeff_normed'
-        if self.cfg.backend == 'opencv':
-            full = bool(mask.all())
-            surf = cv2.matchTemplate(self.image, np.ascontiguousarray(tmpl, np.float32),
-                                     _CV_METHOD[self.cfg.method],
-                                     mask=None if full else mask.astype(np.float32))
-            surf = np.nan_to_num(surf, nan=0.0, posinf=0.0, neginf=0.0)
-        else:
-            tv = tmpl[mask]
-            t = np.where(mask, tmpl - np.float32(tv.mean()) if zero_mean else tmpl, 0.0)
-            t = t.astype(np.float32)
-            t_norm = float(np.sqrt(np.sum(t.astype(np.float64) ** 2)))
-            prod = self._rfft(t)
-            np.conj(prod, out=prod)
-            np.multiply(prod, self._image_spectrum(), out=prod)
-            num = self._corr(prod, out)
-            std, count = self._window_std(mask, out, mask_spectrum)
-            # NCC = num / (|t| * sqrt(count * var)).
-            surf = cv2.divide(num, std,
-                              scale=1.0 / (t_norm * math.sqrt(count) + 1e-30))
-        np.clip(surf, -1.0, 1.0, out=surf)
-        if not self.all_valid:
-            surf[_box(self._invalid_sum, h, w) > 0] = -np.inf
-        return surf
-
-
-def _mask_key(mask: np.ndarray) -> tuple:
-    """Cache key of a template mask: its shape, plus its bits unless it is all True."""
-    h, w = mask.shape
-    return (h, w, None if mask.all() else np.packbits(mask).tobytes())
-
-
-def masked_ncc(image: np.ndarray, template: np.ndarray, mask: np.ndarray | None = None,
-               method: str = 'ccoeff_normed', backend: str = 'fft') -> np.ndarray:
-    """Masked NCC of a template over an image, valid placements only.
-
-    The same numbers as ``cv2.matchTemplate(image, template, TM_..._NORMED, mask=mask)`` for a
-    binary mask (up to float32 rounding), with an FFT implementation that is several times faster
-    for masked templates.
-
-    Args:
-        image: ``(H, W)`` gray image.
-        template: ``(h, w)`` gray template, ``h <= H``, ``w <= W``.
-        mask: ``(h, w)`` bool, True where the template counts; ``None`` = all.
-        method: one of :data:`METHODS`.
-        backend: one of :data:`BACKENDS`.
-
-    Returns:
-        ``(H - h + 1, W - w + 1)`` float32 surface; entry ``[y, x]`` places the template's top-left
-        pixel on image pixel ``(x, y)``.
-    """
-    cfg = MatcherConfig(method=method, backend=backend)
-    mask = np.ones(template.shape, bool) if mask is None else np.asarray(mask, bool)
-    img = np.asarray(image, np.float32)
-    search = _SearchImage(img, np.ones(img.shape, bool), cfg)
-    cache: dict[tuple, tuple[np.ndarray, float]] = {}
-
-    def spectrum(m: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, float]:
-        if shape not in cache:
-            cache[shape] = (np.conj(scipy.fft.rfft2(m.astype(np.float32), s=shape)),
-                            float(m.sum()))
-        return cache[shape]
-    return search.surface(np.asarray(template, np.float32), mask, spectrum)
 
 
 # --- template preparation ----------------------------------------------------------------------
@@ -827,125 +605,8 @@ def _warp_template(gray: np.ndarray, mask: np.ndarray, res_bev: float, res_map: 
     return out, m > 1.0 - 1e-4
 
 
-# --- surface analysis --------------------------------------------------------------------------
-def _sidelobes(surface: np.ndarray, iy: int, ix: int, excl: int, all_finite: bool
-               ) -> tuple[float, float]:
-    """PSR and the best score outside the square of half-side ``excl`` around the peak."""
-    h, w = surface.shape
-    y0, y1 = max(0, iy - excl), min(h, iy + excl + 1)
-    x0, x1 = max(0, ix - excl), min(w, ix + excl + 1)
-    win = surface[y0:y1, x0:x1]
-    if all_finite:
-        flat = surface.reshape(-1)
-        wv = win.astype(np.float64)
-        n = flat.size - win.size
-        s1 = float(flat.sum(dtype=np.float64)) - float(wv.sum())
-        s2 = float(np.dot(flat, flat)) - float(np.sum(wv * wv))
-    else:
-        fin = np.isfinite(surface)
-        vals = np.where(fin, surface, np.float32(0.0)).reshape(-1)
-        wfin = fin[y0:y1, x0:x1]
-        wv = np.where(wfin, win, 0.0).astype(np.float64)
-        n = int(np.count_nonzero(fin)) - int(np.count_nonzero(wfin))
-        s1 = float(vals.sum(dtype=np.float64)) - float(wv.sum())
-        s2 = float(np.dot(vals, vals)) - float(np.sum(wv * wv))
-    # Best score outside the window, from the four slabs around it (no copy of the surface).
-    parts = [surface[:y0], surface[y1:], surface[y0:y1, :x0], surface[y0:y1, x1:]]
-    second = max((float(p.max()) for p in parts if p.size), default=-math.inf)
-    if n < 2:
-        return math.nan, second
-    mean = s1 / n
-    std = math.sqrt(max(s2 / n - mean * mean, 0.0))
-    peak = float(surface[iy, ix])
-    return ((peak - mean) / std if std > 0 else math.inf), second
-
-
-# Least-squares quadratic f = a + b x + c y + d x^2 + e x y + g y^2 on the 3x3 grid.
-_GRID = np.array([(x, y) for y in (-1, 0, 1) for x in (-1, 0, 1)], float)
-_DESIGN_PINV = np.linalg.pinv(np.column_stack([
-    np.ones(9), _GRID[:, 0], _GRID[:, 1], _GRID[:, 0] ** 2, _GRID[:, 0] * _GRID[:, 1],
-    _GRID[:, 1] ** 2]))
-
-
-def _box(integral: np.ndarray, h: int, w: int) -> np.ndarray:
-    """Return the sums over every ``h`` x ``w`` window (valid placements) of an integral image."""
-    out = integral[h:, w:] - integral[:-h, w:]
-    out -= integral[h:, :-w]
-    out += integral[:-h, :-w]
-    return out
-
-
-def _parabola_offset(fm: float, f0: float, fp: float) -> float:
-    """Vertex offset of the parabola through (-1, fm), (0, f0), (1, fp), clipped to +-0.5."""
-    den = fm - 2.0 * f0 + fp
-    if den >= 0:
-        return 0.0
-    return float(np.clip(0.5 * (fm - fp) / den, -0.5, 0.5))
-
-
-def _subpixel(surface: np.ndarray, iy: int, ix: int) -> tuple[float, float] | None:
-    """Sub-pixel (dx, dy) of the peak; ``None`` when the peak lies on the surface's border.
-
-    Next to excluded (off-map, ``-inf``) placements the offset along that axis stays 0: the map
-    has no data beyond, so the integer peak is the best estimate there.
-    """
-    h, w = surface.shape
-    if not (0 < iy < h - 1 and 0 < ix < w - 1):
-        return None
-    nb = surface[iy - 1:iy + 2, ix - 1:ix + 2].astype(np.float64)
-    if np.isfinite(nb).all():
-        _, b, c, d, e, g = _DESIGN_PINV @ nb.reshape(-1)
-        hess = np.array([[2 * d, e], [e, 2 * g]])
-        if hess[0, 0] < 0 and np.linalg.det(hess) > 0:
-            dx, dy = np.linalg.solve(hess, [-b, -c])
-            if abs(dx) <= 1.0 and abs(dy) <= 1.0:
-                return float(dx), float(dy)
-    # Not a clean 2D maximum (a ridge, a missing corner): parabolas through the centre row/column.
-    row, col = nb[1], nb[:, 1]
-    dx = _parabola_offset(*row) if np.isfinite(row).all() else 0.0
-    dy = _parabola_offset(*col) if np.isfinite(col).all() else 0.0
-    return dx, dy
-
-
-def _softmax_cov(surface: np.ndarray, peak_value: float, peak: tuple[float, float],
-                 temperature: float) -> np.ndarray:
-    """Second moment of ``softmax(surface / T)`` about ``peak`` (col, row); (2, 2) in px^2, (u, v).
-
-    A sharp unique peak gives a small covariance; a flat peak, a ridge or competing peaks far
-    away give a large one (a far peak weighs with its squared distance).
-    """
-    w = surface - np.float32(peak_value)
-    w *= np.float32(1.0 / temperature)
-    np.exp(w, out=w)
-    # float32 sums are ample for a covariance and avoid float64 copies of the surface.
-    wc = w.sum(axis=0)  # per column
-    wr = w.sum(axis=1)  # per row
-    total = float(wc.sum(dtype=np.float64))
-    x = np.arange(surface.shape[1], dtype=np.float32) - np.float32(peak[0])
-    y = np.arange(surface.shape[0], dtype=np.float32) - np.float32(peak[1])
-    sxx = float(wc @ (x * x)) / total
-    syy = float(wr @ (y * y)) / total
-    sxy = float(y @ (w @ x)) / total
-    return np.array([[sxx, sxy], [sxy, syy]])
-
-
-def _rotate_cov(cov_uv: np.ndarray, yaw: float, min_sigma: float) -> np.ndarray:
-    """(u, v) search-pixel covariance in m^2 -> ``map`` (x, y) covariance, eigenvalue-floored.
-
-    ``u`` grows to the right (-left) and ``v`` downwards (-forward) in the prior's axes.
-    """
-    # (forward, left) = -(v, u): the sign flips cancel in a covariance, only the order swaps.
-    cov_fl = np.array([[cov_uv[1, 1], cov_uv[0, 1]], [cov_uv[0, 1], cov_uv[0, 0]]])
-    c, s = math.cos(yaw), math.sin(yaw)
-    rot = np.array([[c, -s], [s, c]])
-    cov = rot @ cov_fl @ rot.T
-    vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    vals = np.maximum(vals, min_sigma * min_sigma)
-    return (vecs * vals) @ vecs.T
-
-
 #: Alias of :class:`MapMatcher` (an earlier name used by callers).
 Matcher = MapMatcher
 
 __all__ = ['BACKENDS', 'DEFAULT_MIN_SCORE', 'METHODS', 'MapMatcher', 'Matcher', 'MatchResult',
-           'MatcherConfig', 'UNMEASURED_YAW_VARIANCE', 'masked_ncc']
+           'MatcherConfig', 'PreparedSearch', 'UNMEASURED_YAW_VARIANCE', 'masked_ncc']
