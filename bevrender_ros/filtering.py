@@ -214,7 +214,8 @@ class CorrectionFilter:
         q = np.diag([var_xy, var_xy, var_yaw])
         self._p = self._p + lmat @ q @ lmat.T
 
-    def update(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2) -> bool:
+    def update(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2,
+               inflation: float = 1.0) -> bool:
         """Fuse one fix; returns whether it passed the gate.
 
         Args:
@@ -223,6 +224,9 @@ class CorrectionFilter:
                 is the prior's without a yaw search) or ``(3, 3)`` (x, y, yaw) covariance; a
                 heading variance above :data:`UNMEASURED_YAW_ABOVE` (or inf) counts as 2x2.
             odom_pose: ``T_odom_base`` at the fix's stamp; :meth:`predict` runs to it first.
+            inflation: factor (>= 1) on ``fix_cov`` in the update only, not in the gate: a fix
+                that shares evidence with earlier ones (:mod:`bevrender_ros.integrity`) is
+                gated with its honest covariance and fused as the weaker measurement it is.
 
         The first fix of an uninitialised filter initialises it (and is accepted).
         """
@@ -232,6 +236,8 @@ class CorrectionFilter:
         if cov.shape not in ((2, 2), (3, 3)) or not np.all(np.isfinite(cov)):
             raise ValueError(f'fix covariance must be a finite (2, 2) or (3, 3) array, got '
                              f'{cov.tolist() if cov.size <= 9 else cov.shape}')
+        if not (inflation >= 1.0 and math.isfinite(inflation)):
+            raise ValueError(f'inflation must be a finite number >= 1, got {inflation!r}')
         if not self._initialized:
             self.reset_from_pose(fix_pose, cov, odom_pose)
             self.n_accepted = 1
@@ -249,7 +255,7 @@ class CorrectionFilter:
             self.n_rejected += 1
             return False
         weight = self._robust_weight(math.sqrt(d2))
-        r = cov / weight
+        r = cov * (inflation / weight)
         s = h @ self._p @ h.T + r
         k = np.linalg.solve(s, h @ self._p).T  # P H^T S^-1 (S, P symmetric)
         self._c = self._c + k @ innov

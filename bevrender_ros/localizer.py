@@ -23,15 +23,18 @@ from typing import Protocol
 
 import numpy as np
 
-from bevrender_ros.filtering import CorrectionFilter, FilterConfig
+from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.frames import Frame
 from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
+from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.registration import MapMatcher, MatcherConfig, MatchResult, PreparedSearch
 
 
+#: Matcher gates that judge the fix against the prior, not the peak's quality.
+PRIOR_GATES = ('jump', 'inconsistent_with_prior')
 #: Default standard deviations of an initial pose: x, y (m), yaw (rad).
 DEFAULT_INITIAL_SIGMAS = (3.0, 3.0, 0.05)
 
@@ -74,6 +77,12 @@ class FrameResult:
         bev: the rendered BEV ``(N, N, 3)`` uint8, and ``bev_valid`` ``(N, N)`` bool.
         timings_ms: wall time per stage (decode, render, match, filter; ``search_prep``: the
             map side of the match, run during ``render``).
+        state: the integrity state after this frame (:attr:`Localizer.state`).
+
+    ``fix`` is a fix the supervisor fused into the filter (with the filter on), so a published
+    fix has passed the per-frame gates, the sequence-consistency test and the innovation gate;
+    ``fix_covariance`` is its honest covariance (the filter fuses it inflated for the evidence
+    it shares with earlier fixes, :mod:`bevrender_ros.integrity`).
     """
 
     stamp_ns: int
@@ -87,6 +96,7 @@ class FrameResult:
     bev: np.ndarray
     bev_valid: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
+    state: str = 'localizing'
 
     @property
     def score(self) -> float:
@@ -106,30 +116,62 @@ class Localizer:
             pose is the VIO-propagated initial pose.
         overlap_search: prepare the map side of the search in a second thread while the BEV is
             rendered (see the module docstring).
+        supervisor_config: which fixes reach the filter, and when the localizer is lost
+            (:mod:`bevrender_ros.integrity`); default settings with the matcher's
+            ``fusion_frames``. Used only with the filter.
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
                  matcher_config: MatcherConfig | None = None,
                  filter_config: FilterConfig | None = None,
-                 overlap_search: bool = True) -> None:
+                 overlap_search: bool = True,
+                 supervisor_config: SupervisorConfig | None = None) -> None:
         self.geo_map = geo_map
         self.geometry = renderer.geometry
         self.renderer = renderer
         self.matcher = MapMatcher(geo_map, matcher_config or MatcherConfig(), self.geometry)
-        self.filter = CorrectionFilter(filter_config or FilterConfig())
+        fusion_frames = self.matcher.config.fusion_frames
+        self.supervisor = FixSupervisor(filter_config or FilterConfig(), supervisor_config
+                                        or SupervisorConfig(fusion_frames=fusion_frames))
+        self.filter = self.supervisor.filter
         self.use_filter = filter_config is not None
+        self._wide: MapMatcher | None = None  # the matcher of the widened search while lost
         self._vio_correction: SE2 | None = None  # T_map_odom at initialisation
         self._last_stamp_ns: int | None = None
         self._search_pool = (ThreadPoolExecutor(1, thread_name_prefix='map-search')
                              if overlap_search else None)
         self._full_bev = True  # whether the last BEV was all valid (the network's always is)
-        frames = self.matcher.config.fusion_frames
-        self.fusion = SurfaceFusion(frames) if frames > 1 else None
+        self.fusion = SurfaceFusion(fusion_frames) if fusion_frames > 1 else None
 
     @property
     def initialized(self) -> bool:
         """Whether an initial pose is known."""
         return self._vio_correction is not None
+
+    @property
+    def state(self) -> str:
+        """Integrity state: ``'localizing'``, ``'degraded'`` or ``'lost'``
+        (:data:`bevrender_ros.integrity.STATES`); ``'degraded'`` before an initial pose and
+        without the filter (VIO alone, nothing checks it)."""
+        if not self.initialized:
+            return 'degraded'
+        return self.supervisor.state if self.use_filter else 'degraded'
+
+    @property
+    def state_reason(self) -> str:
+        """Why :attr:`state` is what it is, in a few words."""
+        if not self.initialized:
+            return 'no initial pose'
+        return self.supervisor.reason if self.use_filter else 'filter off: VIO alone'
+
+    def diagnostics(self) -> dict[str, str]:
+        """Key/values for the node's /diagnostics status (the one-line hook:
+        ``values.update(localizer.diagnostics())``)."""
+        sup = self.supervisor
+        return {'state': self.state, 'state_reason': self.state_reason,
+                'fixes_fused': str(sup.n_fused), 'fixes_gated': str(sup.n_gated),
+                'fixes_inconsistent': str(sup.n_inconsistent),
+                'reacquisitions': str(sup.n_reacquired)}
 
     def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
         """Initialise (or re-initialise) with ``T_map_base`` known at ``T_odom_base``.
@@ -140,7 +182,7 @@ class Localizer:
             covariance: 3x3 covariance of (x, y, yaw) of ``map_pose``.
         """
         self._vio_correction = map_pose @ odom_pose.inverse()
-        self.filter.reset_from_pose(map_pose, np.asarray(covariance, dtype=float), odom_pose)
+        self.supervisor.set_pose(map_pose, odom_pose, np.asarray(covariance, dtype=float))
         self._last_stamp_ns = None
         self._forget_history()
 
@@ -180,13 +222,15 @@ class Localizer:
         if self.use_filter:
             dt = 0.0 if self._last_stamp_ns is None else max(
                 0.0, (stamp_ns - self._last_stamp_ns) * 1e-9)
-            self.filter.predict(odom_pose, dt=dt)
+            self.supervisor.predict(odom_pose, dt)
             prior_cov = self.filter.pose_covariance(odom_pose)
         self._last_stamp_ns = stamp_ns
+        matcher = self._matcher_now()
+        lost = matcher is not self.matcher
         t0 = time.perf_counter()
         pending: Future[PreparedSearch] | None = None
         if self._search_pool is not None:
-            pending = self._search_pool.submit(self.matcher.prepare, prior, self._full_bev)
+            pending = self._search_pool.submit(matcher.prepare, prior, self._full_bev)
         try:
             bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
         finally:
@@ -194,28 +238,44 @@ class Localizer:
             prepared = pending.result() if pending is not None else None
         t1 = time.perf_counter()
         self._full_bev = bool(np.all(valid))
-        match = self.matcher.register(bev, valid, prior, self.geometry.map_resolution,
-                                      prior_cov=None if prior_cov is None else prior_cov[:2, :2],
-                                      prepared=prepared, fusion=self.fusion,
-                                      odom_pose=odom_pose)
+        gate_cov = None if (prior_cov is None or lost) else prior_cov[:2, :2]
+        match = matcher.register(bev, valid, prior, self.geometry.map_resolution,
+                                 prior_cov=gate_cov, prepared=prepared, fusion=self.fusion,
+                                 odom_pose=odom_pose)
         t2 = time.perf_counter()
         if prepared is not None:
             timings['search_prep'] = 1e3 * prepared.elapsed_s
         fix, fix_cov = None, None
-        if match.accepted:
-            fix = match.pose
-            fix_cov = self._fix_covariance(match, prior_cov)
-            if self.use_filter:
+        if self.use_filter:
+            quality = bool(match.reasons) and not (set(match.reasons) - set(PRIOR_GATES))
+            if match.accepted or quality:
+                cov = self._fix_covariance(match, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
-                self.filter.update(fix, fix_cov if match.yaw_sigma is not None
-                                   else fix_cov[:2, :2], odom_pose)
+                if self.supervisor.offer(match.pose, cov[:2, :2], odom_pose,
+                                         prior_ok=match.accepted):
+                    fix, fix_cov = match.pose, cov
+            else:
+                self.supervisor.no_fix()
+            if (self.supervisor.search_m is not None) != lost and self.fusion is not None:
+                self.fusion.reset()  # the search grid changes size: start the fusion afresh
+        elif match.accepted:
+            fix, fix_cov = match.pose, self._fix_covariance(match, prior_cov)
         t3 = time.perf_counter()
         timings.update(render=1e3 * (t1 - t0), match=1e3 * (t2 - t1), filter=1e3 * (t3 - t2))
         filtered = self.prior(odom_pose)
         filtered_cov = (self.filter.pose_covariance(odom_pose) if self.use_filter
                         else np.diag([np.inf, np.inf, np.inf]))
         return FrameResult(stamp_ns, odom_pose, prior, match, fix, fix_cov, filtered,
-                           filtered_cov, bev, valid, timings)
+                           filtered_cov, bev, valid, timings, self.state)
+
+    def _matcher_now(self) -> MapMatcher:
+        """The matcher of this frame: the widened one while lost, else the configured one."""
+        wide_m = self.supervisor.search_m if self.use_filter else None
+        if wide_m is None or wide_m <= self.matcher.config.search_m:
+            return self.matcher
+        if self._wide is None or self._wide.config.search_m != wide_m:
+            self._wide = self.matcher.widened(wide_m)
+        return self._wide
 
     @staticmethod
     def _fix_covariance(match: MatchResult, prior_cov: np.ndarray | None) -> np.ndarray:

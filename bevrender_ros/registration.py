@@ -46,7 +46,8 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+import copy
+from dataclasses import dataclass, field, fields, replace
 import math
 import time
 from typing import Any
@@ -315,6 +316,14 @@ class MapMatcher:
                                geo_map.origin_utm, geo_map.source + ' (gray)')
         # BEV masks rarely change; the yaw candidates share one.
         self._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
+
+    def widened(self, search_m: float) -> MapMatcher:
+        """A matcher for a larger search region (re-acquisition when lost), sharing this one's
+        gray map: the same settings with ``search_m`` and no jump gate."""
+        wide = copy.copy(self)
+        wide.config = replace(self.config, search_m=float(search_m), max_jump_m=math.inf)
+        wide._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
+        return wide
 
     @property
     def search_size_px(self) -> int:

@@ -1,0 +1,258 @@
+"""Calibrate the fix covariance and the integrity settings on validation worlds, and measure NEES.
+
+Two steps, so that the slow one (rendering and matching) runs once per world and config:
+
+``record``: run a node parameter file's localizer over a world with the filter off (every
+search centred on VIO, the matcher's Mahalanobis gate off) and save, per frame, the truth, the
+VIO pose, the NCC peak with its covariance and quality, and the per-frame gates' verdict
+(``.npz``). With a 200 m search the peak hardly depends on where the search is centred, so the
+recording stands for the closed loop's fixes.
+
+``report``: from recordings, the fixes' NEES (2-DoF x/y against ground truth: mean, share
+inside the 95 % chi-square bound 5.991), their error in the vehicle frame (forward / left:
+a bias shows as a non-zero mean), and the ``cov_scale`` that makes the accepted fixes'
+NEES mean 2; then replays the ROS-free fix supervisor + correction filter
+(:class:`bevrender_ros.integrity.FixSupervisor`, the localizer's own) over the recorded fixes
+and reports filtered APE against VIO alone and the filtered pose's NEES.
+
+Usage (validation worlds only: offroad seeds 107 and 130-139)::
+
+    python bench/calibrate_covariance.py record --world /work/cache/trust/offroad-107 \
+        --params config/localizer.yaml --out /work/cache/trust/rec/ipm-107.npz
+    python bench/calibrate_covariance.py report /work/cache/trust/rec/ipm-*.npz
+
+NEES is computed here with :func:`nees` (pure numpy); ``bevrender evaluate`` reports the same
+quantity for closed-loop runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import yaml
+
+from bevrender_ros.filtering import FilterConfig
+from bevrender_ros.geometry import SE2
+from bevrender_ros.images import decode_any
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, PRIOR_GATES
+
+#: 95 % quantile of the chi-square distribution with 2 degrees of freedom.
+CHI2_95_2DOF = 5.991
+
+
+def nees(errors: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """Per-sample NEES ``e^T C^-1 e`` of ``(N, 2)`` errors under ``(N, 2, 2)`` covariances."""
+    errors = np.asarray(errors, float)
+    covs = np.asarray(covs, float)
+    if errors.size == 0:
+        return np.zeros(0)
+    sol = np.linalg.solve(covs, errors[..., None])[..., 0]
+    return np.einsum('ni,ni->n', errors, sol)
+
+
+def nees_summary(values: np.ndarray) -> dict[str, float]:
+    """Mean, median and share inside the 95 % bound of per-sample 2-DoF NEES values."""
+    values = np.asarray(values, float)
+    if values.size == 0:
+        return {'n': 0, 'mean': math.nan, 'median': math.nan, 'inside_95': math.nan}
+    return {'n': int(values.size), 'mean': float(values.mean()),
+            'median': float(np.median(values)),
+            'inside_95': float(np.mean(values <= CHI2_95_2DOF))}
+
+
+# --- record ------------------------------------------------------------------------------------
+def _settings(params: Path, world: Path) -> Any:
+    from bevrender_ros.params import settings_from_values
+    values = yaml.safe_load(params.read_text())['localizer']['ros__parameters']
+    values = dict(values, map_path=str(world / 'map.tif'),
+                  cameras_file=str(world / 'cameras.yaml'), use_filter=False)
+    return settings_from_values(values)
+
+
+def record(world: Path, params: Path, out: Path, max_frames: int | None = None) -> None:
+    """Run ``params``' localizer (filter off) over ``world`` and save the per-frame record."""
+    from bevrender_ros.calibration import load_cameras
+    from bevrender_ros.pipeline import build_localizer
+    from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+
+    settings = _settings(params, world)
+    loc, cameras = build_localizer(settings)
+    truth = read_truth(world / 'bag')
+    rows: dict[str, list[Any]] = {k: [] for k in (
+        'stamp_ns', 'truth', 'odom', 'vio', 'peak', 'cov', 'score', 'psr', 'peak_ratio',
+        'peak_ok', 'computed')}
+    correction = None
+    t0 = time.perf_counter()
+    frames = read_frames(world / 'bag', RecordingTopics.for_rig(load_cameras(world /
+                                                                             'cameras.yaml')))
+    for i, frame in enumerate(frames):
+        if max_frames is not None and i >= max_frames:
+            break
+        gt = truth.lookup(frame.stamp_ns)
+        if gt is None:
+            continue
+        if correction is None:
+            correction = gt @ frame.odom_pose.inverse()
+            loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
+        vio = correction @ frame.odom_pose
+        images = [decode_any(msg) for msg in frame.images]
+        res = loc.process_images(images, frame.stamp_ns, frame.odom_pose)
+        m = res.match
+        computed = m is not None and np.all(np.isfinite(m.covariance))
+        rows['stamp_ns'].append(frame.stamp_ns)
+        rows['truth'].append(gt.as_tuple())
+        rows['odom'].append(frame.odom_pose.as_tuple())
+        rows['vio'].append(vio.as_tuple())
+        rows['peak'].append(m.pose.as_tuple() if m is not None else vio.as_tuple())
+        rows['cov'].append(m.covariance if computed else np.full((2, 2), np.nan))
+        rows['score'].append(m.score if m is not None else np.nan)
+        rows['psr'].append(m.psr if m is not None else np.nan)
+        rows['peak_ratio'].append(m.peak_ratio if m is not None else np.nan)
+        rows['peak_ok'].append(bool(computed and not (set(m.reasons) - set(PRIOR_GATES))))
+        rows['computed'].append(bool(computed))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(out, **{k: np.asarray(v) for k, v in rows.items()},
+             meta=json.dumps({'world': str(world), 'params': str(params),
+                              'fusion_frames': settings.matcher.fusion_frames,
+                              'seconds': time.perf_counter() - t0}))
+    print(f'{out}: {len(rows["stamp_ns"])} frames in {time.perf_counter() - t0:.0f} s')
+
+
+# --- report ------------------------------------------------------------------------------------
+def load(path: Path) -> dict[str, np.ndarray]:
+    """A recording as a dict of arrays (``meta`` parsed)."""
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    data['meta'] = json.loads(str(data['meta']))
+    return data
+
+
+def fix_errors(rec: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, 2)`` map-frame and vehicle-frame (forward, left) errors of the peaks (m)."""
+    err = rec['peak'][:, :2] - rec['truth'][:, :2]
+    yaw = rec['truth'][:, 2]
+    c, s = np.cos(yaw), np.sin(yaw)
+    fwd = c * err[:, 0] + s * err[:, 1]
+    left = -s * err[:, 0] + c * err[:, 1]
+    return err, np.column_stack([fwd, left])
+
+
+def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
+           supervisor_kw: dict[str, Any] | None = None, cov_scale: float = 1.0
+           ) -> dict[str, Any]:
+    """Replay the localizer's fix supervisor and filter over a recording's peaks.
+
+    ``cov_scale`` rescales the recorded covariances (standard-deviation factor) before use.
+    Returns the per-frame filtered poses, covariances and states.
+    """
+    from bevrender_ros.gates import prior_reasons
+    from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
+    from bevrender_ros.registration import MatcherConfig
+    matcher = MatcherConfig()
+    kw = dict({'fusion_frames': rec['meta']['fusion_frames']}, **(supervisor_kw or {}))
+    sup = FixSupervisor(filter_config, SupervisorConfig(**kw))
+    t0 = SE2(*rec['truth'][0])
+    o0 = SE2(*rec['odom'][0])
+    sup.set_pose(t0, o0, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
+    filtered, covs, states = [], [], []
+    last = None
+    for i in range(len(rec['stamp_ns'])):
+        odom = SE2(*rec['odom'][i])
+        stamp = int(rec['stamp_ns'][i])
+        dt = 0.0 if last is None else (stamp - last) * 1e-9
+        last = stamp
+        sup.predict(odom, dt)
+        if rec['peak_ok'][i]:
+            cov = rec['cov'][i] * cov_scale ** 2
+            fix = SE2(*rec['peak'][i])
+            # The matcher's prior gates, against the closed loop's prior (off while lost).
+            prior = sup.filter.map_pose(odom)
+            lost = sup.search_m is not None
+            bad = prior_reasons(fix, prior, cov, None if lost else
+                                sup.filter.pose_covariance(odom), math.inf if lost else
+                                matcher.max_jump_m, matcher.max_mahalanobis_sq)
+            sup.offer(fix, cov, odom, prior_ok=not bad)
+        else:
+            sup.no_fix()
+        pose = sup.filter.map_pose(odom)
+        filtered.append(pose.as_tuple())
+        covs.append(sup.filter.pose_covariance(odom)[:2, :2])
+        states.append(sup.state)
+    return {'filtered': np.array(filtered), 'cov': np.array(covs), 'states': states}
+
+
+def report(paths: list[Path], filter_config: FilterConfig, supervisor_kw: dict[str, Any],
+           cov_scale: float) -> dict[str, Any]:
+    """Per recording: fix NEES and bias, replayed filtered APE / NEES; and the pooled fit."""
+    out: dict[str, Any] = {'worlds': {}}
+    pooled_nees = []
+    for path in paths:
+        rec = load(path)
+        err, err_v = fix_errors(rec)
+        ok = rec['peak_ok']
+        cov = rec['cov'] * cov_scale ** 2
+        n = nees(err[ok], cov[ok])
+        pooled_nees.append(n)
+        rep = replay(rec, filter_config, supervisor_kw, cov_scale)
+        ferr = rep['filtered'][:, :2] - rec['truth'][:, :2]
+        vio_err = np.hypot(*(rec['vio'][:, :2] - rec['truth'][:, :2]).T)
+        fn = nees(ferr, rep['cov'])
+        out['worlds'][path.stem] = {
+            'frames': int(len(ok)), 'fixes': int(ok.sum()),
+            'fix_err_median_m': float(np.median(np.hypot(*err[ok].T))) if ok.any() else None,
+            'fix_bias_fwd_left_m': err_v[ok].mean(axis=0).round(2).tolist() if ok.any() else None,
+            'fix_nees': nees_summary(n),
+            'vio_ape_m': float(vio_err.mean()),
+            'filtered_ape_m': float(np.hypot(*ferr.T).mean()),
+            'filtered_max_m': float(np.hypot(*ferr.T).max()),
+            'filtered_nees': nees_summary(fn),
+            'states': {s: rep['states'].count(s) for s in set(rep['states'])},
+        }
+    alln = np.concatenate(pooled_nees) if pooled_nees else np.zeros(0)
+    out['pooled_fix_nees'] = nees_summary(alln)
+    # The scale that brings the accepted fixes' median NEES to the chi-square(2) median
+    # (1.386): robust against the heavy tail that the gates and the supervisor must catch.
+    if alln.size:
+        out['cov_scale_for_median'] = float(cov_scale * math.sqrt(np.median(alln) / 1.386))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    sub = ap.add_subparsers(dest='cmd', required=True)
+    r = sub.add_parser('record')
+    r.add_argument('--world', type=Path, required=True)
+    r.add_argument('--params', type=Path, required=True)
+    r.add_argument('--out', type=Path, required=True)
+    r.add_argument('--max-frames', type=int)
+    p = sub.add_parser('report')
+    p.add_argument('recordings', type=Path, nargs='+')
+    p.add_argument('--cov-scale', type=float, default=1.0,
+                   help='extra factor on the recorded standard deviations')
+    p.add_argument('--filter', type=json.loads, default={},
+                   help='FilterConfig overrides as JSON')
+    p.add_argument('--supervisor', type=json.loads, default={},
+                   help='SupervisorConfig overrides as JSON')
+    p.add_argument('--json', type=Path)
+    args = ap.parse_args(argv)
+    if args.cmd == 'record':
+        record(args.world, args.params, args.out, args.max_frames)
+        return 0
+    result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
+                    args.cov_scale)
+    text = json.dumps(result, indent=1)
+    print(text)
+    if args.json:
+        args.json.write_text(text + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,390 @@
+"""Integrity of the closed loop: which fixes reach the filter, and whether the localizer is lost.
+
+Between the matcher's per-frame gates and the correction filter sits a :class:`FixSupervisor`.
+It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per frame:
+
+* **Decorrelation.** Consecutive fixes share most of their evidence: a BEV of ~51 m moves about
+  1 m per frame, and a fused NCC surface (``fusion_frames`` N) holds the last N frames. The
+  filter treats its measurements as independent, so each fix's covariance is inflated, for the
+  update only, by ``max(N / frames since the last used fix, correlation_m / metres since the
+  last used fix)`` (at least 1, at most ``max_inflation``): over one correlation length the
+  filter receives about one fix's worth of information, however many frames repeat it. The
+  gate still uses the honest (uninflated) covariance.
+* **Sequence consistency.** Each fix that passed the per-frame gates implies a correction
+  ``T_map_odom``; with a good VIO, the fixes of the last ``window_m`` metres imply the same one
+  up to their covariance and the VIO drift between them. The window's chi-square spread about
+  its weighted mean is tested (probability ``consistency_probability``); a window that fails
+  is rejected as a whole and cleared (reason ``'inconsistent_sequence'``).
+* **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
+  under the honest covariance (``FilterConfig.gate_probability``).
+* **States.** ``localizing``: a fix was fused within the last ``degraded_after_m`` metres and
+  the filtered position's standard deviation is below ``degraded_sigma_m``. ``degraded``: no
+  recent fused fix, or an uncertain filter; the pose is VIO carried by the last correction.
+  ``lost``: ``lost_after`` consecutive quality fixes, spread over at least
+  ``lost_min_distance_m``, disagreed with the filter (or the filtered position's standard
+  deviation exceeds ``lost_sigma_m``). While lost, no fix reaches the filter (a run of
+  confident wrong fixes cannot drag it), the localizer widens the search
+  (``lost_search_m``), and ``reacquire_fixes`` mutually consistent fixes, spread over at
+  least ``reacquire_min_distance_m`` and each at least N frames after the previous one
+  (independent evidence, not one fused peak repeated), reset the filter to their
+  correction: ``lost -> localizing``.
+
+ROS-free; :class:`bevrender_ros.localizer.Localizer` uses one, ``bench/calibrate_covariance.py``
+replays one over recorded fixes. Poses: fixes ``T_map_base``, odometry ``T_odom_base``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, fields
+import math
+from typing import Any
+
+import numpy as np
+
+from bevrender_ros.filtering import chi2_quantile, CorrectionFilter, FilterConfig
+from bevrender_ros.geometry import SE2
+
+#: Localizer states, from best to worst.
+STATES = ('localizing', 'degraded', 'lost')
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Settings of :class:`FixSupervisor` (lengths in m). See the module docstring.
+
+    Attributes:
+        fusion_frames: effective frames in each fused NCC surface (the matcher's; 1 = none).
+        correlation_m: travel over which fixes of the same terrain count as one (m).
+        max_inflation: cap of the covariance inflation factor.
+        window_m: travel covered by the sequence-consistency window (m).
+        window_fixes: fixes kept in the window at most.
+        consistency_probability: chi-square probability of the window's consistency test.
+        degraded_after_m: travel without a fused fix after which the state is degraded (m).
+        degraded_sigma_m: filtered position standard deviation (largest axis) above which the
+            state is degraded (m).
+        lost_after: consecutive quality fixes rejected by the filter's gate before lost.
+        lost_min_distance_m: travel those rejections must span (m).
+        lost_sigma_m: filtered position standard deviation above which the state is lost (m).
+        lost_search_m: side of the search region while lost (m).
+        reacquire_fixes: mutually consistent fixes needed to re-acquire.
+        reacquire_min_distance_m: travel those fixes must span (m).
+    """
+
+    fusion_frames: float = 1.0
+    correlation_m: float = 10.0
+    max_inflation: float = 100.0
+    window_m: float = 100.0
+    window_fixes: int = 400
+    consistency_probability: float = 0.999
+    degraded_after_m: float = 60.0
+    degraded_sigma_m: float = 10.0
+    lost_after: int = 6
+    lost_min_distance_m: float = 15.0
+    lost_sigma_m: float = 40.0
+    lost_search_m: float = 400.0
+    reacquire_fixes: int = 4
+    reacquire_min_distance_m: float = 15.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    value > 0 and math.isfinite(value)):
+                raise ValueError(f'SupervisorConfig.{f.name}: expected a positive number, '
+                                 f'got {value!r}')
+        if not self.consistency_probability < 1.0:
+            raise ValueError('SupervisorConfig.consistency_probability: expected a number in '
+                             f'(0, 1), got {self.consistency_probability!r}')
+        for name in ('window_fixes', 'lost_after', 'reacquire_fixes'):
+            if not isinstance(getattr(self, name), int):
+                raise ValueError(f'SupervisorConfig.{name}: expected an integer, '
+                                 f'got {getattr(self, name)!r}')
+        if self.fusion_frames < 1 or self.max_inflation < 1:
+            raise ValueError('SupervisorConfig.fusion_frames and max_inflation must be >= 1')
+        if self.reacquire_fixes < 2:
+            raise ValueError('SupervisorConfig.reacquire_fixes: expected at least 2')
+
+    @staticmethod
+    def from_dict(values: dict[str, Any]) -> SupervisorConfig:
+        """Build from a plain dict; unknown keys raise ``ValueError``."""
+        known = {f.name for f in fields(SupervisorConfig)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f'unknown supervisor keys {unknown}; expected some of '
+                             f'{sorted(known)}')
+        return SupervisorConfig(**values)
+
+
+@dataclass(frozen=True)
+class _Evidence:
+    """One quality fix in the consistency window."""
+
+    correction_xy: np.ndarray   # (2,) implied T_map_odom translation at the filter's yaw (m)
+    cov: np.ndarray             # (2, 2) honest fix covariance (m^2)
+    travel_m: float             # odometer reading at the fix (m)
+    frame: int                  # frame counter at the fix
+
+
+def implied_correction(fix: SE2, odom: SE2, yaw: float) -> np.ndarray:
+    """Translation of the ``T_map_odom`` that puts ``odom`` at ``fix``'s position, with the
+    correction's heading ``yaw`` (rad): ``fix_xy - R(yaw) odom_xy`` (m)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([fix.x - (c * odom.x - s * odom.y), fix.y - (s * odom.x + c * odom.y)])
+
+
+def window_consistency(points: np.ndarray, covs: np.ndarray, drift_var: np.ndarray
+                       ) -> tuple[float, int, np.ndarray, np.ndarray]:
+    """Chi-square spread of implied corrections about their weighted mean.
+
+    Args:
+        points: ``(K, 2)`` implied correction translations (m).
+        covs: ``(K, 2, 2)`` their covariances (m^2).
+        drift_var: ``(K,)`` isotropic VIO drift variance between each fix and the newest (m^2),
+            added to its covariance.
+
+    Returns:
+        ``(chi2, dof, mean, mean_cov)``: the statistic (``sum (p - m)^T C^-1 (p - m)``),
+        its degrees of freedom ``2 (K - 1)``, the information-weighted mean ``(2,)`` and its
+        covariance ``(2, 2)``.
+    """
+    points = np.asarray(points, float)
+    c = np.asarray(covs, float) + np.asarray(drift_var, float)[:, None, None] * np.eye(2)
+    info = np.linalg.inv(c)
+    mean_cov = np.linalg.inv(info.sum(axis=0))
+    mean = mean_cov @ np.einsum('kij,kj->i', info, points)
+    d = points - mean
+    chi2 = float(np.einsum('ki,kij,kj->', d, info, d))
+    return chi2, 2 * (len(points) - 1), mean, mean_cov
+
+
+class FixSupervisor:
+    """Decides which fixes reach the correction filter and reports the localizer's state.
+
+    Args:
+        filter_config: the correction filter's settings (its drift model also spreads the
+            consistency window).
+        config: the supervisor's settings.
+    """
+
+    def __init__(self, filter_config: FilterConfig | None = None,
+                 config: SupervisorConfig | None = None) -> None:
+        self.config = config or SupervisorConfig()
+        self.filter = CorrectionFilter(filter_config or FilterConfig())
+        self._window: deque[_Evidence] = deque()
+        self._state = 'degraded'
+        self._reason = 'no initial pose'
+        self.reset_counts()
+
+    def reset_counts(self) -> None:
+        """Clear the travel, frame and rejection bookkeeping (new initial pose)."""
+        self._travel_m = 0.0
+        self._frame = 0
+        self._last_used_travel: float | None = None
+        self._last_used_frame: int | None = None
+        self._rejections: list[float] = []   # odometer readings of consecutive gate rejections
+        self._last_odom: SE2 | None = None
+        self._window.clear()
+        #: Counts since the last initial pose: fused, rejected by the gate, rejected as part
+        #: of an inconsistent sequence, re-acquisitions.
+        self.n_fused = 0
+        self.n_gated = 0
+        self.n_inconsistent = 0
+        self.n_reacquired = 0
+        #: Inflation factor applied to the last fused fix (nan before).
+        self.last_inflation = math.nan
+        #: Why the last offered fix was not fused ('' when it was, or before any).
+        self.last_rejection = ''
+
+    # --- state -----------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """``'localizing'``, ``'degraded'`` or ``'lost'`` (:data:`STATES`)."""
+        return self._state
+
+    @property
+    def reason(self) -> str:
+        """Why the state is what it is, in a few words (for /diagnostics)."""
+        return self._reason
+
+    @property
+    def search_m(self) -> float | None:
+        """The search side the localizer should use now: ``lost_search_m`` while lost, else
+        None (the matcher's own)."""
+        return self.config.lost_search_m if self._state == 'lost' else None
+
+    def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
+        """Initialise from a known pose (operator, or test); the state becomes localizing."""
+        self.filter.reset_from_pose(map_pose, covariance, odom_pose)
+        self.reset_counts()
+        self._last_odom = odom_pose
+        self._last_used_travel = 0.0  # the operator's pose counts as a fix for the state
+        self._set('localizing', 'initial pose')
+
+    def declare_lost(self, reason: str) -> None:
+        """Enter the lost state (e.g. the search ran off the map)."""
+        self._window.clear()
+        self._set('lost', reason)
+
+    # --- per frame ---------------------------------------------------------------------------
+    def predict(self, odom_pose: SE2, dt: float) -> None:
+        """Advance to a new frame: VIO motion grows the filter's covariance, the odometer runs."""
+        if self._last_odom is not None:
+            self._travel_m += odom_pose.distance_to(self._last_odom)
+        self._last_odom = odom_pose
+        self._frame += 1
+        self.filter.predict(odom_pose, dt=dt)
+
+    def no_fix(self) -> None:
+        """The frame gave no quality fix: only the state is re-evaluated."""
+        self._update_state()
+
+    def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True) -> bool:
+        """Offer a fix that passed the per-frame quality gates; returns whether it was fused.
+
+        Args:
+            fix: ``T_map_base`` of the fix.
+            cov: ``(2, 2)`` honest position covariance of the fix (m^2).
+            odom_pose: ``T_odom_base`` at the fix.
+            prior_ok: False when the matcher's prior gates (jump, Mahalanobis against the
+                prior) rejected it: it still counts as evidence that the estimate is wrong
+                (towards lost) and joins the window, but is not fused.
+        """
+        cov = np.asarray(cov, float)[:2, :2]
+        cfg = self.config
+        yaw = self.filter.correction.yaw
+        ev = _Evidence(implied_correction(fix, odom_pose, yaw), cov, self._travel_m, self._frame)
+        self._window.append(ev)
+        while self._window and (self._travel_m - self._window[0].travel_m > cfg.window_m
+                                or len(self._window) > cfg.window_fixes):
+            self._window.popleft()
+        if not prior_ok and self._state != 'lost':
+            self.n_gated += 1
+            self.last_rejection = 'prior_gate'
+            self._rejections.append(self._travel_m)
+            self._update_state()
+            return False
+        if not self._window_consistent():
+            self._window.clear()
+            self.n_inconsistent += 1
+            self.last_rejection = 'inconsistent_sequence'
+            self._update_state()
+            return False
+        if self._state == 'lost':
+            fused = self._try_reacquire()
+            self._update_state()
+            return fused
+        # Gate with the honest covariance, update with the inflated one.
+        inflation = self._inflation()
+        if not self.filter.update(fix, cov, odom_pose, inflation=inflation):
+            self.n_gated += 1
+            self.last_rejection = 'gate'
+            self._rejections.append(self._travel_m)
+            self._update_state()
+            return False
+        self._used(inflation)
+        self._update_state()
+        return True
+
+    # --- internals ---------------------------------------------------------------------------
+    def _set(self, state: str, reason: str) -> None:
+        self._state, self._reason = state, reason
+
+    def _used(self, inflation: float) -> None:
+        self._last_used_travel = self._travel_m
+        self._last_used_frame = self._frame
+        self._rejections.clear()
+        self.n_fused += 1
+        self.last_inflation = inflation
+        self.last_rejection = ''
+
+    def _inflation(self) -> float:
+        cfg = self.config
+        if self._last_used_frame is None or self._last_used_travel is None:
+            return 1.0
+        frames = max(1, self._frame - self._last_used_frame)
+        dist = self._travel_m - self._last_used_travel
+        k = max(1.0, cfg.fusion_frames / frames,
+                cfg.correlation_m / dist if dist > 1e-6 else cfg.max_inflation)
+        return float(min(k, cfg.max_inflation))
+
+    def _drift_var(self, travel_from: float) -> float:
+        fc = self.filter.config
+        return fc.drift_xy_per_sqrt_m ** 2 * max(0.0, self._travel_m - travel_from)
+
+    def _window_consistent(self) -> bool:
+        if len(self._window) < 2:
+            return True
+        ind = self._independent()
+        if len(ind) < 2:
+            return True
+        pts = np.array([e.correction_xy for e in ind])
+        covs = np.array([e.cov for e in ind])
+        drift = np.array([self._drift_var(e.travel_m) for e in ind])
+        chi2, dof, _, _ = window_consistency(pts, covs, drift)
+        return chi2 <= chi2_quantile(self.config.consistency_probability, dof)
+
+    def _independent(self) -> list[_Evidence]:
+        """The window's fixes at least ``fusion_frames`` frames apart, newest first."""
+        out: list[_Evidence] = []
+        gap = max(1, int(math.ceil(self.config.fusion_frames)))
+        for ev in reversed(self._window):
+            if not out or out[-1].frame - ev.frame >= gap:
+                out.append(ev)
+        return out
+
+    def _try_reacquire(self) -> bool:
+        cfg = self.config
+        ind = self._independent()
+        if len(ind) < cfg.reacquire_fixes:
+            self.last_rejection = 'reacquiring'
+            return False
+        ind = ind[:cfg.reacquire_fixes]
+        if ind[0].travel_m - ind[-1].travel_m < cfg.reacquire_min_distance_m:
+            self.last_rejection = 'reacquiring'
+            return False
+        pts = np.array([e.correction_xy for e in ind])
+        covs = np.array([e.cov for e in ind])
+        drift = np.array([self._drift_var(e.travel_m) for e in ind])
+        _, _, mean, _ = window_consistency(pts, covs, drift)
+        # The new correction: the window's mean translation at the current heading; its
+        # covariance that of one fix (the fixes share the terrain's errors), heading kept.
+        p = self.filter.covariance
+        p[:2, :2] = covs[0] + drift[0] * np.eye(2)
+        p[:2, 2] = p[2, :2] = 0.0
+        yaw = self.filter.correction.yaw
+        self.filter.reset(SE2(float(mean[0]), float(mean[1]), yaw), p)
+        self._window.clear()
+        self._used(1.0)
+        self.n_reacquired += 1
+        self._set('localizing', 're-acquired')
+        return True
+
+    def _update_state(self) -> None:
+        cfg = self.config
+        if self._state == 'lost':
+            return  # only a re-acquisition (or a new initial pose) leaves it
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(
+            self.filter.pose_covariance(self._last_odom or SE2())[:2, :2]).max()), 0.0))
+        rej = self._rejections
+        if sigma > cfg.lost_sigma_m:
+            self._set('lost', f'position uncertainty {sigma:.0f} m')
+            self._window.clear()
+            return
+        if len(rej) >= cfg.lost_after and rej[-1] - rej[0] >= cfg.lost_min_distance_m:
+            self._set('lost', f'{len(rej)} fixes over {rej[-1] - rej[0]:.0f} m disagree with '
+                              'the estimate')
+            self._window.clear()
+            return
+        since = (math.inf if self._last_used_travel is None
+                 else self._travel_m - self._last_used_travel)
+        if since > cfg.degraded_after_m:
+            self._set('degraded', f'no fix for {since:.0f} m')
+        elif sigma > cfg.degraded_sigma_m:
+            self._set('degraded', f'position uncertainty {sigma:.1f} m')
+        elif self.n_fused or self.n_reacquired:
+            self._set('localizing', 'fixes agree with VIO')
+
+
+__all__ = ['FixSupervisor', 'implied_correction', 'STATES', 'SupervisorConfig',
+           'window_consistency']
