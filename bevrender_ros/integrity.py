@@ -66,6 +66,8 @@ class SupervisorConfig:
         lost_after: consecutive quality fixes rejected by the filter's gate before lost.
         lost_min_distance_m: travel those rejections must span (m).
         lost_sigma_m: filtered position standard deviation above which the state is lost (m).
+        lost_after_m: travel without a fused fix after which the state is lost (m): the
+            estimate may have left the search region, so the search widens.
         lost_search_m: side of the search region while lost (m).
         reacquire_fixes: mutually consistent fixes needed to re-acquire.
         reacquire_min_distance_m: travel those fixes must span (m).
@@ -82,6 +84,7 @@ class SupervisorConfig:
     lost_after: int = 6
     lost_min_distance_m: float = 15.0
     lost_sigma_m: float = 40.0
+    lost_after_m: float = 200.0
     lost_search_m: float = 400.0
     reacquire_fixes: int = 4
     reacquire_min_distance_m: float = 15.0
@@ -174,6 +177,7 @@ class FixSupervisor:
         self._window: deque[_Evidence] = deque()
         self._state = 'degraded'
         self._reason = 'no initial pose'
+        self._lost_by_silence = False
         self.reset_counts()
 
     def reset_counts(self) -> None:
@@ -221,9 +225,10 @@ class FixSupervisor:
         self._last_used_travel = 0.0  # the operator's pose counts as a fix for the state
         self._set('localizing', 'initial pose')
 
-    def declare_lost(self, reason: str) -> None:
-        """Enter the lost state (e.g. the search ran off the map)."""
+    def declare_lost(self, reason: str, silence: bool = False) -> None:
+        """Enter the lost state; ``silence``: for want of fixes, not because they disagreed."""
         self._window.clear()
+        self._lost_by_silence = silence
         self._set('lost', reason)
 
     # --- per frame ---------------------------------------------------------------------------
@@ -272,7 +277,13 @@ class FixSupervisor:
             return False
         if self._state == 'lost':
             fused = self._try_reacquire()
-            self._update_state()
+            inflation = self._inflation()
+            if not fused and self._lost_by_silence and self.filter.update(
+                    fix, cov, odom_pose, inflation=inflation):
+                # Lost only for want of fixes, and this one agrees with the estimate.
+                self._used(inflation)
+                self._set('localizing', 'fix agrees with the estimate')
+                fused = True
             return fused
         # Gate with the honest covariance, update with the inflated one.
         inflation = self._inflation()
@@ -291,6 +302,7 @@ class FixSupervisor:
         self._state, self._reason = state, reason
 
     def _used(self, inflation: float) -> None:
+        self._lost_by_silence = False
         self._last_used_travel = self._travel_m
         self._last_used_frame = self._frame
         self._rejections.clear()
@@ -324,25 +336,24 @@ class FixSupervisor:
         chi2, dof, _, _ = window_consistency(pts, covs, drift)
         return chi2 <= chi2_quantile(self.config.consistency_probability, dof)
 
-    def _independent(self) -> list[_Evidence]:
-        """The window's fixes at least ``fusion_frames`` frames apart, newest first."""
+    def _independent(self, spacing_m: float = 0.0) -> list[_Evidence]:
+        """The window's fixes at least ``fusion_frames`` frames and ``spacing_m`` metres apart,
+        newest first."""
         out: list[_Evidence] = []
         gap = max(1, int(math.ceil(self.config.fusion_frames)))
         for ev in reversed(self._window):
-            if not out or out[-1].frame - ev.frame >= gap:
+            if not out or (out[-1].frame - ev.frame >= gap
+                           and out[-1].travel_m - ev.travel_m >= spacing_m):
                 out.append(ev)
         return out
 
     def _try_reacquire(self) -> bool:
         cfg = self.config
-        ind = self._independent()
+        ind = self._independent(cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
         if len(ind) < cfg.reacquire_fixes:
             self.last_rejection = 'reacquiring'
             return False
         ind = ind[:cfg.reacquire_fixes]
-        if ind[0].travel_m - ind[-1].travel_m < cfg.reacquire_min_distance_m:
-            self.last_rejection = 'reacquiring'
-            return False
         pts = np.array([e.correction_xy for e in ind])
         covs = np.array([e.cov for e in ind])
         drift = np.array([self._drift_var(e.travel_m) for e in ind])
@@ -363,22 +374,20 @@ class FixSupervisor:
     def _update_state(self) -> None:
         cfg = self.config
         if self._state == 'lost':
-            return  # only a re-acquisition (or a new initial pose) leaves it
+            return  # only a re-acquisition, an agreeing fix or a new initial pose leaves it
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(
             self.filter.pose_covariance(self._last_odom or SE2())[:2, :2]).max()), 0.0))
         rej = self._rejections
-        if sigma > cfg.lost_sigma_m:
-            self._set('lost', f'position uncertainty {sigma:.0f} m')
-            self._window.clear()
-            return
-        if len(rej) >= cfg.lost_after and rej[-1] - rej[0] >= cfg.lost_min_distance_m:
-            self._set('lost', f'{len(rej)} fixes over {rej[-1] - rej[0]:.0f} m disagree with '
-                              'the estimate')
-            self._window.clear()
-            return
         since = (math.inf if self._last_used_travel is None
                  else self._travel_m - self._last_used_travel)
-        if since > cfg.degraded_after_m:
+        if sigma > cfg.lost_sigma_m:
+            self.declare_lost(f'position uncertainty {sigma:.0f} m', silence=True)
+        elif len(rej) >= cfg.lost_after and rej[-1] - rej[0] >= cfg.lost_min_distance_m:
+            self.declare_lost(f'{len(rej)} fixes over {rej[-1] - rej[0]:.0f} m disagree with '
+                              'the estimate')
+        elif since > cfg.lost_after_m:
+            self.declare_lost(f'no fix for {since:.0f} m', silence=True)
+        elif since > cfg.degraded_after_m:
             self._set('degraded', f'no fix for {since:.0f} m')
         elif sigma > cfg.degraded_sigma_m:
             self._set('degraded', f'position uncertainty {sigma:.1f} m')

@@ -1,0 +1,177 @@
+"""Integrity: decorrelated fixes, sequence consistency, states, lost -> re-acquired."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bevrender_ros.filtering import FilterConfig
+from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.integrity import (FixSupervisor, implied_correction, SupervisorConfig,
+                                     window_consistency)
+from bevrender_ros.localizer import Localizer
+from bevrender_ros.maps import crop_heading_up, GeoMap
+from bevrender_ros.registration import MatcherConfig
+from test.conftest import textured_image
+
+FIX_COV = np.diag([1.0, 1.0])
+
+
+def drive(sup: FixSupervisor, n: int, fix_of, step: SE2 = SE2(1.0, 0.0, 0.0),
+          odom: SE2 = SE2(), truth: SE2 = SE2(), dt: float = 1.0 / 3.0):
+    """Drive ``n`` frames; ``fix_of(k, truth)`` gives the fix (or None). Returns the states,
+    the fused flags and the final (odom, truth)."""
+    states, fused = [], []
+    for k in range(n):
+        odom, truth = odom @ step, truth @ step
+        sup.predict(odom, dt)
+        fix = fix_of(k, truth)
+        if fix is None:
+            sup.no_fix()
+            fused.append(False)
+        else:
+            fused.append(sup.offer(fix, FIX_COV, odom))
+        states.append(sup.state)
+    return states, fused, odom, truth
+
+
+def test_implied_correction_and_window_consistency():
+    corr = SE2(5.0, -3.0, 0.2)
+    odom = SE2(10.0, 4.0, 1.0)
+    fix = corr @ odom
+    np.testing.assert_allclose(implied_correction(fix, odom, 0.2), [5.0, -3.0], atol=1e-12)
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    covs = np.stack([np.eye(2)] * 3)
+    chi2, dof, mean, mean_cov = window_consistency(pts, covs, np.zeros(3))
+    assert dof == 4
+    np.testing.assert_allclose(mean, [1 / 3, 1 / 3])
+    np.testing.assert_allclose(mean_cov, np.eye(2) / 3)
+    assert chi2 == pytest.approx(4 / 3)
+    chi2_drift, *_ = window_consistency(pts, covs, np.ones(3))
+    assert chi2_drift == pytest.approx(chi2 / 2)
+
+
+def test_consistent_fixes_are_fused_and_decorrelated():
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig(fusion_frames=10, correlation_m=5.0))
+    sup.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.01]))
+    assert sup.state == 'localizing'
+    rng = np.random.default_rng(0)
+    states, fused, *_ = drive(sup, 40, lambda k, t: t @ SE2(*rng.normal(0, 1, 2), 0.0))
+    assert sum(fused) >= 38 and states[-1] == 'localizing'
+    # Fixes every frame of surfaces fused over 10 frames: each weighs a tenth.
+    assert sup.last_inflation == pytest.approx(10.0)
+
+
+def test_fixes_that_disagree_with_vio_motion_are_rejected_as_a_whole():
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([400.0, 400.0, 0.01]))  # a vague prior: no gate help
+    offsets = [(0.0, 0.0), (15.0, 0.0), (-15.0, 8.0), (5.0, -15.0)]
+    before = sup.filter.correction
+    states, fused, *_ = drive(sup, 4, lambda k, t: t @ SE2(*offsets[k], 0.0))
+    assert fused[0] and not any(fused[1:])
+    assert sup.n_inconsistent >= 1 and sup.last_rejection == 'inconsistent_sequence'
+    assert sup.filter.correction.distance_to(before) < 1.0
+
+
+def test_good_vio_is_not_dragged_by_confident_wrong_fixes():
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    rng = np.random.default_rng(1)
+
+    def wrong(k, truth):  # confident (sigma 1 m) and 10-30 m off in random directions
+        a, r = rng.uniform(0, 2 * math.pi), rng.uniform(10.0, 30.0)
+        return SE2(truth.x + r * math.cos(a), truth.y + r * math.sin(a), truth.yaw)
+    states, fused, odom, truth = drive(sup, 120, wrong)
+    assert not any(fused) and sup.n_reacquired == 0
+    assert sup.filter.map_pose(odom).distance_to(truth) < 0.5  # VIO alone was exact
+
+
+def test_silence_degrades_then_loses_and_an_agreeing_fix_recovers():
+    cfg = SupervisorConfig(degraded_after_m=20.0, lost_after_m=50.0)
+    sup = FixSupervisor(FilterConfig(), cfg)
+    sup.set_pose(SE2(), SE2(), np.eye(3) * 0.01)
+    states, *_ = drive(sup, 60, lambda k, t: None)
+    assert states[10] == 'localizing' and states[30] == 'degraded' and states[-1] == 'lost'
+    assert sup.search_m == cfg.lost_search_m
+    states, fused, *_ = drive(sup, 1, lambda k, t: t, odom=SE2(60.0, 0.0, 0.0),
+                              truth=SE2(60.0, 0.0, 0.0))
+    assert fused == [True] and states == ['localizing'] and sup.search_m is None
+
+
+def test_disagreeing_fixes_lose_then_reacquire_the_truth():
+    """The kidnapped robot, on the supervisor alone: the estimate is 80 m off."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(80.0, 0.0, 0.0), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    rng = np.random.default_rng(2)
+    states, fused, odom, truth = drive(
+        sup, 60, lambda k, t: t @ SE2(*rng.normal(0, 0.7, 2), 0.0))
+    assert 'lost' in states and states[-1] == 'localizing' and sup.n_reacquired == 1
+    assert states.index('lost') < len(states) - 1 - states[::-1].index('lost')  # lost first
+    assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match='window_m'):
+        SupervisorConfig(window_m=0.0)
+    with pytest.raises(ValueError, match='lost_after'):
+        SupervisorConfig(lost_after=2.5)
+    with pytest.raises(ValueError, match='reacquire_fixes'):
+        SupervisorConfig(reacquire_fixes=1)
+    with pytest.raises(ValueError, match='unknown supervisor keys'):
+        SupervisorConfig.from_dict({'window': 3})
+
+
+class NoisyCropRenderer:
+    """The map crop at the true pose with sensor-like noise (set ``truth`` before each frame)."""
+
+    name = 'noisy-crop'
+
+    def __init__(self, geo_map: GeoMap, seed: int = 0) -> None:
+        self.geo_map = geo_map
+        self.geometry = BevGeometry(render_size=96, map_resolution=geo_map.resolution)
+        self.truth = SE2()
+        self.rng = np.random.default_rng(seed)
+
+    def render(self, images, odom_pose=None, stamp_ns=None):
+        bev, valid = crop_heading_up(self.geo_map, self.truth, self.geometry.render_size,
+                                     self.geometry.map_resolution)
+        noisy = bev.astype(np.float32) + self.rng.normal(0, 25, bev.shape)
+        return np.clip(noisy, 0, 255).astype(np.uint8), valid
+
+    def reset(self) -> None:
+        pass
+
+
+@pytest.fixture(scope='module')
+def wide_map() -> GeoMap:
+    """1600 x 1600 px at 0.5 m/px: 800 m square, room for the widened search."""
+    return GeoMap.create(textured_image(1600, seed=5), 0.5, (589000.0, 4477000.0),
+                         'EPSG:32617')
+
+
+def test_kidnapped_start_recovers_within_60_s_and_reports_it(wide_map):
+    """Start 80 m off (along the heading, outside the 200 m search's reach), 3 Hz, 3 m/s."""
+    renderer = NoisyCropRenderer(wide_map)
+    loc = Localizer(wide_map, renderer, MatcherConfig(search_m=200.0), FilterConfig(),
+                    overlap_search=False)
+    truth, odom = SE2(300.0, 400.0, 0.0), SE2()
+    loc.set_pose(truth @ SE2(80.0, 0.0, 0.0), odom, np.diag([9.0, 9.0, 0.0025]))
+    assert loc.state == 'localizing'
+    states = []
+    step = SE2(1.0, 0.0, 0.004)
+    for k in range(180):  # 60 s
+        truth, odom = truth @ step, odom @ step
+        renderer.truth = truth
+        result = loc.process_images([], (k + 1) * 333_333_333, odom)
+        states.append(result.state)
+        if result.state == "lost" and states.count("lost") == 1:
+            print("lost:", loc.state_reason)
+        if result.state == 'localizing' and 'lost' in states:
+            break
+    assert 'lost' in states, states
+    assert states[-1] == 'localizing', states
+    assert result.filtered.distance_to(truth) < 3.0
+    assert loc.diagnostics()['reacquisitions'] == '1'
+    print(f'lost at frame {states.index("lost")}, localizing again at frame {len(states) - 1}')
