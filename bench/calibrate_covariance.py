@@ -68,21 +68,26 @@ def nees_summary(values: np.ndarray) -> dict[str, float]:
 
 
 # --- record ------------------------------------------------------------------------------------
-def _settings(params: Path, world: Path) -> Any:
+def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None) -> Any:
+    from dataclasses import replace
     from bevrender_ros.params import settings_from_values
     values = yaml.safe_load(params.read_text())['localizer']['ros__parameters']
     values = dict(values, map_path=str(world / 'map.tif'),
                   cameras_file=str(world / 'cameras.yaml'), use_filter=False)
-    return settings_from_values(values)
+    settings = settings_from_values(values)
+    if matcher:
+        settings = replace(settings, matcher=replace(settings.matcher, **matcher))
+    return settings
 
 
-def record(world: Path, params: Path, out: Path, max_frames: int | None = None) -> None:
+def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
+           matcher: dict[str, Any] | None = None) -> None:
     """Run ``params``' localizer (filter off) over ``world`` and save the per-frame record."""
     from bevrender_ros.calibration import load_cameras
     from bevrender_ros.pipeline import build_localizer
     from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 
-    settings = _settings(params, world)
+    settings = _settings(params, world, matcher)
     loc, cameras = build_localizer(settings)
     truth = read_truth(world / 'bag')
     rows: dict[str, list[Any]] = {k: [] for k in (
@@ -161,7 +166,7 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
     t0 = SE2(*rec['truth'][0])
     o0 = SE2(*rec['odom'][0])
     sup.set_pose(t0, o0, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
-    filtered, covs, states = [], [], []
+    filtered, covs, states, fused, reasons = [], [], [], [], []
     last = None
     for i in range(len(rec['stamp_ns'])):
         odom = SE2(*rec['odom'][i])
@@ -178,14 +183,18 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
             bad = prior_reasons(fix, prior, cov, None if lost else
                                 sup.filter.pose_covariance(odom), math.inf if lost else
                                 matcher.max_jump_m, matcher.max_mahalanobis_sq)
-            sup.offer(fix, cov, odom, prior_ok=not bad)
+            fused.append(sup.offer(fix, cov, odom, prior_ok=not bad))
         else:
             sup.no_fix()
+            fused.append(False)
+        if sup.state != (states[-1] if states else 'localizing'):
+            reasons.append((i, sup.state, sup.reason))
         pose = sup.filter.map_pose(odom)
         filtered.append(pose.as_tuple())
         covs.append(sup.filter.pose_covariance(odom)[:2, :2])
         states.append(sup.state)
-    return {'filtered': np.array(filtered), 'cov': np.array(covs), 'states': states}
+    return {'filtered': np.array(filtered), 'cov': np.array(covs), 'states': states,
+            'fused': np.array(fused, bool), 'transitions': reasons}
 
 
 def report(paths: list[Path], filter_config: FilterConfig, supervisor_kw: dict[str, Any],
@@ -196,16 +205,19 @@ def report(paths: list[Path], filter_config: FilterConfig, supervisor_kw: dict[s
     for path in paths:
         rec = load(path)
         err, err_v = fix_errors(rec)
-        ok = rec['peak_ok']
         cov = rec['cov'] * cov_scale ** 2
+        rep = replay(rec, filter_config, supervisor_kw, cov_scale)
+        ok = rep['fused']  # the published fixes
         n = nees(err[ok], cov[ok])
         pooled_nees.append(n)
-        rep = replay(rec, filter_config, supervisor_kw, cov_scale)
+        quality = rec['peak_ok']
         ferr = rep['filtered'][:, :2] - rec['truth'][:, :2]
         vio_err = np.hypot(*(rec['vio'][:, :2] - rec['truth'][:, :2]).T)
         fn = nees(ferr, rep['cov'])
         out['worlds'][path.stem] = {
-            'frames': int(len(ok)), 'fixes': int(ok.sum()),
+            'frames': int(len(ok)), 'quality_fixes': int(quality.sum()),
+            'quality_fix_err_median_m': float(np.median(np.hypot(*err[quality].T))),
+            'fixes': int(ok.sum()),
             'fix_err_median_m': float(np.median(np.hypot(*err[ok].T))) if ok.any() else None,
             'fix_bias_fwd_left_m': err_v[ok].mean(axis=0).round(2).tolist() if ok.any() else None,
             'fix_nees': nees_summary(n),
@@ -214,6 +226,7 @@ def report(paths: list[Path], filter_config: FilterConfig, supervisor_kw: dict[s
             'filtered_max_m': float(np.hypot(*ferr.T).max()),
             'filtered_nees': nees_summary(fn),
             'states': {s: rep['states'].count(s) for s in set(rep['states'])},
+            'transitions': rep['transitions'][:12],
         }
     alln = np.concatenate(pooled_nees) if pooled_nees else np.zeros(0)
     out['pooled_fix_nees'] = nees_summary(alln)
@@ -232,6 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument('--params', type=Path, required=True)
     r.add_argument('--out', type=Path, required=True)
     r.add_argument('--max-frames', type=int)
+    r.add_argument('--matcher', type=json.loads, default={},
+                   help='MatcherConfig overrides as JSON (e.g. a covariance model to study)')
     p = sub.add_parser('report')
     p.add_argument('recordings', type=Path, nargs='+')
     p.add_argument('--cov-scale', type=float, default=1.0,
@@ -243,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--json', type=Path)
     args = ap.parse_args(argv)
     if args.cmd == 'record':
-        record(args.world, args.params, args.out, args.max_frames)
+        record(args.world, args.params, args.out, args.max_frames, args.matcher)
         return 0
     result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
                     args.cov_scale)

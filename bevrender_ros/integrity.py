@@ -161,6 +161,47 @@ def window_consistency(points: np.ndarray, covs: np.ndarray, drift_var: np.ndarr
     return chi2, 2 * (len(points) - 1), mean, mean_cov
 
 
+def consistent_cluster(points: np.ndarray, covs: np.ndarray, travel_m: np.ndarray,
+                       drift_per_sqrt_m: float, probability: float) -> list[int]:
+    """Indices (ascending) of the largest set of implied corrections that agree with each other.
+
+    Args:
+        points: ``(K, 2)`` implied correction translations (m).
+        covs: ``(K, 2, 2)`` their covariances (m^2).
+        travel_m: ``(K,)`` odometer readings of the fixes (m); the VIO drift between two fixes
+            (``drift_per_sqrt_m^2`` times the distance between them) widens their agreement.
+        probability: chi-square probability of the pairwise and joint tests.
+
+    Greedy: every fix seeds the set of fixes within the pairwise 2-DoF gate of it; the largest
+    set is then thinned, worst first, until its joint spread passes
+    :func:`window_consistency`'s test.
+    """
+    points = np.asarray(points, float)
+    covs = np.asarray(covs, float)
+    travel_m = np.asarray(travel_m, float)
+    k = len(points)
+    if k == 0:
+        return []
+    d = points[:, None, :] - points[None, :, :]
+    gap = np.abs(travel_m[:, None] - travel_m[None, :])
+    drift = (drift_per_sqrt_m ** 2 * gap)[..., None, None] * np.eye(2)
+    pair = covs[:, None] + covs[None, :] + drift
+    m2 = np.einsum('ijk,ijk->ij', d, np.linalg.solve(pair, d[..., None])[..., 0])
+    near = m2 <= chi2_quantile(probability, 2)
+    members = list(np.flatnonzero(near[int(np.argmax(near.sum(axis=1)))]))
+    while len(members) > 1:
+        sub = np.array(members)
+        drift = drift_per_sqrt_m ** 2 * (travel_m[sub].max() - travel_m[sub])
+        chi2, dof, mean, _ = window_consistency(points[sub], covs[sub], drift)
+        if chi2 <= chi2_quantile(probability, dof):
+            break
+        r = points[sub] - mean
+        c = covs[sub] + drift[:, None, None] * np.eye(2)
+        worst = int(np.argmax(np.einsum('ki,ki->k', r, np.linalg.solve(c, r[..., None])[..., 0])))
+        members.pop(worst)
+    return [int(m) for m in members]
+
+
 class FixSupervisor:
     """Decides which fixes reach the correction filter and reports the localizer's state.
 
@@ -186,7 +227,7 @@ class FixSupervisor:
         self._frame = 0
         self._last_used_travel: float | None = None
         self._last_used_frame: int | None = None
-        self._rejections: list[float] = []   # odometer readings of consecutive gate rejections
+        self._rejected: deque[_Evidence] = deque()  # quality fixes rejected since the last used
         self._last_odom: SE2 | None = None
         self._window.clear()
         #: Counts since the last initial pose: fused, rejected by the gate, rejected as part
@@ -228,6 +269,7 @@ class FixSupervisor:
     def declare_lost(self, reason: str, silence: bool = False) -> None:
         """Enter the lost state; ``silence``: for want of fixes, not because they disagreed."""
         self._window.clear()
+        self._rejected.clear()
         self._lost_by_silence = silence
         self._set('lost', reason)
 
@@ -256,25 +298,10 @@ class FixSupervisor:
                 (towards lost) and joins the window, but is not fused.
         """
         cov = np.asarray(cov, float)[:2, :2]
-        cfg = self.config
         yaw = self.filter.correction.yaw
         ev = _Evidence(implied_correction(fix, odom_pose, yaw), cov, self._travel_m, self._frame)
         self._window.append(ev)
-        while self._window and (self._travel_m - self._window[0].travel_m > cfg.window_m
-                                or len(self._window) > cfg.window_fixes):
-            self._window.popleft()
-        if not prior_ok and self._state != 'lost':
-            self.n_gated += 1
-            self.last_rejection = 'prior_gate'
-            self._rejections.append(self._travel_m)
-            self._update_state()
-            return False
-        if not self._window_consistent():
-            self._window.clear()
-            self.n_inconsistent += 1
-            self.last_rejection = 'inconsistent_sequence'
-            self._update_state()
-            return False
+        self._trim(self._window)
         if self._state == 'lost':
             fused = self._try_reacquire()
             inflation = self._inflation()
@@ -285,14 +312,17 @@ class FixSupervisor:
                 self._set('localizing', 'fix agrees with the estimate')
                 fused = True
             return fused
+        if not prior_ok:
+            return self._reject(ev, 'prior_gate')
+        if not self._window_consistent():
+            # The recent fixes disagree with the VIO motion between them: all are dropped.
+            self._window.clear()
+            self.n_inconsistent += 1
+            return self._reject(ev, 'inconsistent_sequence')
         # Gate with the honest covariance, update with the inflated one.
         inflation = self._inflation()
         if not self.filter.update(fix, cov, odom_pose, inflation=inflation):
-            self.n_gated += 1
-            self.last_rejection = 'gate'
-            self._rejections.append(self._travel_m)
-            self._update_state()
-            return False
+            return self._reject(ev, 'gate')
         self._used(inflation)
         self._update_state()
         return True
@@ -301,11 +331,26 @@ class FixSupervisor:
     def _set(self, state: str, reason: str) -> None:
         self._state, self._reason = state, reason
 
+    def _trim(self, buf: deque[_Evidence]) -> None:
+        cfg = self.config
+        while buf and (self._travel_m - buf[0].travel_m > cfg.window_m
+                       or len(buf) > cfg.window_fixes):
+            buf.popleft()
+
+    def _reject(self, ev: _Evidence, why: str) -> bool:
+        if why != 'inconsistent_sequence':
+            self.n_gated += 1
+        self.last_rejection = why
+        self._rejected.append(ev)
+        self._trim(self._rejected)
+        self._update_state()
+        return False
+
     def _used(self, inflation: float) -> None:
         self._lost_by_silence = False
         self._last_used_travel = self._travel_m
         self._last_used_frame = self._frame
-        self._rejections.clear()
+        self._rejected.clear()
         self.n_fused += 1
         self.last_inflation = inflation
         self.last_rejection = ''
@@ -336,24 +381,39 @@ class FixSupervisor:
         chi2, dof, _, _ = window_consistency(pts, covs, drift)
         return chi2 <= chi2_quantile(self.config.consistency_probability, dof)
 
-    def _independent(self, spacing_m: float = 0.0) -> list[_Evidence]:
-        """The window's fixes at least ``fusion_frames`` frames and ``spacing_m`` metres apart,
-        newest first."""
+    def _independent(self, spacing_m: float = 0.0, evidence: list[_Evidence] | None = None
+                     ) -> list[_Evidence]:
+        """Of ``evidence`` (default: the window; oldest first), the fixes at least
+        ``fusion_frames`` frames and ``spacing_m`` metres apart, newest first."""
         out: list[_Evidence] = []
         gap = max(1, int(math.ceil(self.config.fusion_frames)))
-        for ev in reversed(self._window):
+        for ev in reversed(list(self._window) if evidence is None else evidence):
             if not out or (out[-1].frame - ev.frame >= gap
                            and out[-1].travel_m - ev.travel_m >= spacing_m):
                 out.append(ev)
         return out
 
+    def _agreeing(self, evidence: list[_Evidence], count: int, spacing_m: float
+                  ) -> list[_Evidence]:
+        """The newest ``count`` independent, ``spacing_m``-spaced fixes of the largest
+        mutually consistent cluster in ``evidence`` (empty when there are fewer)."""
+        if len(evidence) < count:
+            return []
+        pts = np.array([e.correction_xy for e in evidence])
+        covs = np.array([e.cov for e in evidence])
+        travel = np.array([e.travel_m for e in evidence])
+        members = consistent_cluster(pts, covs, travel, self.filter.config.drift_xy_per_sqrt_m,
+                                     self.config.consistency_probability)
+        chosen = self._independent(spacing_m, [evidence[k] for k in members])
+        return chosen[:count] if len(chosen) >= count else []
+
     def _try_reacquire(self) -> bool:
         cfg = self.config
-        ind = self._independent(cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
-        if len(ind) < cfg.reacquire_fixes:
+        ind = self._agreeing(list(self._window), cfg.reacquire_fixes,
+                             cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
+        if not ind:
             self.last_rejection = 'reacquiring'
             return False
-        ind = ind[:cfg.reacquire_fixes]
         pts = np.array([e.correction_xy for e in ind])
         covs = np.array([e.cov for e in ind])
         drift = np.array([self._drift_var(e.travel_m) for e in ind])
@@ -377,14 +437,16 @@ class FixSupervisor:
             return  # only a re-acquisition, an agreeing fix or a new initial pose leaves it
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(
             self.filter.pose_covariance(self._last_odom or SE2())[:2, :2]).max()), 0.0))
-        rej = self._rejections
+        rej = self._agreeing(list(self._rejected), cfg.lost_after,
+                             cfg.lost_min_distance_m / (cfg.lost_after - 1))
         since = (math.inf if self._last_used_travel is None
                  else self._travel_m - self._last_used_travel)
         if sigma > cfg.lost_sigma_m:
             self.declare_lost(f'position uncertainty {sigma:.0f} m', silence=True)
-        elif len(rej) >= cfg.lost_after and rej[-1] - rej[0] >= cfg.lost_min_distance_m:
-            self.declare_lost(f'{len(rej)} fixes over {rej[-1] - rej[0]:.0f} m disagree with '
-                              'the estimate')
+        elif rej:
+            self.declare_lost(f'{len(rej)} agreeing fixes over '
+                              f'{rej[0].travel_m - rej[-1].travel_m:.0f} m disagree with the '
+                              'estimate')
         elif since > cfg.lost_after_m:
             self.declare_lost(f'no fix for {since:.0f} m', silence=True)
         elif since > cfg.degraded_after_m:
@@ -395,5 +457,5 @@ class FixSupervisor:
             self._set('localizing', 'fixes agree with VIO')
 
 
-__all__ = ['FixSupervisor', 'implied_correction', 'STATES', 'SupervisorConfig',
-           'window_consistency']
+__all__ = ['consistent_cluster', 'FixSupervisor', 'implied_correction', 'STATES',
+           'SupervisorConfig', 'window_consistency']

@@ -122,6 +122,10 @@ class MatcherConfig:
         cov_scale: factor on the standard deviations of the softmax covariance before the
             ``min_sigma_m`` floor (dimensionless): the calibration that makes the fixes' NEES
             consistent (``bench/calibrate_covariance.py``).
+        cov_window_m: half-side of the square around the peak over which the softmax
+            covariance is taken (m); 0 = the whole surface. A window gives the precision of
+            the peak *if it is the right one*; competing peaks elsewhere are then the gates'
+            and the integrity supervisor's business, not a wide Gaussian's.
     """
 
     search_m: float = 200.0
@@ -145,6 +149,7 @@ class MatcherConfig:
     keep_surface: bool = False
     fft_workers: int = 1
     cov_scale: float = 1.0
+    cov_window_m: float = 0.0
 
     def __post_init__(self) -> None:
         method = str(self.method).lower().removeprefix('tm_')
@@ -170,6 +175,8 @@ class MatcherConfig:
         _check(self, 'temperature', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'min_sigma_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'cov_window_m', lambda v: v >= 0 and math.isfinite(v),
+               'a non-negative number')
         _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
         _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
@@ -524,7 +531,15 @@ class MapMatcher:
             reasons = ('peak_on_border',)
             sub = (0.0, 0.0)
         peak = (cand.ix + sub[0], cand.iy + sub[1])
-        cov_px = softmax_covariance(cand.surface, cand.score, peak, cfg.temperature)
+        if cfg.cov_window_m > 0:
+            # The precision of this peak: the softmax over the cells around it only.
+            r = max(1, int(round(cfg.cov_window_m / self.geo_map.resolution)))
+            y0, x0 = max(0, cand.iy - r), max(0, cand.ix - r)
+            win = cand.surface[y0:cand.iy + r + 1, x0:cand.ix + r + 1]
+            cov_px = softmax_covariance(np.ascontiguousarray(win), cand.score,
+                                        (peak[0] - x0, peak[1] - y0), cfg.temperature)
+        else:
+            cov_px = softmax_covariance(cand.surface, cand.score, peak, cfg.temperature)
         return _Peak(peak, psr, ratio, cov_px, reasons)
 
 

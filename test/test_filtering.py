@@ -212,3 +212,23 @@ def test_validation():
         f.update(SE2(), np.eye(4), SE2())
     assert chi2_quantile(0.999, 2) == pytest.approx(-2 * math.log(0.001))
     assert chi2_quantile(0.95, 3) == pytest.approx(7.8147, abs=1e-3)
+
+
+def test_inflation_weakens_the_update_not_the_gate():
+    odom = SE2(0.0, 0.0, 0.0)
+    plain, inflated = CorrectionFilter(FilterConfig(robust='none')), CorrectionFilter(
+        FilterConfig(robust='none'))
+    for f in (plain, inflated):
+        f.reset(SE2(), np.diag([4.0, 4.0, 1e-4]))
+    z = SE2(2.0, 0.0, 0.0)
+    assert plain.update(z, np.eye(2), odom)
+    assert inflated.update(z, np.eye(2), odom, inflation=4.0)
+    assert plain.correction.x == pytest.approx(2.0 * 4 / 5)   # K = P / (P + R)
+    assert inflated.correction.x == pytest.approx(2.0 * 4 / 8)
+    assert inflated.last_mahalanobis_sq == pytest.approx(plain.last_mahalanobis_sq)
+    far = SE2(9.0, 0.0, 0.0)  # d^2 = 81 / 5 > 13.8 with the honest covariance, 81 / 8 is not
+    f = CorrectionFilter()
+    f.reset(SE2(), np.diag([4.0, 4.0, 1e-4]))
+    assert not f.update(far, np.eye(2), odom, inflation=4.0)
+    with pytest.raises(ValueError, match='inflation'):
+        f.update(z, np.eye(2), odom, inflation=0.5)

@@ -9,8 +9,8 @@ import pytest
 
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import BevGeometry, SE2
-from bevrender_ros.integrity import (FixSupervisor, implied_correction, SupervisorConfig,
-                                     window_consistency)
+from bevrender_ros.integrity import (consistent_cluster, FixSupervisor, implied_correction,
+                                     SupervisorConfig, window_consistency)
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap
 from bevrender_ros.registration import MatcherConfig
@@ -51,6 +51,19 @@ def test_implied_correction_and_window_consistency():
     assert chi2 == pytest.approx(4 / 3)
     chi2_drift, *_ = window_consistency(pts, covs, np.ones(3))
     assert chi2_drift == pytest.approx(chi2 / 2)
+
+
+def test_consistent_cluster_finds_the_agreeing_fixes_among_outliers():
+    rng = np.random.default_rng(4)
+    good = rng.normal([50.0, -20.0], 0.5, (8, 2))
+    bad = rng.uniform(-100, 100, (7, 2))
+    pts = np.concatenate([good, bad])[rng.permutation(15)]
+    covs = np.stack([np.eye(2) * 0.25] * 15)
+    members = consistent_cluster(pts, covs, np.arange(15.0), 0.05, 0.999)
+    assert len(members) == 8
+    np.testing.assert_allclose(pts[members].mean(axis=0), [50.0, -20.0], atol=0.5)
+    assert consistent_cluster(np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0), 0.1,
+                              0.99) == []
 
 
 def test_consistent_fixes_are_fused_and_decorrelated():

@@ -1,0 +1,42 @@
+"""One short closed loop on a simulated world: the filter is never worse than VIO, and honest."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bevrender_ros.calibration import load_cameras
+from bevrender_ros.filtering import FilterConfig
+from bevrender_ros.images import decode_any
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
+from bevrender_ros.maps import load_map
+from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from bevrender_ros.registration import MatcherConfig
+from bevrender_ros.renderers import make_renderer
+
+
+def test_filtered_pose_is_no_worse_than_vio_and_its_covariance_is_honest(tiny_world):
+    cameras = load_cameras(tiny_world / 'cameras.yaml')
+    geo_map = load_map(tiny_world / 'map.tif')
+    loc = Localizer(geo_map, make_renderer('ipm', cameras), MatcherConfig(), FilterConfig(),
+                    overlap_search=False)
+    truth = read_truth(tiny_world / 'bag')
+    correction = None
+    vio_err, filt_err, nees, states = [], [], [], []
+    for frame in read_frames(tiny_world / 'bag', RecordingTopics.for_rig(cameras)):
+        gt = truth.lookup(frame.stamp_ns)
+        if gt is None:
+            continue
+        if correction is None:
+            correction = gt @ frame.odom_pose.inverse()
+            loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
+        result = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
+                                    frame.odom_pose)
+        vio_err.append((correction @ frame.odom_pose).distance_to(gt))
+        e = np.array([result.filtered.x - gt.x, result.filtered.y - gt.y])
+        filt_err.append(float(np.hypot(*e)))
+        nees.append(float(e @ np.linalg.solve(result.filtered_covariance[:2, :2], e)))
+        states.append(result.state)
+    assert len(filt_err) >= 30
+    assert np.mean(filt_err) <= np.mean(vio_err) + 0.2, (np.mean(filt_err), np.mean(vio_err))
+    assert np.mean(nees) <= 6.0 and np.mean(np.array(nees) <= 13.8) >= 0.9, nees
+    assert 'lost' not in states, states
