@@ -6,10 +6,11 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
 * **Decorrelation.** Consecutive fixes share most of their evidence: a BEV of ~51 m moves about
   1 m per frame, and a fused NCC surface (``fusion_frames`` N) holds the last N frames. The
   filter treats its measurements as independent, so each fix's covariance is inflated, for the
-  update only, by ``max(N / frames since the last used fix, correlation_m / metres since the
-  last used fix)`` (at least 1, at most ``max_inflation``): over one correlation length the
-  filter receives about one fix's worth of information, however many frames repeat it. The
-  gate still uses the honest (uninflated) covariance.
+  update only, by ``max(N / 2 / frames since the last used fix, correlation_m / metres since
+  the last used fix)``, at least 1, at most ``max_inflation`` (fused surfaces N / 2 frames
+  apart count as independent, as below): over one correlation length the filter receives
+  about one fix's worth of information, however many frames repeat it. The gate still uses
+  the honest (uninflated) covariance.
 * **Sequence consistency.** Each fix that passed the per-frame gates implies a correction
   ``T_map_odom``; with a good VIO, the fixes of the last ``window_m`` metres imply the same one
   up to their covariance and the VIO drift between them. The window's chi-square spread about
@@ -25,8 +26,9 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   deviation exceeds ``lost_sigma_m``). While lost, no fix reaches the filter (a run of
   confident wrong fixes cannot drag it), the localizer widens the search
   (``lost_search_m``), and ``reacquire_fixes`` mutually consistent fixes, spread over at
-  least ``reacquire_min_distance_m`` and each at least N frames after the previous one
-  (independent evidence, not one fused peak repeated), reset the filter to their
+  least ``reacquire_min_distance_m`` and each at least N / 2 frames after the previous one
+  (mostly independent evidence, not one fused peak repeated: the exponential fusion weighs
+  frames N / 2 back by about 0.6), reset the filter to their
   correction: ``lost -> localizing``.
 
 ROS-free; :class:`bevrender_ros.localizer.Localizer` uses one, ``bench/calibrate_covariance.py``
@@ -71,6 +73,9 @@ class SupervisorConfig:
         lost_search_m: side of the search region while lost (m).
         reacquire_fixes: mutually consistent fixes needed to re-acquire.
         reacquire_min_distance_m: travel those fixes must span (m).
+        min_agree_share: share of the candidate fixes (rejected ones for lost, the window's
+            for re-acquisition) that the agreeing cluster must hold: random wrong fixes also
+            form small clusters by chance (a few of a hundred), a real place most of them.
     """
 
     fusion_frames: float = 1.0
@@ -88,6 +93,7 @@ class SupervisorConfig:
     lost_search_m: float = 400.0
     reacquire_fixes: int = 4
     reacquire_min_distance_m: float = 15.0
+    min_agree_share: float = 0.34
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -96,6 +102,9 @@ class SupervisorConfig:
                     value > 0 and math.isfinite(value)):
                 raise ValueError(f'SupervisorConfig.{f.name}: expected a positive number, '
                                  f'got {value!r}')
+        if not self.min_agree_share <= 1.0:
+            raise ValueError('SupervisorConfig.min_agree_share: expected a number in (0, 1], '
+                             f'got {self.min_agree_share!r}')
         if not self.consistency_probability < 1.0:
             raise ValueError('SupervisorConfig.consistency_probability: expected a number in '
                              f'(0, 1), got {self.consistency_probability!r}')
@@ -361,7 +370,7 @@ class FixSupervisor:
             return 1.0
         frames = max(1, self._frame - self._last_used_frame)
         dist = self._travel_m - self._last_used_travel
-        k = max(1.0, cfg.fusion_frames / frames,
+        k = max(1.0, 0.5 * cfg.fusion_frames / frames,
                 cfg.correlation_m / dist if dist > 1e-6 else cfg.max_inflation)
         return float(min(k, cfg.max_inflation))
 
@@ -384,9 +393,9 @@ class FixSupervisor:
     def _independent(self, spacing_m: float = 0.0, evidence: list[_Evidence] | None = None
                      ) -> list[_Evidence]:
         """Of ``evidence`` (default: the window; oldest first), the fixes at least
-        ``fusion_frames`` frames and ``spacing_m`` metres apart, newest first."""
+        ``fusion_frames / 2`` frames and ``spacing_m`` metres apart, newest first."""
         out: list[_Evidence] = []
-        gap = max(1, int(math.ceil(self.config.fusion_frames)))
+        gap = max(1, int(math.ceil(self.config.fusion_frames / 2)))
         for ev in reversed(list(self._window) if evidence is None else evidence):
             if not out or (out[-1].frame - ev.frame >= gap
                            and out[-1].travel_m - ev.travel_m >= spacing_m):
@@ -404,6 +413,8 @@ class FixSupervisor:
         travel = np.array([e.travel_m for e in evidence])
         members = consistent_cluster(pts, covs, travel, self.filter.config.drift_xy_per_sqrt_m,
                                      self.config.consistency_probability)
+        if len(members) < self.config.min_agree_share * len(evidence):
+            return []
         chosen = self._independent(spacing_m, [evidence[k] for k in members])
         return chosen[:count] if len(chosen) >= count else []
 

@@ -125,7 +125,13 @@ class MatcherConfig:
         cov_window_m: half-side of the square around the peak over which the softmax
             covariance is taken (m); 0 = the whole surface. A window gives the precision of
             the peak *if it is the right one*; competing peaks elsewhere are then the gates'
-            and the integrity supervisor's business, not a wide Gaussian's.
+            and the integrity supervisor's business, not a wide Gaussian's. 5 m: per-frame
+            IPM fixes within 5 m of the truth on the validation world (offroad 107) have a
+            NEES mean of 1.4 with it, against a whole-surface covariance 30 times too large.
+        fused_cov_scale: a further factor on the standard deviations when the surface was
+            fused over frames (``fusion_frames`` > 1): the mean of the surfaces locates the
+            peak better than its width says (calibrated with ``bench/calibrate_covariance.py``
+            on the validation worlds).
     """
 
     search_m: float = 200.0
@@ -149,7 +155,8 @@ class MatcherConfig:
     keep_surface: bool = False
     fft_workers: int = 1
     cov_scale: float = 1.0
-    cov_window_m: float = 0.0
+    cov_window_m: float = 5.0
+    fused_cov_scale: float = 0.7
 
     def __post_init__(self) -> None:
         method = str(self.method).lower().removeprefix('tm_')
@@ -177,6 +184,7 @@ class MatcherConfig:
         _check(self, 'cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'cov_window_m', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
+        _check(self, 'fused_cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
         _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
@@ -465,8 +473,8 @@ class MapMatcher:
 
         pose = self._cell_pose(peak.peak, best.offset, dyaw, prior, size_t)
 
-        cov = to_map_covariance(peak.cov_px * res_map ** 2, prior.yaw, cfg.min_sigma_m,
-                                cfg.cov_scale)
+        scale = cfg.cov_scale * (cfg.fused_cov_scale if fusion is not None else 1.0)
+        cov = to_map_covariance(peak.cov_px * res_map ** 2, prior.yaw, cfg.min_sigma_m, scale)
 
         reasons = list(peak.reasons)
         reasons += peak_reasons(best.score, peak.psr, peak.peak_ratio, cfg.score_threshold,

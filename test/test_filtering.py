@@ -168,7 +168,7 @@ def test_yaw_drift_turns_the_correction_about_the_vehicle():
     g.predict(SE2(0.0, 0.0, 0.0))
     g.predict(SE2(100.0, 0.0, 0.0))
     assert g.pose_covariance(SE2(100.0, 0.0, 0.0))[0, 0] == pytest.approx(
-        1e-6 + 0.05 ** 2 * 100.0, rel=1e-3)
+        1e-6 + FilterConfig().drift_xy_per_sqrt_m ** 2 * 100.0, rel=1e-3)
 
 
 def test_first_fix_initialises():

@@ -73,8 +73,8 @@ def test_consistent_fixes_are_fused_and_decorrelated():
     rng = np.random.default_rng(0)
     states, fused, *_ = drive(sup, 40, lambda k, t: t @ SE2(*rng.normal(0, 1, 2), 0.0))
     assert sum(fused) >= 38 and states[-1] == 'localizing'
-    # Fixes every frame of surfaces fused over 10 frames: each weighs a tenth.
-    assert sup.last_inflation == pytest.approx(10.0)
+    # Fixes every frame of surfaces fused over 10 frames: each weighs a fifth (N / 2).
+    assert sup.last_inflation == pytest.approx(5.0)
 
 
 def test_fixes_that_disagree_with_vio_motion_are_rejected_as_a_whole():

@@ -273,8 +273,13 @@ def test_peak_ratio_gate_on_repetitive_terrain():
     r = MapMatcher(gmap, MatcherConfig(search_m=100.0, min_peak_ratio=1.1)).register(
         *bev_at(gmap, true), SE2(108.0, 117.0, 0.0))
     assert 'ambiguous' in r.reasons
-    # A competing peak far away inflates the covariance.
-    assert np.linalg.eigvalsh(r.covariance).max() > 10.0
+    # The default covariance is the peak's own precision (the gate flags the ambiguity);
+    # over the whole surface, a competing peak far away inflates it.
+    assert np.linalg.eigvalsh(r.covariance).max() < 1.0
+    whole = MapMatcher(gmap, MatcherConfig(search_m=100.0, min_peak_ratio=1.1,
+                                           cov_window_m=0.0)).register(
+        *bev_at(gmap, true), SE2(108.0, 117.0, 0.0))
+    assert np.linalg.eigvalsh(whole.covariance).max() > 10.0
 
 
 def test_keep_surface(geo_map):
