@@ -15,6 +15,9 @@ NEES mean 2; then replays the ROS-free fix supervisor + correction filter
 (:class:`bevrender_ros.integrity.FixSupervisor`, the localizer's own) over the recorded fixes
 and reports filtered APE against VIO alone and the filtered pose's NEES.
 
+``closed-loop``: the localizer with its filter, as the node runs it: APE and NEES of the
+published fixes and of the filtered pose, and the integrity states.
+
 Usage (validation worlds only: offroad seeds 107 and 130-139)::
 
     python bench/calibrate_covariance.py record --world /work/cache/trust/offroad-107 \
@@ -128,6 +131,52 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
                               'fusion_frames': settings.matcher.fusion_frames,
                               'seconds': time.perf_counter() - t0}))
     print(f'{out}: {len(rows["stamp_ns"])} frames in {time.perf_counter() - t0:.0f} s')
+
+
+def closed_loop(world: Path, params: Path, max_frames: int | None = None) -> dict[str, Any]:
+    """Run ``params``' localizer with its filter over ``world``: APE and NEES of the published
+    fixes and the filtered pose against ground truth, the states, VIO alone beside it."""
+    from bevrender_ros.calibration import load_cameras
+    from bevrender_ros.pipeline import build_localizer
+    from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+    from bevrender_ros.params import settings_from_values
+
+    values = yaml.safe_load(params.read_text())['localizer']['ros__parameters']
+    settings = settings_from_values(dict(values, map_path=str(world / 'map.tif'),
+                                         cameras_file=str(world / 'cameras.yaml')))
+    loc, _ = build_localizer(settings)
+    truth = read_truth(world / 'bag')
+    correction = None
+    vio_e, filt_e, filt_n, fix_e, fix_n, states = [], [], [], [], [], []
+    frames = read_frames(world / 'bag', RecordingTopics.for_rig(load_cameras(world /
+                                                                             'cameras.yaml')))
+    for i, frame in enumerate(frames):
+        if max_frames is not None and i >= max_frames:
+            break
+        gt = truth.lookup(frame.stamp_ns)
+        if gt is None:
+            continue
+        if correction is None:
+            correction = gt @ frame.odom_pose.inverse()
+            loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
+        res = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
+                                 frame.odom_pose)
+        vio_e.append((correction @ frame.odom_pose).distance_to(gt))
+        e = np.array([res.filtered.x - gt.x, res.filtered.y - gt.y])
+        filt_e.append(float(np.hypot(*e)))
+        filt_n.append(float(nees(e[None], res.filtered_covariance[None, :2, :2])[0]))
+        if res.fix is not None:
+            fe = np.array([res.fix.x - gt.x, res.fix.y - gt.y])
+            fix_e.append(float(np.hypot(*fe)))
+            fix_n.append(float(nees(fe[None], res.fix_covariance[None, :2, :2])[0]))
+        states.append(res.state)
+    fe_arr = np.array(filt_e)
+    return {'world': world.name, 'params': str(params), 'frames': len(filt_e),
+            'vio_ape_m': float(np.mean(vio_e)), 'filtered_ape_m': float(fe_arr.mean()),
+            'filtered_max_m': float(fe_arr.max()), 'filtered_nees': nees_summary(filt_n),
+            'fixes': len(fix_e), 'fix_ape_m': float(np.mean(fix_e)) if fix_e else None,
+            'fix_nees': nees_summary(fix_n),
+            'states': {k: states.count(k) for k in sorted(set(states))}}
 
 
 # --- report ------------------------------------------------------------------------------------
@@ -247,6 +296,11 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument('--max-frames', type=int)
     r.add_argument('--matcher', type=json.loads, default={},
                    help='MatcherConfig overrides as JSON (e.g. a covariance model to study)')
+    c = sub.add_parser('closed-loop')
+    c.add_argument('--world', type=Path, required=True, action='append')
+    c.add_argument('--params', type=Path, required=True)
+    c.add_argument('--max-frames', type=int)
+    c.add_argument('--json', type=Path)
     p = sub.add_parser('report')
     p.add_argument('recordings', type=Path, nargs='+')
     p.add_argument('--cov-scale', type=float, default=1.0,
@@ -259,6 +313,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.cmd == 'record':
         record(args.world, args.params, args.out, args.max_frames, args.matcher)
+        return 0
+    if args.cmd == 'closed-loop':
+        runs = []
+        for world in args.world:
+            runs.append(closed_loop(world, args.params, args.max_frames))
+            print(json.dumps(runs[-1]), flush=True)
+        if args.json:
+            args.json.write_text(json.dumps(runs, indent=1) + '\n')
         return 0
     result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
                     args.cov_scale)
