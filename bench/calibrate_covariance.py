@@ -198,9 +198,19 @@ def fix_errors(rec: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return err, np.column_stack([fwd, left])
 
 
+def rescale(covs: np.ndarray, scale: float, min_sigma: float) -> np.ndarray:
+    """``(N, 2, 2)`` covariances with standard deviations times ``scale`` and each principal
+    standard deviation floored at ``min_sigma`` (m), as the matcher does."""
+    vals, vecs = np.linalg.eigh(np.nan_to_num(covs, nan=1.0) * scale ** 2)
+    vals = np.maximum(vals, min_sigma ** 2)
+    out = np.einsum('nij,nj,nkj->nik', vecs, vals, vecs)
+    out[~np.isfinite(covs).all(axis=(1, 2))] = np.nan
+    return out
+
+
 def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
-           supervisor_kw: dict[str, Any] | None = None, cov_scale: float = 1.0
-           ) -> dict[str, Any]:
+           supervisor_kw: dict[str, Any] | None = None, cov_scale: float = 1.0,
+           min_sigma: float = 0.5) -> dict[str, Any]:
     """Replay the localizer's fix supervisor and filter over a recording's peaks.
 
     ``cov_scale`` rescales the recorded covariances (standard-deviation factor) before use.
@@ -216,6 +226,7 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
     o0 = SE2(*rec['odom'][0])
     sup.set_pose(t0, o0, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
     filtered, covs, states, fused, reasons = [], [], [], [], []
+    rec_cov = rescale(rec['cov'], cov_scale, min_sigma)
     last = None
     for i in range(len(rec['stamp_ns'])):
         odom = SE2(*rec['odom'][i])
@@ -224,7 +235,7 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
         last = stamp
         sup.predict(odom, dt)
         if rec['peak_ok'][i]:
-            cov = rec['cov'][i] * cov_scale ** 2
+            cov = rec_cov[i]
             fix = SE2(*rec['peak'][i])
             # The matcher's prior gates, against the closed loop's prior (off while lost).
             prior = sup.filter.map_pose(odom)
@@ -247,15 +258,15 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
 
 
 def report(paths: list[Path], filter_config: FilterConfig, supervisor_kw: dict[str, Any],
-           cov_scale: float) -> dict[str, Any]:
+           cov_scale: float, min_sigma: float = 0.5) -> dict[str, Any]:
     """Per recording: fix NEES and bias, replayed filtered APE / NEES; and the pooled fit."""
     out: dict[str, Any] = {'worlds': {}}
     pooled_nees = []
     for path in paths:
         rec = load(path)
         err, err_v = fix_errors(rec)
-        cov = rec['cov'] * cov_scale ** 2
-        rep = replay(rec, filter_config, supervisor_kw, cov_scale)
+        cov = rescale(rec['cov'], cov_scale, min_sigma)
+        rep = replay(rec, filter_config, supervisor_kw, cov_scale, min_sigma)
         ok = rep['fused']  # the published fixes
         n = nees(err[ok], cov[ok])
         pooled_nees.append(n)
@@ -305,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('recordings', type=Path, nargs='+')
     p.add_argument('--cov-scale', type=float, default=1.0,
                    help='extra factor on the recorded standard deviations')
+    p.add_argument('--min-sigma', type=float, default=0.5,
+                   help='floor of the principal standard deviations (m)')
     p.add_argument('--filter', type=json.loads, default={},
                    help='FilterConfig overrides as JSON')
     p.add_argument('--supervisor', type=json.loads, default={},
@@ -323,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
             args.json.write_text(json.dumps(runs, indent=1) + '\n')
         return 0
     result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
-                    args.cov_scale)
+                    args.cov_scale, args.min_sigma)
     text = json.dumps(result, indent=1)
     print(text)
     if args.json:

@@ -66,10 +66,11 @@ class FilterConfig:
         robust_k: scale of the robust loss in Mahalanobis units (sigmas): fixes beyond it are
             down-weighted (Huber: weight ``k / d``; Cauchy: ``1 / (1 + d^2 / k^2)``).
         drift_xy_per_sqrt_m: VIO position random walk per metre travelled, along each axis
-            (m / sqrt(m)); 0.15 gives 1.5 m after 100 m. Calibrated on the validation worlds
-            (``bench/calibrate_covariance.py``): the simulated VIO's error grows by 0.06-0.12
-            m / sqrt(m) between 5 and 100 m (a 1-3 % scale error and a random walk), and the
-            filtered pose's NEES stays consistent with it.
+            (m / sqrt(m)); 0.25 gives 2.5 m after 100 m. Calibrated on the validation worlds
+            offroad 107 and 130 (``bench/calibrate_covariance.py``): the simulated VIO's error
+            grows by 0.06-0.12 m / sqrt(m) between 5 and 100 m (a 1-3 % scale error and a
+            random walk), but a scale error is not a random walk: with 0.25 the filtered
+            pose's NEES stays at or below 2.6 (the IPM and network configurations).
         drift_yaw_per_sqrt_m: VIO heading random walk per metre travelled (rad / sqrt(m)).
         drift_xy_per_sqrt_s: VIO position random walk per second (m / sqrt(s)), also at rest.
         drift_yaw_per_sqrt_s: VIO heading random walk per second (rad / sqrt(s)).
@@ -80,7 +81,7 @@ class FilterConfig:
     gate_probability: float = 0.999
     robust: str = 'huber'
     robust_k: float = 2.0
-    drift_xy_per_sqrt_m: float = 0.15
+    drift_xy_per_sqrt_m: float = 0.25
     drift_yaw_per_sqrt_m: float = 0.002
     drift_xy_per_sqrt_s: float = 0.01
     drift_yaw_per_sqrt_s: float = 0.0005

@@ -79,7 +79,7 @@ class SupervisorConfig:
     """
 
     fusion_frames: float = 1.0
-    correlation_m: float = 10.0
+    correlation_m: float = 20.0
     max_inflation: float = 100.0
     window_m: float = 100.0
     window_fixes: int = 400

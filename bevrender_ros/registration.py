@@ -121,17 +121,21 @@ class MatcherConfig:
             IPM path unchanged; paired A/B, 2026-12-14).
         cov_scale: factor on the standard deviations of the softmax covariance before the
             ``min_sigma_m`` floor (dimensionless): the calibration that makes the fixes' NEES
-            consistent (``bench/calibrate_covariance.py``).
+            consistent (``bench/calibrate_covariance.py``; 1.5: published IPM fixes on the
+            validation worlds offroad 107 and 130 have a pooled NEES mean of 1.8, 93 % inside
+            the 95 % bound).
         cov_window_m: half-side of the square around the peak over which the softmax
             covariance is taken (m); 0 = the whole surface. A window gives the precision of
             the peak *if it is the right one*; competing peaks elsewhere are then the gates'
-            and the integrity supervisor's business, not a wide Gaussian's. 5 m: per-frame
-            IPM fixes within 5 m of the truth on the validation world (offroad 107) have a
-            NEES mean of 1.4 with it, against a whole-surface covariance 30 times too large.
+            and the integrity supervisor's business, not a wide Gaussian's (5 m; over the
+            whole surface, the covariance of right IPM fixes on the validation world offroad
+            107 was about 30 times too large).
         fused_cov_scale: a further factor on the standard deviations when the surface was
             fused over frames (``fusion_frames`` > 1): the mean of the surfaces locates the
-            peak better than its width says (calibrated with ``bench/calibrate_covariance.py``
-            on the validation worlds).
+            peak better than its width says (0.47, i.e. 0.7 in all with ``cov_scale`` 1.5:
+            the network's fixes fused over 20 frames on the validation worlds offroad 107 and
+            130 have a pooled NEES mean of 1.5, 97 % inside the 95 % bound;
+            ``bench/calibrate_covariance.py``).
     """
 
     search_m: float = 200.0
@@ -154,9 +158,9 @@ class MatcherConfig:
     fusion_frames: float = 1.0
     keep_surface: bool = False
     fft_workers: int = 1
-    cov_scale: float = 1.0
+    cov_scale: float = 1.5
     cov_window_m: float = 5.0
-    fused_cov_scale: float = 0.7
+    fused_cov_scale: float = 0.47
 
     def __post_init__(self) -> None:
         method = str(self.method).lower().removeprefix('tm_')
