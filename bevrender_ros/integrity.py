@@ -404,19 +404,21 @@ class FixSupervisor:
 
     def _agreeing(self, evidence: list[_Evidence], count: int, spacing_m: float
                   ) -> list[_Evidence]:
-        """The newest ``count`` independent, ``spacing_m``-spaced fixes of the largest
-        mutually consistent cluster in ``evidence`` (empty when there are fewer)."""
-        if len(evidence) < count:
+        """The newest ``count`` fixes of the largest mutually consistent cluster among the
+        independent, ``spacing_m``-spaced fixes of ``evidence`` (empty when there are fewer, or
+        when the cluster holds less than ``min_agree_share`` of them). Thinning first bounds
+        the pairwise test to ``window_m / spacing_m`` fixes."""
+        cand = self._independent(spacing_m, evidence)  # newest first
+        if len(cand) < count:
             return []
-        pts = np.array([e.correction_xy for e in evidence])
-        covs = np.array([e.cov for e in evidence])
-        travel = np.array([e.travel_m for e in evidence])
+        pts = np.array([e.correction_xy for e in cand])
+        covs = np.array([e.cov for e in cand])
+        travel = np.array([e.travel_m for e in cand])
         members = consistent_cluster(pts, covs, travel, self.filter.config.drift_xy_per_sqrt_m,
                                      self.config.consistency_probability)
-        if len(members) < self.config.min_agree_share * len(evidence):
+        if len(members) < max(count, self.config.min_agree_share * len(cand)):
             return []
-        chosen = self._independent(spacing_m, [evidence[k] for k in members])
-        return chosen[:count] if len(chosen) >= count else []
+        return [cand[k] for k in members[:count]]
 
     def _try_reacquire(self) -> bool:
         cfg = self.config
