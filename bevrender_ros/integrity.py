@@ -21,15 +21,18 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
 * **States.** ``localizing``: a fix was fused within the last ``degraded_after_m`` metres and
   the filtered position's standard deviation is below ``degraded_sigma_m``. ``degraded``: no
   recent fused fix, or an uncertain filter; the pose is VIO carried by the last correction.
-  ``lost``: ``lost_after`` consecutive quality fixes, spread over at least
-  ``lost_min_distance_m``, disagreed with the filter (or the filtered position's standard
-  deviation exceeds ``lost_sigma_m``). While lost, no fix reaches the filter (a run of
-  confident wrong fixes cannot drag it), the localizer widens the search
-  (``lost_search_m``), and ``reacquire_fixes`` mutually consistent fixes, spread over at
-  least ``reacquire_min_distance_m`` and each at least N / 2 frames after the previous one
-  (mostly independent evidence, not one fused peak repeated: the exponential fusion weighs
-  frames N / 2 back by about 0.6), reset the filter to their
-  correction: ``lost -> localizing``.
+  ``lost``: ``lost_after`` quality fixes rejected since the last fused one agree with each
+  other (:func:`consistent_cluster`, at least ``min_agree_share`` of the rejected ones,
+  spread over ``lost_min_distance_m``): the map consistently says the vehicle is elsewhere;
+  or ``lost_after_m`` without a fused fix; or the filtered position's standard deviation
+  exceeds ``lost_sigma_m``. While lost, no fix reaches the filter (a run of confident wrong
+  fixes cannot drag it), the localizer widens the search (``lost_search_m``) and restarts
+  the surface fusion, and ``reacquire_fixes`` mutually consistent fixes (a share of the
+  window as above), spread over ``reacquire_min_distance_m`` and each at least N / 2 frames
+  after the previous one (mostly independent evidence, not one fused peak repeated: the
+  exponential fusion weighs frames N / 2 back by about 0.6), reset the filter to their
+  correction: ``lost -> localizing``. Lost only for want of fixes, a fix that passes the
+  filter's gate also ends it.
 
 ROS-free; :class:`bevrender_ros.localizer.Localizer` uses one, ``bench/calibrate_covariance.py``
 replays one over recorded fixes. Poses: fixes ``T_map_base``, odometry ``T_odom_base``.
