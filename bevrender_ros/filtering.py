@@ -66,7 +66,11 @@ class FilterConfig:
         robust_k: scale of the robust loss in Mahalanobis units (sigmas): fixes beyond it are
             down-weighted (Huber: weight ``k / d``; Cauchy: ``1 / (1 + d^2 / k^2)``).
         drift_xy_per_sqrt_m: VIO position random walk per metre travelled, along each axis
-            (m / sqrt(m)); 0.05 gives 0.5 m after 100 m.
+            (m / sqrt(m)); 0.25 gives 2.5 m after 100 m. Calibrated on the validation worlds
+            offroad 107 and 130 (``bench/calibrate_covariance.py``): the simulated VIO's error
+            grows by 0.06-0.12 m / sqrt(m) between 5 and 100 m (a 1-3 % scale error and a
+            random walk), but a scale error is not a random walk: with 0.25 the filtered
+            pose's NEES stays at or below 2.6 (the IPM and network configurations).
         drift_yaw_per_sqrt_m: VIO heading random walk per metre travelled (rad / sqrt(m)).
         drift_xy_per_sqrt_s: VIO position random walk per second (m / sqrt(s)), also at rest.
         drift_yaw_per_sqrt_s: VIO heading random walk per second (rad / sqrt(s)).
@@ -77,7 +81,7 @@ class FilterConfig:
     gate_probability: float = 0.999
     robust: str = 'huber'
     robust_k: float = 2.0
-    drift_xy_per_sqrt_m: float = 0.05
+    drift_xy_per_sqrt_m: float = 0.25
     drift_yaw_per_sqrt_m: float = 0.002
     drift_xy_per_sqrt_s: float = 0.01
     drift_yaw_per_sqrt_s: float = 0.0005
@@ -217,7 +221,8 @@ class CorrectionFilter:
         q = np.diag([var_xy, var_xy, var_yaw])
         self._p = self._p + lmat @ q @ lmat.T
 
-    def update(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2) -> bool:
+    def update(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2,
+               inflation: float = 1.0) -> bool:
         """Fuse one fix; returns whether it passed the gate.
 
         Args:
@@ -226,6 +231,9 @@ class CorrectionFilter:
                 is the prior's without a yaw search) or ``(3, 3)`` (x, y, yaw) covariance; a
                 heading variance above :data:`UNMEASURED_YAW_ABOVE` (or inf) counts as 2x2.
             odom_pose: ``T_odom_base`` at the fix's stamp; :meth:`predict` runs to it first.
+            inflation: factor (>= 1) on ``fix_cov`` in the update only, not in the gate: a fix
+                that shares evidence with earlier ones (:mod:`bevrender_ros.integrity`) is
+                gated with its honest covariance and fused as the weaker measurement it is.
 
         The first fix of an uninitialised filter initialises it (and is accepted).
         """
@@ -235,6 +243,8 @@ class CorrectionFilter:
         if cov.shape not in ((2, 2), (3, 3)) or not np.all(np.isfinite(cov)):
             raise ValueError(f'fix covariance must be a finite (2, 2) or (3, 3) array, got '
                              f'{cov.tolist() if cov.size <= 9 else cov.shape}')
+        if not (inflation >= 1.0 and math.isfinite(inflation)):
+            raise ValueError(f'inflation must be a finite number >= 1, got {inflation!r}')
         if not self._initialized:
             self.reset_from_pose(fix_pose, cov, odom_pose)
             self.n_accepted = 1
@@ -252,7 +262,7 @@ class CorrectionFilter:
             self.n_rejected += 1
             return False
         weight = self._robust_weight(math.sqrt(d2))
-        r = cov / weight
+        r = cov * (inflation / weight)
         s = h @ self._p @ h.T + r
         k = np.linalg.solve(s, h @ self._p).T  # P H^T S^-1 (S, P symmetric)
         self._c = self._c + k @ innov

@@ -1,0 +1,477 @@
+"""Integrity of the closed loop: which fixes reach the filter, and whether the localizer is lost.
+
+Between the matcher's per-frame gates and the correction filter sits a :class:`FixSupervisor`.
+It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per frame:
+
+* **Decorrelation.** Consecutive fixes share most of their evidence: a BEV of ~51 m moves about
+  1 m per frame, and a fused NCC surface (``fusion_frames`` N) holds the last N frames. The
+  filter treats its measurements as independent, so each fix's covariance is inflated, for the
+  update only, by ``max(N / 2 / frames since the last used fix, correlation_m / metres since
+  the last used fix)``, at least 1, at most ``max_inflation`` (fused surfaces N / 2 frames
+  apart count as independent, as below): over one correlation length the filter receives
+  about one fix's worth of information, however many frames repeat it. The gate still uses
+  the honest (uninflated) covariance.
+* **Sequence consistency.** Each fix that passed the per-frame gates implies a correction
+  ``T_map_odom``; with a good VIO, the fixes of the last ``window_m`` metres imply the same one
+  up to their covariance and the VIO drift between them. The window's chi-square spread about
+  its weighted mean is tested (probability ``consistency_probability``); a window that fails
+  is rejected as a whole and cleared (reason ``'inconsistent_sequence'``).
+* **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
+  under the honest covariance (``FilterConfig.gate_probability``).
+* **States.** ``localizing``: a fix was fused within the last ``degraded_after_m`` metres and
+  the filtered position's standard deviation is below ``degraded_sigma_m``. ``degraded``: no
+  recent fused fix, or an uncertain filter; the pose is VIO carried by the last correction.
+  ``lost``: ``lost_after`` quality fixes rejected since the last fused one agree with each
+  other (:func:`consistent_cluster`, at least ``min_agree_share`` of the rejected ones,
+  spread over ``lost_min_distance_m``): the map consistently says the vehicle is elsewhere;
+  or ``lost_after_m`` without a fused fix; or the filtered position's standard deviation
+  exceeds ``lost_sigma_m``. While lost, no fix reaches the filter (a run of confident wrong
+  fixes cannot drag it), the localizer widens the search (``lost_search_m``) and restarts
+  the surface fusion, and ``reacquire_fixes`` mutually consistent fixes (a share of the
+  window as above), spread over ``reacquire_min_distance_m`` and each at least N / 2 frames
+  after the previous one (mostly independent evidence, not one fused peak repeated: the
+  exponential fusion weighs frames N / 2 back by about 0.6), reset the filter to their
+  correction: ``lost -> localizing``. Lost only for want of fixes, a fix that passes the
+  filter's gate also ends it.
+
+ROS-free; :class:`bevrender_ros.localizer.Localizer` uses one, ``bench/calibrate_covariance.py``
+replays one over recorded fixes. Poses: fixes ``T_map_base``, odometry ``T_odom_base``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, fields
+import math
+from typing import Any
+
+import numpy as np
+
+from bevrender_ros.filtering import chi2_quantile, CorrectionFilter, FilterConfig
+from bevrender_ros.geometry import SE2
+
+#: Localizer states, from best to worst.
+STATES = ('localizing', 'degraded', 'lost')
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Settings of :class:`FixSupervisor` (lengths in m). See the module docstring.
+
+    Attributes:
+        fusion_frames: effective frames in each fused NCC surface (the matcher's; 1 = none).
+        correlation_m: travel over which fixes of the same terrain count as one (m).
+        max_inflation: cap of the covariance inflation factor.
+        window_m: travel covered by the sequence-consistency window (m).
+        window_fixes: fixes kept in the window at most.
+        consistency_probability: chi-square probability of the window's consistency test.
+        degraded_after_m: travel without a fused fix after which the state is degraded (m).
+        degraded_sigma_m: filtered position standard deviation (largest axis) above which the
+            state is degraded (m).
+        lost_after: consecutive quality fixes rejected by the filter's gate before lost.
+        lost_min_distance_m: travel those rejections must span (m).
+        lost_sigma_m: filtered position standard deviation above which the state is lost (m).
+        lost_after_m: travel without a fused fix after which the state is lost (m): the
+            estimate may have left the search region, so the search widens.
+        lost_search_m: side of the search region while lost (m).
+        reacquire_fixes: mutually consistent fixes needed to re-acquire.
+        reacquire_min_distance_m: travel those fixes must span (m).
+        min_agree_share: share of the candidate fixes (rejected ones for lost, the window's
+            for re-acquisition) that the agreeing cluster must hold: random wrong fixes also
+            form small clusters by chance (a few of a hundred), a real place most of them.
+    """
+
+    fusion_frames: float = 1.0
+    correlation_m: float = 20.0
+    max_inflation: float = 100.0
+    window_m: float = 100.0
+    window_fixes: int = 400
+    consistency_probability: float = 0.999
+    degraded_after_m: float = 60.0
+    degraded_sigma_m: float = 10.0
+    lost_after: int = 6
+    lost_min_distance_m: float = 15.0
+    lost_sigma_m: float = 40.0
+    lost_after_m: float = 200.0
+    lost_search_m: float = 400.0
+    reacquire_fixes: int = 4
+    reacquire_min_distance_m: float = 15.0
+    min_agree_share: float = 0.34
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    value > 0 and math.isfinite(value)):
+                raise ValueError(f'SupervisorConfig.{f.name}: expected a positive number, '
+                                 f'got {value!r}')
+        if not self.min_agree_share <= 1.0:
+            raise ValueError('SupervisorConfig.min_agree_share: expected a number in (0, 1], '
+                             f'got {self.min_agree_share!r}')
+        if not self.consistency_probability < 1.0:
+            raise ValueError('SupervisorConfig.consistency_probability: expected a number in '
+                             f'(0, 1), got {self.consistency_probability!r}')
+        for name in ('window_fixes', 'lost_after', 'reacquire_fixes'):
+            if not isinstance(getattr(self, name), int):
+                raise ValueError(f'SupervisorConfig.{name}: expected an integer, '
+                                 f'got {getattr(self, name)!r}')
+        if self.fusion_frames < 1 or self.max_inflation < 1:
+            raise ValueError('SupervisorConfig.fusion_frames and max_inflation must be >= 1')
+        if self.reacquire_fixes < 2:
+            raise ValueError('SupervisorConfig.reacquire_fixes: expected at least 2')
+
+    @staticmethod
+    def from_dict(values: dict[str, Any]) -> SupervisorConfig:
+        """Build from a plain dict; unknown keys raise ``ValueError``."""
+        known = {f.name for f in fields(SupervisorConfig)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f'unknown supervisor keys {unknown}; expected some of '
+                             f'{sorted(known)}')
+        return SupervisorConfig(**values)
+
+
+@dataclass(frozen=True)
+class _Evidence:
+    """One quality fix in the consistency window."""
+
+    correction_xy: np.ndarray   # (2,) implied T_map_odom translation at the filter's yaw (m)
+    cov: np.ndarray             # (2, 2) honest fix covariance (m^2)
+    travel_m: float             # odometer reading at the fix (m)
+    frame: int                  # frame counter at the fix
+
+
+def implied_correction(fix: SE2, odom: SE2, yaw: float) -> np.ndarray:
+    """Translation of the ``T_map_odom`` that puts ``odom`` at ``fix``'s position, with the
+    correction's heading ``yaw`` (rad): ``fix_xy - R(yaw) odom_xy`` (m)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([fix.x - (c * odom.x - s * odom.y), fix.y - (s * odom.x + c * odom.y)])
+
+
+def window_consistency(points: np.ndarray, covs: np.ndarray, drift_var: np.ndarray
+                       ) -> tuple[float, int, np.ndarray, np.ndarray]:
+    """Chi-square spread of implied corrections about their weighted mean.
+
+    Args:
+        points: ``(K, 2)`` implied correction translations (m).
+        covs: ``(K, 2, 2)`` their covariances (m^2).
+        drift_var: ``(K,)`` isotropic VIO drift variance between each fix and the newest (m^2),
+            added to its covariance.
+
+    Returns:
+        ``(chi2, dof, mean, mean_cov)``: the statistic (``sum (p - m)^T C^-1 (p - m)``),
+        its degrees of freedom ``2 (K - 1)``, the information-weighted mean ``(2,)`` and its
+        covariance ``(2, 2)``.
+    """
+    points = np.asarray(points, float)
+    c = np.asarray(covs, float) + np.asarray(drift_var, float)[:, None, None] * np.eye(2)
+    info = np.linalg.inv(c)
+    mean_cov = np.linalg.inv(info.sum(axis=0))
+    mean = mean_cov @ np.einsum('kij,kj->i', info, points)
+    d = points - mean
+    chi2 = float(np.einsum('ki,kij,kj->', d, info, d))
+    return chi2, 2 * (len(points) - 1), mean, mean_cov
+
+
+def consistent_cluster(points: np.ndarray, covs: np.ndarray, travel_m: np.ndarray,
+                       drift_per_sqrt_m: float, probability: float) -> list[int]:
+    """Indices (ascending) of the largest set of implied corrections that agree with each other.
+
+    Args:
+        points: ``(K, 2)`` implied correction translations (m).
+        covs: ``(K, 2, 2)`` their covariances (m^2).
+        travel_m: ``(K,)`` odometer readings of the fixes (m); the VIO drift between two fixes
+            (``drift_per_sqrt_m^2`` times the distance between them) widens their agreement.
+        probability: chi-square probability of the pairwise and joint tests.
+
+    Greedy: every fix seeds the set of fixes within the pairwise 2-DoF gate of it; the largest
+    set is then thinned, worst first, until its joint spread passes
+    :func:`window_consistency`'s test.
+    """
+    points = np.asarray(points, float)
+    covs = np.asarray(covs, float)
+    travel_m = np.asarray(travel_m, float)
+    k = len(points)
+    if k == 0:
+        return []
+    d = points[:, None, :] - points[None, :, :]
+    gap = np.abs(travel_m[:, None] - travel_m[None, :])
+    drift = (drift_per_sqrt_m ** 2 * gap)[..., None, None] * np.eye(2)
+    pair = covs[:, None] + covs[None, :] + drift
+    m2 = np.einsum('ijk,ijk->ij', d, np.linalg.solve(pair, d[..., None])[..., 0])
+    near = m2 <= chi2_quantile(probability, 2)
+    members = list(np.flatnonzero(near[int(np.argmax(near.sum(axis=1)))]))
+    while len(members) > 1:
+        sub = np.array(members)
+        drift = drift_per_sqrt_m ** 2 * (travel_m[sub].max() - travel_m[sub])
+        chi2, dof, mean, _ = window_consistency(points[sub], covs[sub], drift)
+        if chi2 <= chi2_quantile(probability, dof):
+            break
+        r = points[sub] - mean
+        c = covs[sub] + drift[:, None, None] * np.eye(2)
+        worst = int(np.argmax(np.einsum('ki,ki->k', r, np.linalg.solve(c, r[..., None])[..., 0])))
+        members.pop(worst)
+    return [int(m) for m in members]
+
+
+class FixSupervisor:
+    """Decides which fixes reach the correction filter and reports the localizer's state.
+
+    Args:
+        filter_config: the correction filter's settings (its drift model also spreads the
+            consistency window).
+        config: the supervisor's settings.
+    """
+
+    def __init__(self, filter_config: FilterConfig | None = None,
+                 config: SupervisorConfig | None = None) -> None:
+        self.config = config or SupervisorConfig()
+        self.filter = CorrectionFilter(filter_config or FilterConfig())
+        self._window: deque[_Evidence] = deque()
+        self._state = 'degraded'
+        self._reason = 'no initial pose'
+        self._lost_by_silence = False
+        self.reset_counts()
+
+    def reset_counts(self) -> None:
+        """Clear the travel, frame and rejection bookkeeping (new initial pose)."""
+        self._travel_m = 0.0
+        self._frame = 0
+        self._last_used_travel: float | None = None
+        self._last_used_frame: int | None = None
+        self._rejected: deque[_Evidence] = deque()  # quality fixes rejected since the last used
+        self._last_odom: SE2 | None = None
+        self._window.clear()
+        #: Counts since the last initial pose: fused, rejected by the gate, rejected as part
+        #: of an inconsistent sequence, re-acquisitions.
+        self.n_fused = 0
+        self.n_gated = 0
+        self.n_inconsistent = 0
+        self.n_reacquired = 0
+        #: Inflation factor applied to the last fused fix (nan before).
+        self.last_inflation = math.nan
+        #: Why the last offered fix was not fused ('' when it was, or before any).
+        self.last_rejection = ''
+
+    # --- state -----------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """``'localizing'``, ``'degraded'`` or ``'lost'`` (:data:`STATES`)."""
+        return self._state
+
+    @property
+    def reason(self) -> str:
+        """Why the state is what it is, in a few words (for /diagnostics)."""
+        return self._reason
+
+    @property
+    def search_m(self) -> float | None:
+        """The search side the localizer should use now: ``lost_search_m`` while lost, else
+        None (the matcher's own)."""
+        return self.config.lost_search_m if self._state == 'lost' else None
+
+    def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
+        """Initialise from a known pose (operator, or test); the state becomes localizing."""
+        self.filter.reset_from_pose(map_pose, covariance, odom_pose)
+        self.reset_counts()
+        self._last_odom = odom_pose
+        self._last_used_travel = 0.0  # the operator's pose counts as a fix for the state
+        self._set('localizing', 'initial pose')
+
+    def declare_lost(self, reason: str, silence: bool = False) -> None:
+        """Enter the lost state; ``silence``: for want of fixes, not because they disagreed."""
+        self._window.clear()
+        self._rejected.clear()
+        self._lost_by_silence = silence
+        self._set('lost', reason)
+
+    # --- per frame ---------------------------------------------------------------------------
+    def predict(self, odom_pose: SE2, dt: float) -> None:
+        """Advance to a new frame: VIO motion grows the filter's covariance, the odometer runs."""
+        if self._last_odom is not None:
+            self._travel_m += odom_pose.distance_to(self._last_odom)
+        self._last_odom = odom_pose
+        self._frame += 1
+        self.filter.predict(odom_pose, dt=dt)
+
+    def no_fix(self) -> None:
+        """The frame gave no quality fix: only the state is re-evaluated."""
+        self._update_state()
+
+    def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True) -> bool:
+        """Offer a fix that passed the per-frame quality gates; returns whether it was fused.
+
+        Args:
+            fix: ``T_map_base`` of the fix.
+            cov: ``(2, 2)`` honest position covariance of the fix (m^2).
+            odom_pose: ``T_odom_base`` at the fix.
+            prior_ok: False when the matcher's prior gates (jump, Mahalanobis against the
+                prior) rejected it: it still counts as evidence that the estimate is wrong
+                (towards lost) and joins the window, but is not fused.
+        """
+        cov = np.asarray(cov, float)[:2, :2]
+        yaw = self.filter.correction.yaw
+        ev = _Evidence(implied_correction(fix, odom_pose, yaw), cov, self._travel_m, self._frame)
+        self._window.append(ev)
+        self._trim(self._window)
+        if self._state == 'lost':
+            fused = self._try_reacquire()
+            inflation = self._inflation()
+            if not fused and self._lost_by_silence and self.filter.update(
+                    fix, cov, odom_pose, inflation=inflation):
+                # Lost only for want of fixes, and this one agrees with the estimate.
+                self._used(inflation)
+                self._set('localizing', 'fix agrees with the estimate')
+                fused = True
+            return fused
+        if not prior_ok:
+            return self._reject(ev, 'prior_gate')
+        if not self._window_consistent():
+            # The recent fixes disagree with the VIO motion between them: all are dropped.
+            self._window.clear()
+            self.n_inconsistent += 1
+            return self._reject(ev, 'inconsistent_sequence')
+        # Gate with the honest covariance, update with the inflated one.
+        inflation = self._inflation()
+        if not self.filter.update(fix, cov, odom_pose, inflation=inflation):
+            return self._reject(ev, 'gate')
+        self._used(inflation)
+        self._update_state()
+        return True
+
+    # --- internals ---------------------------------------------------------------------------
+    def _set(self, state: str, reason: str) -> None:
+        self._state, self._reason = state, reason
+
+    def _trim(self, buf: deque[_Evidence]) -> None:
+        cfg = self.config
+        while buf and (self._travel_m - buf[0].travel_m > cfg.window_m
+                       or len(buf) > cfg.window_fixes):
+            buf.popleft()
+
+    def _reject(self, ev: _Evidence, why: str) -> bool:
+        if why != 'inconsistent_sequence':
+            self.n_gated += 1
+        self.last_rejection = why
+        self._rejected.append(ev)
+        self._trim(self._rejected)
+        self._update_state()
+        return False
+
+    def _used(self, inflation: float) -> None:
+        self._lost_by_silence = False
+        self._last_used_travel = self._travel_m
+        self._last_used_frame = self._frame
+        self._rejected.clear()
+        self.n_fused += 1
+        self.last_inflation = inflation
+        self.last_rejection = ''
+
+    def _inflation(self) -> float:
+        cfg = self.config
+        if self._last_used_frame is None or self._last_used_travel is None:
+            return 1.0
+        frames = max(1, self._frame - self._last_used_frame)
+        dist = self._travel_m - self._last_used_travel
+        k = max(1.0, 0.5 * cfg.fusion_frames / frames,
+                cfg.correlation_m / dist if dist > 1e-6 else cfg.max_inflation)
+        return float(min(k, cfg.max_inflation))
+
+    def _drift_var(self, travel_from: float) -> float:
+        fc = self.filter.config
+        return fc.drift_xy_per_sqrt_m ** 2 * max(0.0, self._travel_m - travel_from)
+
+    def _window_consistent(self) -> bool:
+        if len(self._window) < 2:
+            return True
+        ind = self._independent()
+        if len(ind) < 2:
+            return True
+        pts = np.array([e.correction_xy for e in ind])
+        covs = np.array([e.cov for e in ind])
+        drift = np.array([self._drift_var(e.travel_m) for e in ind])
+        chi2, dof, _, _ = window_consistency(pts, covs, drift)
+        return chi2 <= chi2_quantile(self.config.consistency_probability, dof)
+
+    def _independent(self, spacing_m: float = 0.0, evidence: list[_Evidence] | None = None
+                     ) -> list[_Evidence]:
+        """Of ``evidence`` (default: the window; oldest first), the fixes at least
+        ``fusion_frames / 2`` frames and ``spacing_m`` metres apart, newest first."""
+        out: list[_Evidence] = []
+        gap = max(1, int(math.ceil(self.config.fusion_frames / 2)))
+        for ev in reversed(list(self._window) if evidence is None else evidence):
+            if not out or (out[-1].frame - ev.frame >= gap
+                           and out[-1].travel_m - ev.travel_m >= spacing_m):
+                out.append(ev)
+        return out
+
+    def _agreeing(self, evidence: list[_Evidence], count: int, spacing_m: float
+                  ) -> list[_Evidence]:
+        """The newest ``count`` fixes of the largest mutually consistent cluster among the
+        independent, ``spacing_m``-spaced fixes of ``evidence`` (empty when there are fewer, or
+        when the cluster holds less than ``min_agree_share`` of them). Thinning first bounds
+        the pairwise test to ``window_m / spacing_m`` fixes."""
+        cand = self._independent(spacing_m, evidence)  # newest first
+        if len(cand) < count:
+            return []
+        pts = np.array([e.correction_xy for e in cand])
+        covs = np.array([e.cov for e in cand])
+        travel = np.array([e.travel_m for e in cand])
+        members = consistent_cluster(pts, covs, travel, self.filter.config.drift_xy_per_sqrt_m,
+                                     self.config.consistency_probability)
+        if len(members) < max(count, self.config.min_agree_share * len(cand)):
+            return []
+        return [cand[k] for k in members[:count]]
+
+    def _try_reacquire(self) -> bool:
+        cfg = self.config
+        ind = self._agreeing(list(self._window), cfg.reacquire_fixes,
+                             cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
+        if not ind:
+            self.last_rejection = 'reacquiring'
+            return False
+        pts = np.array([e.correction_xy for e in ind])
+        covs = np.array([e.cov for e in ind])
+        drift = np.array([self._drift_var(e.travel_m) for e in ind])
+        _, _, mean, _ = window_consistency(pts, covs, drift)
+        # The new correction: the window's mean translation at the current heading; its
+        # covariance that of one fix (the fixes share the terrain's errors), heading kept.
+        p = self.filter.covariance
+        p[:2, :2] = covs[0] + drift[0] * np.eye(2)
+        p[:2, 2] = p[2, :2] = 0.0
+        yaw = self.filter.correction.yaw
+        self.filter.reset(SE2(float(mean[0]), float(mean[1]), yaw), p)
+        self._window.clear()
+        self._used(1.0)
+        self.n_reacquired += 1
+        self._set('localizing', 're-acquired')
+        return True
+
+    def _update_state(self) -> None:
+        cfg = self.config
+        if self._state == 'lost':
+            return  # only a re-acquisition, an agreeing fix or a new initial pose leaves it
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(
+            self.filter.pose_covariance(self._last_odom or SE2())[:2, :2]).max()), 0.0))
+        rej = self._agreeing(list(self._rejected), cfg.lost_after,
+                             cfg.lost_min_distance_m / (cfg.lost_after - 1))
+        since = (math.inf if self._last_used_travel is None
+                 else self._travel_m - self._last_used_travel)
+        if sigma > cfg.lost_sigma_m:
+            self.declare_lost(f'position uncertainty {sigma:.0f} m', silence=True)
+        elif rej:
+            self.declare_lost(f'{len(rej)} agreeing fixes over '
+                              f'{rej[0].travel_m - rej[-1].travel_m:.0f} m disagree with the '
+                              'estimate')
+        elif since > cfg.lost_after_m:
+            self.declare_lost(f'no fix for {since:.0f} m', silence=True)
+        elif since > cfg.degraded_after_m:
+            self._set('degraded', f'no fix for {since:.0f} m')
+        elif sigma > cfg.degraded_sigma_m:
+            self._set('degraded', f'position uncertainty {sigma:.1f} m')
+        elif self.n_fused or self.n_reacquired:
+            self._set('localizing', 'fixes agree with VIO')
+
+
+__all__ = ['consistent_cluster', 'FixSupervisor', 'implied_correction', 'STATES',
+           'SupervisorConfig', 'window_consistency']
