@@ -483,7 +483,12 @@ def _build_node_class() -> type:
             elif c.dropped_vio_stale and c.frames_processed == 0:
                 status.level, status.message = status.WARN, 'VIO stale'
             else:
-                status.level, status.message = status.OK, 'localizing'
+                # The integrity state (bevrender_ros.integrity): localizing / degraded / lost.
+                state = self.localizer.state
+                status.level = {'localizing': status.OK, 'degraded': status.WARN}.get(
+                    state, status.ERROR)
+                status.message = (state if state == 'localizing'
+                                  else f'{state}: {self.localizer.state_reason}')
             sync = self.assembler.sync
             values = {
                 # Inputs: images_received = 3 * frames_synchronised + dropped_unsynchronised +
@@ -520,6 +525,8 @@ def _build_node_class() -> type:
                 'callback_error_sources': ', '.join(
                     f'{k}: {v}' for k, v in c.callback_error_sources.items()),
                 'last_reset': c.last_reset,
+                # Integrity: state, reason, fixes fused / gated / inconsistent, re-acquisitions.
+                **self.localizer.diagnostics(),
             }
             status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
             array = DiagnosticArray()
