@@ -75,8 +75,7 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     peer.listen('/diagnostics', DiagnosticArray)
     runs: list[list[tuple[int, float, float]]] = []
     try:
-        for node_params, passes in ((params, 2), ({**params, 'initial_pose_stamp': first * 1e-9},
-                                                  1)):
+        for node_params, passes in ((params, 2), (params, 1)):
             node_dir = tmp_path / f'node{len(runs)}'
             node_dir.mkdir()
             peer.received['/diagnostics'].clear()
@@ -101,12 +100,15 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     finally:
         peer.close()
     assert len(runs[0]) > len(frames) // 3
-    # The same node after the loop: bit for bit (to 1e-6 m). A fresh node given
-    # initial_pose_stamp in seconds (a double: +-0.12 us at today's epoch): to 1 mm.
-    for index, (run, tolerance) in enumerate(zip(runs[1:], (1e-6, 1e-3)), 1):
+    # The same node after the loop, and a fresh node: bit for bit (to 1e-6 m).
+    for index, run in enumerate(runs[1:], 1):
         assert [s for s, *_ in run] == [s for s, *_ in runs[0]], index
         worst = max(max(abs(x - x0), abs(y - y0))
                     for (_, x, y), (_, x0, y0) in zip(run, runs[0]))
-        assert worst <= tolerance, (index, worst)
+        assert worst <= 1e-6, (index, worst)
+    anchors = [line.rsplit(' at ', 1)[1] for node in ('node0', 'node2')
+               for line in (tmp_path / node / 'node.log').read_text().splitlines()
+               if 'initial pose set' in line]
+    assert anchors == [f'{first * 1e-9:.3f} s'] * 3, anchors
     assert 'the recording restarted: re-applying initial_pose' in \
         (tmp_path / 'node0' / 'node.log').read_text()
