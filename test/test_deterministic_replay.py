@@ -3,9 +3,8 @@
 ``bevrender replay --wait-for`` loses no message to discovery, and ``initial_pose`` holds at a
 stamp (the first image's, or ``initial_pose_stamp``) instead of at whichever VIO message came
 first. Three replays of the tiny world: two into one node (the second is a backward jump, a
-restart of the recording, so ``initial_pose`` is re-applied) and one into a fresh node with
-``initial_pose_stamp`` set: identical fixes, stamp for stamp (the fresh node to 1 mm: the
-parameter is a double of seconds).
+restart of the recording, so ``initial_pose`` is re-applied) and one into a fresh node:
+identical fixes, stamp for stamp, the initial pose anchored at the first image every time.
 """
 
 from __future__ import annotations
