@@ -20,8 +20,10 @@ def build_parser() -> argparse.ArgumentParser:
     from bevrender_ros.evaluation import cli as evaluation_cli
     from bevrender_ros import bench, demo, replay
     from bevrender_ros.sim import cli as sim_cli
+    from bevrender_ros.sim import orthophotos
     from bevrender_ros.training import cli as training_cli
     sim_cli.register(sub)
+    orthophotos.register(sub)
     evaluation_cli.register(sub)
     replay.register(sub)
     training_cli.register(sub)

@@ -15,7 +15,7 @@ whatever the number of render workers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import math
 import multiprocessing
 import os
@@ -34,6 +34,7 @@ from bevrender_ros.maps import GeoMap, load_map, MapError, save_geotiff
 from bevrender_ros.sim import bagwriter as bw
 from bevrender_ros.sim import world as sim_world
 from bevrender_ros.sim.appearance import draw_appearance, ground_texture
+from bevrender_ros.sim.canopy import detect_vegetation
 from bevrender_ros.sim.noise import noise_1d
 from bevrender_ros.sim.presets import get_preset, Preset, RigParams
 from bevrender_ros.sim.render import Renderer
@@ -217,7 +218,8 @@ def _pose_matrix(s: dict[str, np.ndarray], i: int) -> np.ndarray:
 def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames: int = 600,
              map_image: str | Path | None = None, storage: str = 'mcap', *,
              map_size_m: float | None = None, workers: int | None = None,
-             progress: bool = True, log: Callable[[str], None] | None = None) -> SimSummary:
+             progress: bool = True, log: Callable[[str], None] | None = None,
+             map_objects: bool = True) -> SimSummary:
     """Generate a synthetic world and its camera/odometry bag into ``out_dir``.
 
     Args:
@@ -226,13 +228,18 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
         seed: everything random derives from it.
         frames: camera frames (each: three images), at the rig rate (3 Hz).
         map_image: a GeoTIFF or PNG+YAML orthophoto to use as the ground instead of a
-            generated world (no 3D objects, gentle relief).
+            generated world (gentle relief; its trees and bushes in 3D, see ``map_objects``).
+            A map smaller than the preset's margin allows gets the largest margin that
+            leaves a 40 m square to drive in (at least :data:`MIN_MAP_MARGIN_M`).
         storage: rosbag2 storage plugin, ``mcap`` or ``sqlite3``.
         map_size_m: side of the generated map (default: the preset's, 700 m); must leave room
             for the trajectory margin (170 m each side).
         workers: render processes (default: one per core, at most 4).
         progress: show a tqdm progress bar while rendering.
         log: where to report stages (default: nowhere).
+        map_objects: with ``map_image``: detect the orthophoto's trees and bushes
+            (:mod:`bevrender_ros.sim.canopy`) and stand them in 3D where they are (False:
+            the image is draped flat, nothing stands on it).
 
     Raises:
         SimError: bad output directory, map image or parameters (a one-line message).
@@ -259,6 +266,8 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
             user_map = load_map(map_image)
         except MapError as exc:
             raise SimError(f'--map-image: {exc}') from None
+    if user_map is not None:
+        params = fit_margin(params, user_map)
     prepare_output(out)
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
     rng_world, rng_traj, rng_obj, rng_app, rng_vio, rng_time, rng_aerial = streams
@@ -266,10 +275,15 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
 
     # World, path, objects, aerial map.
     say('generating the world')
+    vegetation = None
     if user_map is None:
         ground = sim_world.generate_ground(params.world, rng_world)
     else:
-        ground = sim_world.ground_from_image(user_map, params.world, rng_world)
+        if map_objects and params.world.objects_3d:
+            say('finding trees and bushes in the orthophoto')
+            vegetation = detect_vegetation(user_map.image, user_map.resolution)
+        ground = sim_world.ground_from_image(user_map, params.world, rng_world,
+                                             None if vegetation is None else vegetation[1])
     stamps = make_stamps(params, frames, seed, rng_time)
     bounds = ground.geo_map.bounds_map
     try:
@@ -278,9 +292,14 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     except TrajectoryError as exc:
         raise SimError(str(exc)) from None
     objects = sim_world.Objects.empty()
+    dropped = 0
     if user_map is None and params.world.objects_3d:
         path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
         objects = sim_world.place_objects(ground, params.world, rng_obj, path_xy)
+    elif vegetation is not None:
+        path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
+        objects, dropped = sim_world.objects_from_vegetation(
+            vegetation[0], ground, rng_obj, path_xy, params.world.path_clearance_m)
     map_sun = sim_world.sun_vector(params.world.map_sun_yaw_deg,
                                    params.world.map_sun_elevation_deg)
     if user_map is None:
@@ -350,7 +369,42 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
                          n_workers, counts)
     _write_world_yaml(summary, params, geo_map, truth, vio, stamps, app, objects, cameras,
                       map_image, storage)
+    if vegetation is not None:
+        _add_map_objects_yaml(summary.world_path, vegetation, dropped)
     return summary
+
+
+#: The smallest trajectory margin a map image may get (m): the rendered BEV (51.3 m square)
+#: turned by any heading stays inside the map.
+MIN_MAP_MARGIN_M = 38.0
+
+
+def fit_margin(params: Preset, user_map: GeoMap) -> Preset:
+    """The preset with the trajectory margin shrunk to fit a small map image (if needed)."""
+    side = min(user_map.width_px, user_map.height_px) * user_map.resolution
+    fit = max(MIN_MAP_MARGIN_M, (side - 40.0) / 2.0)
+    if fit >= params.trajectory.margin_m:
+        return params
+    return replace(params, trajectory=replace(params.trajectory, margin_m=round(fit, 1)))
+
+
+def _add_map_objects_yaml(path: Path, vegetation: Any, dropped: int) -> None:
+    """Record what the orthophoto's vegetation detection found (world.yaml ``map_objects``)."""
+    veg, masks = vegetation
+    data = yaml.safe_load(path.read_text())
+    data['map_objects'] = {
+        'detected_trees': int(np.count_nonzero(veg.is_tree)),
+        'detected_bushes': int(np.count_nonzero(~veg.is_tree)),
+        'dropped_near_path': dropped,
+        'canopy_share': _r(float(masks.canopy.mean()), 4),
+        'shadow_share': _r(float(masks.shadow.mean()), 4),
+        'anti_sun_direction_en': None if masks.anti_sun is None
+        else [_r(v, 4) for v in masks.anti_sun],
+        'sun_elevation_deg': None if masks.tan_elevation is None
+        else _r(math.degrees(math.atan(masks.tan_elevation)), 2),
+        'heights_from_shadow': _r(float(veg.from_shadow.mean()) if len(veg) else 0.0, 3),
+    }
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
 def _progress(total: int, enabled: bool) -> Any:
