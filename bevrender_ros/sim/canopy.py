@@ -35,7 +35,7 @@ class CanopyParams:
     """Thresholds of the detector (dimensionless unless the name gives a unit)."""
 
     min_excess_green: float = 0.015    # (2g - r - b) / (r + g + b) of vegetation
-    canopy_darkness: float = 0.88      # canopy luma below this share of the local ground luma
+    canopy_darkness: float = 0.75      # without shadows: canopy luma below this share of ground
     shadow_darkness: float = 0.55      # shadow luma below this share of the local ground luma
     min_roughness: float = 0.045       # std of log-luma over ~1 m that marks leaves
     ground_window_m: float = 25.0      # window of the local ground brightness

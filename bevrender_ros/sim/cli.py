@@ -22,7 +22,9 @@ def register(subparsers: Any) -> None:
         epilog='presets:\n'
                '  easy     no appearance gap, flat, no 3D objects: a geometry check\n'
                '  offroad  realistic gap: season, sun, exposure, noise, blur, trees/bushes/rocks\n'
-               '  hard     more of everything, rougher ground\n\n'
+               '  hard     more of everything, rougher ground\n'
+               '  offroad-varied  offroad with a random map style per seed (palette, season,\n'
+               '           texture, vegetation, trails, soil, water, relief)\n\n'
                'examples:\n'
                '  bevrender simulate --out worlds/w1 --seed 1\n'
                '  bevrender simulate --out worlds/ortho --map-image ortho.tif --frames 300\n'
@@ -37,6 +39,9 @@ def register(subparsers: Any) -> None:
     p.add_argument('--map-image', metavar='ORTHO', default=None,
                    help='use this orthophoto (GeoTIFF, or the .yaml of a PNG+YAML map) as the '
                         'ground instead of a generated world')
+    p.add_argument('--no-map-objects', action='store_true',
+                   help='with --map-image: drape the image flat (default: the trees and bushes '
+                        'found in it stand in 3D)')
     p.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'),
                    help='rosbag2 storage plugin (default: mcap)')
     p.add_argument('--map-size', type=float, default=None, metavar='M',
@@ -64,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
         summary = simulate(args.out, preset=args.preset, seed=args.seed, frames=args.frames,
                            map_image=args.map_image, storage=args.storage,
                            map_size_m=args.map_size, workers=args.workers,
-                           progress=not args.quiet, log=log)
+                           progress=not args.quiet, log=log,
+                           map_objects=not args.no_map_objects)
         if args.preview:
             from bevrender_ros.sim.preview import save_preview
             save_preview(args.out, args.preview, frame=args.preview_frame)

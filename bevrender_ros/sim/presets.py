@@ -1,4 +1,5 @@
-"""Named parameter sets of the simulator: ``easy``, ``offroad`` (default) and ``hard``.
+"""Named parameter sets of the simulator: ``easy``, ``offroad`` (default), ``hard`` and
+``offroad-varied`` (``offroad`` with a random map style per seed).
 
 ``easy`` is a near-exact check of geometry: the cameras see the aerial map itself on flat ground,
 with no 3D objects, no colour gap, no noise or blur and no roll/pitch. ``offroad`` adds a
@@ -165,6 +166,14 @@ PRESETS: dict[str, Preset] = {
         vio=VioParams(scale_error_range=(0.02, 0.04), position_rw=0.1),
     ),
 }
+
+
+PRESETS['offroad-varied'] = Preset('offroad-varied')
+
+#: Presets whose worlds draw a random map style per seed (:mod:`bevrender_ros.sim.styles`):
+#: palette, season, texture, vegetation, trails, soil, water and relief change with the seed;
+#: the appearance gap, rig, trajectory and VIO are those of ``offroad``.
+STYLED_PRESETS = frozenset({'offroad-varied'})
 
 
 def get_preset(name: str, **world_overrides: Any) -> Preset:

@@ -36,7 +36,8 @@ from bevrender_ros.sim import world as sim_world
 from bevrender_ros.sim.appearance import draw_appearance, ground_texture
 from bevrender_ros.sim.canopy import detect_vegetation
 from bevrender_ros.sim.noise import noise_1d
-from bevrender_ros.sim.presets import get_preset, Preset, RigParams
+from bevrender_ros.sim.presets import get_preset, Preset, RigParams, STYLED_PRESETS
+from bevrender_ros.sim import styles
 from bevrender_ros.sim.render import Renderer
 from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
 from bevrender_ros.sim.vio import simulate_vio
@@ -268,6 +269,9 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
             raise SimError(f'--map-image: {exc}') from None
     if user_map is not None:
         params = fit_margin(params, user_map)
+    style = styles.draw_style(seed) if preset in STYLED_PRESETS and user_map is None else None
+    if style is not None:
+        params = replace(params, world=styles.style_world_params(params.world, style))
     prepare_output(out)
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
     rng_world, rng_traj, rng_obj, rng_app, rng_vio, rng_time, rng_aerial = streams
@@ -278,6 +282,8 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     vegetation = None
     if user_map is None:
         ground = sim_world.generate_ground(params.world, rng_world)
+        if style is not None:
+            styles.apply_ground_style(ground, style, styles.style_rng(seed, 1))
     else:
         if map_objects and params.world.objects_3d:
             say('finding trees and bushes in the orthophoto')
@@ -296,6 +302,8 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     if user_map is None and params.world.objects_3d:
         path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
         objects = sim_world.place_objects(ground, params.world, rng_obj, path_xy)
+        if style is not None:
+            styles.apply_object_style(objects, style, styles.style_rng(seed, 2))
     elif vegetation is not None:
         path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
         objects, dropped = sim_world.objects_from_vegetation(
@@ -371,6 +379,10 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
                       map_image, storage)
     if vegetation is not None:
         _add_map_objects_yaml(summary.world_path, vegetation, dropped)
+    if style is not None:
+        data = yaml.safe_load(summary.world_path.read_text())
+        data['style'] = style.to_dict()
+        summary.world_path.write_text(yaml.safe_dump(data, sort_keys=False))
     return summary
 
 

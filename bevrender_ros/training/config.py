@@ -30,11 +30,14 @@ DEFAULTS: dict[str, Any] = {
     'run_dir': 'checkpoints/run',
     'data': {
         'worlds_dir': '.cache/worlds',
-        # [{preset, seed, frames, map_size}] -> <worlds_dir>/<preset>-<seed>
+        # [{preset, seed, frames, map_size}] -> <worlds_dir>/<preset>-<seed>;
+        # [{map_image: NAME, seed, frames}] -> <worlds_dir>/ortho-<NAME>-<seed> (a corpus
+        # orthophoto of role train, fetched into orthophotos_dir when missing)
         'worlds': [],
         'val_worlds': [],
         'sequences': [],         # [{name, bag, map, cameras, truth_topic}] explicit recordings
         'val_sequences': [],
+        'orthophotos_dir': '.cache/orthophotos',
         'cache_dir': '.cache/datasets',
         'block_s': 0.0,          # >0: also hold out every val_every-th block of block_s seconds
         'val_every': 0,

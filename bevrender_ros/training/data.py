@@ -28,13 +28,23 @@ EVAL_SEEDS = range(1, 21)
 
 
 def world_folder(worlds_dir: str | Path, spec: dict[str, Any]) -> Path:
-    """Folder of a simulated world spec ``{preset, seed, frames[, map_size]}``."""
+    """Folder of a simulated world spec ``{preset, seed, frames[, map_size]}``, or of a world on
+    a corpus orthophoto ``{map_image: NAME, seed, frames[, preset]}``
+    (:mod:`bevrender_ros.sim.orthophotos`)."""
+    if spec.get('map_image'):
+        from bevrender_ros.sim.orthophotos import world_name
+        return Path(worlds_dir) / world_name(str(spec['map_image']), int(spec['seed']))
     return Path(worlds_dir) / f'{spec.get("preset", "offroad")}-{int(spec["seed"])}'
 
 
 def ensure_world(worlds_dir: str | Path, spec: dict[str, Any],
-                 log: Callable[[str], None] | None = None) -> Path:
-    """Generate the world if it is missing or was made with other settings; return its folder."""
+                 log: Callable[[str], None] | None = None,
+                 orthophotos_dir: str | Path = '.cache/orthophotos') -> Path:
+    """Generate the world if it is missing or was made with other settings; return its folder.
+
+    A ``map_image`` spec names a corpus orthophoto of role ``train`` (held-out ones are refused);
+    the corpus is fetched into ``orthophotos_dir`` when it is missing.
+    """
     say = log or (lambda _m: None)
     seed = int(spec['seed'])
     if seed in EVAL_SEEDS:
@@ -43,15 +53,33 @@ def ensure_world(worlds_dir: str | Path, spec: dict[str, Any],
     folder = world_folder(worlds_dir, spec)
     preset = str(spec.get('preset', 'offroad'))
     frames = int(spec.get('frames', 450))
+    image = None
+    if spec.get('map_image'):
+        from bevrender_ros.sim.orthophotos import corpus_image, CorpusError, image_entry
+        name = str(spec['map_image'])
+        try:
+            entry = image_entry(name)
+        except CorpusError as exc:
+            raise ConfigError(f'data: {exc}') from None
+        if entry['role'] != 'train':
+            raise ConfigError(f'orthophoto {name} is held out (role {entry["role"]} in '
+                              'data/orthophotos/SOURCES.yaml); never train or validate on it')
+        try:
+            image = corpus_image(name, orthophotos_dir, log=log)
+        except CorpusError as exc:
+            raise ConfigError(f'data: {exc}') from None
     meta_path = folder / 'world.yaml'
     if meta_path.is_file():
         meta = yaml.safe_load(meta_path.read_text()) or {}
         if (meta.get('status') == 'complete' and int(meta.get('seed', -1)) == seed
-                and meta.get('preset') == preset and int(meta.get('frames', -1)) == frames):
+                and meta.get('preset') == preset and int(meta.get('frames', -1)) == frames
+                and (image is None or Path(str(meta.get('map_image'))).name == image.name)):
             return folder
     from bevrender_ros.sim.simulate import simulate
-    say(f'generating world {folder} (preset {preset}, seed {seed}, {frames} frames)')
-    simulate(folder, preset, seed, frames, map_size_m=spec.get('map_size'), progress=False)
+    say(f'generating world {folder} (preset {preset}, seed {seed}, {frames} frames'
+        + (f', orthophoto {image.name})' if image is not None else ')'))
+    simulate(folder, preset, seed, frames, map_image=image, map_size_m=spec.get('map_size'),
+             progress=False)
     return folder
 
 
@@ -73,7 +101,7 @@ def _sources(cfg: dict[str, Any], key_worlds: str, key_seqs: str,
     data = cfg['data']
     out = []
     for spec in data[key_worlds]:
-        folder = ensure_world(data['worlds_dir'], spec, log)
+        folder = ensure_world(data['worlds_dir'], spec, log, data['orthophotos_dir'])
         out.append(SequenceSource(folder.name, folder / 'bag', folder / 'map.tif',
                                   folder / 'cameras.yaml', data['truth_topic'],
                                   data['odom_topic']))

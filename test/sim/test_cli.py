@@ -66,7 +66,7 @@ def test_orthophoto_world_with_sqlite3_and_preview(tmp_path):
     out = tmp_path / 'w'
     argv = ['simulate', '--out', str(out), '--map-image', str(tmp_path / 'ortho.yaml'),
             '--frames', '3', '--storage', 'sqlite3', '--preview', str(tmp_path / 'p.png'),
-            '--quiet']
+            '--no-map-objects', '--quiet']
     assert _main(argv) == 0
     geo = load_map(out / 'map.tif')
     assert geo.corner_utm == ortho.corner_utm and geo.width_px == 1700
