@@ -120,3 +120,14 @@ def test_training_refuses_a_heldout_orthophoto(tmp_path):
         ensure_world(tmp_path, {'map_image': heldout, 'seed': 301, 'frames': 10})
     with pytest.raises(ConfigError, match='unknown orthophoto'):
         ensure_world(tmp_path, {'map_image': 'no-such-image', 'seed': 301, 'frames': 10})
+
+
+def test_the_varied_training_config_keeps_held_out_data_out():
+    from bevrender_ros.training.config import load_config
+    from bevrender_ros.training.data import EVAL_SEEDS
+    cfg = load_config(Path(__file__).resolve().parents[2] / 'config' / 'train_varied.yaml')
+    specs = cfg['data']['worlds'] + cfg['data']['val_worlds']
+    assert not any(int(s['seed']) in EVAL_SEEDS for s in specs)
+    images = {s['map_image'] for s in specs if 'map_image' in s}
+    assert images and all(op.image_entry(n)['role'] == 'train' for n in images)
+    assert {s.get('preset') for s in cfg['data']['worlds']} >= {'offroad', 'offroad-varied'}
