@@ -24,6 +24,7 @@ setup(
         share('config', '*'),
         share('launch', '*.launch.py'),
         share('models', '*'),
+        share('data/orthophotos', '*'),
     ],
     install_requires=['setuptools'],
     zip_safe=True,

@@ -25,8 +25,22 @@ import cv2
 import numpy as np
 import yaml
 
-#: The corpus definition, part of the repository.
-SOURCES = Path(__file__).resolve().parents[2] / 'data' / 'orthophotos' / 'SOURCES.yaml'
+
+def _sources_path() -> Path:
+    """The corpus definition: the source tree's, else the install's share folder."""
+    source = Path(__file__).resolve().parents[2] / 'data' / 'orthophotos' / 'SOURCES.yaml'
+    if source.is_file():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('bevrender_ros')) / 'data' / 'orthophotos' \
+            / 'SOURCES.yaml'
+    except (ImportError, LookupError, OSError, ValueError):
+        return source
+
+
+#: The corpus definition (data/orthophotos/SOURCES.yaml).
+SOURCES = _sources_path()
 #: Where ``fetch`` puts the resampled corpus by default (git-ignored).
 DEFAULT_DIR = Path('.cache') / 'orthophotos'
 ROLES = ('train', 'heldout')
