@@ -90,3 +90,8 @@ class ResourceError(BevrenderError, ValueError):
 
 class CalibrateError(BevrenderError, ValueError):
     """The recording lacks what the rig file needs (camera_info, a transform, ...)."""
+
+
+class CorpusError(BevrenderError, ValueError):
+    """The orthophoto corpus: a bad SOURCES file, a failed download, a checksum mismatch or an
+    unknown image."""

@@ -113,12 +113,16 @@ class WorldFolder:
                              'bevrender simulate still running, or was it interrupted? run it '
                              'again)')
 
-    def was_made_with(self, preset: str, seed: int, frames: int) -> bool:
-        """Whether this is a complete world of exactly this preset, seed and frame count (so a
-        run that needs it can reuse it instead of simulating it again); never raises."""
+    def was_made_with(self, preset: str, seed: int, frames: int,
+                      map_image: str | None = None) -> bool:
+        """Whether this is a complete world of exactly this preset, seed and frame count, and
+        with ``map_image`` (a file name) on the orthophoto of that name (so a run that needs it
+        can reuse it instead of simulating it again); never raises."""
         try:
             meta = self.meta()
             return (meta.get('status') == 'complete' and int(meta.get('seed', -1)) == seed
-                    and meta.get('preset') == preset and int(meta.get('frames', -1)) == frames)
+                    and meta.get('preset') == preset and int(meta.get('frames', -1)) == frames
+                    and (map_image is None
+                         or Path(str(meta.get('map_image'))).name == map_image))
         except (WorldError, TypeError, ValueError):
             return False
