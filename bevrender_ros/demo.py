@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     truth = read_truth(WorldFolder(world).bag_path)
     first_stamp = truth.oldest_stamp_ns
     start = truth.lookup(first_stamp) if first_stamp is not None else None
-    if start is None:
+    if start is None or first_stamp is None:
         print('demo: the world has no ground truth', file=sys.stderr)
         return 2
     params = out / 'localizer.yaml'

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import cv2
 import numpy as np
@@ -245,7 +245,8 @@ def crop_heading_up(geo_map: GeoMap, pose: SE2, size_px: int, resolution: float,
     a_win = a.copy()
     a_win[0, 2] -= u0
     a_win[1, 2] -= v0
-    warp = {'flags': interpolation | cv2.WARP_INVERSE_MAP, 'borderMode': cv2.BORDER_CONSTANT}
+    warp: dict[str, Any] = {'flags': interpolation | cv2.WARP_INVERSE_MAP,
+                            'borderMode': cv2.BORDER_CONSTANT}
     image = cv2.warpAffine(window, a_win, (size_px, size_px), borderValue=(0, 0, 0), **warp)
     # Valid where the source point lies inside the raster (analytic, no mask raster needed).
     # The crop is a convex quadrilateral in the raster: all four corners inside = all inside.
@@ -422,8 +423,9 @@ def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: Tile
                _KEY_MODEL_TYPE, 0, 1, _MODEL_TYPE_PROJECTED,
                _KEY_RASTER_TYPE, 0, 1, _RASTER_PIXEL_IS_AREA,
                _KEY_PROJECTED_CRS, 0, 1, epsg)
-    extratags = [(_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
-                 (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
+    extratags: list[tuple[int, str, int, Any, bool]] = [
+        (_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
+        (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
     if nodata is not None:
         extratags.append((42113, 's', 0, str(int(nodata)), True))  # GDAL_NODATA
 

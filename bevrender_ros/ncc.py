@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 import math
-from typing import Callable
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -171,8 +171,8 @@ class SearchImage:
             return self._moments[key]
         if full:
             # Box filters (OpenCV sums float input in double precision) instead of FFTs.
-            kw = {'ksize': (w, h), 'anchor': (0, 0), 'normalize': True,
-                  'borderType': cv2.BORDER_REPLICATE}
+            kw: dict[str, Any] = {'ksize': (w, h), 'anchor': (0, 0), 'normalize': True,
+                                  'borderType': cv2.BORDER_REPLICATE}
             moments = (cv2.boxFilter(self.image, -1, **kw)[:out[0], :out[1]],
                        cv2.sqrBoxFilter(self.image, -1, **kw)[:out[0], :out[1]], float(h * w))
         else:

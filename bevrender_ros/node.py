@@ -10,6 +10,7 @@ dropped, so no queue grows. Everything that does not need rclpy lives in
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 from pathlib import Path
 import sys
@@ -104,7 +105,7 @@ def _build_node_class() -> type:
             for index, cam in enumerate(self.cameras):
                 topic = cam.topic + ('/compressed' if compressed else '')
                 self.create_subscription(CompressedImage if compressed else Image, topic,
-                                         lambda msg, i=index: self._on_image(i, msg),
+                                         functools.partial(self._on_image, index),
                                          qos_profile_sensor_data)
             self.create_subscription(Odometry, self.settings['odom_topic'], self._on_odom,
                                      qos_profile_sensor_data)

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 import sys
+from typing import Any
 
 from bevrender_ros.errors import BevrenderError
 from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
@@ -250,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _given(value: object, default: object) -> object:
+def _given(value: Any, default: Any) -> Any:
     """A flag's value, or ``default`` when the flag was not given (None)."""
     return default if value is None else value
 

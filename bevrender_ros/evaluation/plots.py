@@ -86,8 +86,10 @@ def plot_errors(path: Path, runs: dict[str, MethodRun], title: str) -> None:
             ax.plot(t, [r.filtered_error_m for r in run.records], '--', color=colour,
                     label='VIO alone')
             continue
-        fix_t = [ti for ti, r in zip(t, run.records) if r.fix is not None]
-        fix_e = [r.fix_error_m for r in run.records if r.fix is not None]
+        fix_t = [ti for ti, r in zip(t, run.records)
+                 if r.fix is not None and r.fix_error_m is not None]
+        fix_e = [float(r.fix_error_m) for r in run.records
+                 if r.fix is not None and r.fix_error_m is not None]
         fix_cov = [r.fix_cov for r in run.records if r.fix is not None]
         if fix_cov and all(c is not None for c in fix_cov):
             ax.vlines(fix_t, 0.0, sigma_radius(np.array(fix_cov)), color=colour, lw=0.6,

@@ -114,7 +114,7 @@ class MethodRun:
         err = np.array([[p.x - t.x, p.y - t.y] for p, _, t in pairs])
         return nees_2d(err, np.array([c for _, c, _ in pairs]))
 
-    def summary(self) -> dict[str, object]:
+    def summary(self) -> dict[str, Any]:
         """Per-method metrics for the table and the JSON report.
 
         ``fix`` and ``filtered`` hold the APE statistics (:class:`ErrorStats`) and the NEES

@@ -142,16 +142,16 @@ def vegetation_masks(image: np.ndarray, resolution: float, params: CanopyParams 
     else:
         # Pixels with shadow 0.3 m to caster_reach_m beyond them (anti-sun): the casters.
         du, dv = direction[0], -direction[1]
-        near = np.zeros(shadow.shape, np.uint8)
+        near: np.ndarray = np.zeros(shadow.shape, np.uint8)
         s8 = shadow.astype(np.uint8)
         h, w = shadow.shape
         for dist_m in np.arange(0.3, p.caster_reach_m + 0.01, 0.2):
             tu, tv = du * dist_m / resolution, dv * dist_m / resolution
-            m = np.float32([[1, 0, -tu], [0, 1, -tv]])
+            m = np.array([[1, 0, -tu], [0, 1, -tv]], np.float32)
             near |= cv2.warpAffine(s8, m, (w, h), flags=cv2.INTER_NEAREST,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         canopy = veg & near.astype(bool) & (rough > 0.5 * p.min_roughness)
-    c8 = canopy.astype(np.uint8)
+    c8: np.ndarray = canopy.astype(np.uint8)
     c8 = cv2.morphologyEx(c8, cv2.MORPH_CLOSE, _disk(0.8 / resolution))
     c8 = cv2.morphologyEx(c8, cv2.MORPH_OPEN, _disk(0.5 / resolution))
     canopy = c8.astype(bool) & ~shadow
@@ -249,7 +249,7 @@ def _shadow_lengths(labels: np.ndarray, shadow: np.ndarray, uv: np.ndarray,
             if run_start is not None and m == run_start + run:
                 run += 1
             else:
-                run_start, run = m, 1
+                run_start, run = int(m), 1
             if run > gap and run_start > 0:
                 end = run_start
                 break

@@ -298,7 +298,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     else:
         if map_objects and params.world.objects_3d:
             say('finding trees and bushes in the orthophoto')
-            vegetation = detect_vegetation(user_map.image, user_map.resolution)
+            vegetation = detect_vegetation(np.asarray(user_map.image), user_map.resolution)
         ground = sim_world.ground_from_image(user_map, params.world, rng_world,
                                              None if vegetation is None else vegetation[1])
     stamps = make_stamps(params, frames, seed, rng_time)
@@ -324,7 +324,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     if user_map is None:
         aerial = sim_world.render_aerial(ground, objects, map_sun, rng_aerial)
     else:
-        aerial = ground.geo_map.image
+        aerial = np.asarray(ground.geo_map.image)
     geo_map = GeoMap.create(aerial, ground.geo_map.resolution, ground.geo_map.corner_utm,
                             ground.geo_map.crs, source=str(out / 'map.tif'))
     save_geotiff(out / 'map.tif', geo_map)

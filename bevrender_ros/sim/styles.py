@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
 import math
+from typing import Any
 
 import cv2
 import numpy as np
@@ -55,7 +56,7 @@ class MapStyle:
     conifer_share: float
     tree_scale: float
     autumn_share: float         # share of broadleaf crowns in autumn colours
-    world: dict[str, object]    # the WorldParams fields the style sets
+    world: dict[str, Any]    # the WorldParams fields the style sets
 
     def to_dict(self) -> dict[str, object]:
         """Plain data for world.yaml."""
@@ -120,7 +121,7 @@ def _hue_rotate(rgb: np.ndarray, degrees: float) -> np.ndarray:
     return rgb @ _hue_matrix(degrees).T
 
 
-def apply_ground_style(ground: object, style: MapStyle, rng: np.random.Generator) -> None:
+def apply_ground_style(ground: Any, style: MapStyle, rng: np.random.Generator) -> None:
     """Recolour and retexture a generated :class:`~bevrender_ros.sim.world.Ground` in place:
     palette and season on the vegetated ground, soil tint elsewhere, patchiness and grain,
     extra bare soil, narrow trails."""
@@ -175,7 +176,7 @@ def apply_ground_style(ground: object, style: MapStyle, rng: np.random.Generator
     np.clip(albedo, 0.0, 1.0, out=albedo)
 
 
-def apply_object_style(objects: object, style: MapStyle, rng: np.random.Generator) -> None:
+def apply_object_style(objects: Any, style: MapStyle, rng: np.random.Generator) -> None:
     """Resize and recolour placed :class:`~bevrender_ros.sim.world.Objects` in place.
 
     Trees only shrink (``tree_scale``, conifers narrower than broadleaf crowns), so the path
