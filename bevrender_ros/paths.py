@@ -55,8 +55,8 @@ def package_share(package: str = PACKAGE, use_ament: bool = True) -> Path:
         else:
             try:
                 return Path(get_package_share_directory(package))
-            except (PackageNotFoundError, ValueError, LookupError):
-                pass
+            except (PackageNotFoundError, ValueError, LookupError, OSError):
+                pass  # OSError: no ament environment at all (AMENT_PREFIX_PATH unset)
     if package == PACKAGE:
         for folder in fallback_share_dirs():
             if _is_package_root(folder, package):

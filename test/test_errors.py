@@ -103,13 +103,15 @@ def test_card_of_a_missing_model_is_one_line(tmp_path: Path, capsys) -> None:
     assert err.count('\n') == 1
 
 
-def test_localizer_with_a_bad_map_says_one_line_and_exits_2(tmp_path: Path) -> None:
+def test_localizer_with_a_bad_map_says_one_line_and_exits_2(tmp_path: Path,
+                                                            tiny_world: Path) -> None:
     """The node's start-up: a tree error from the map loader -> one line, exit 2."""
     root = PACKAGE.parent
     env = dict(os.environ, PYTHONPATH=str(root))
+    cameras = tiny_world / 'cameras.yaml'  # a good calibration: the map is what is wrong
     result = subprocess.run(
         [sys.executable, '-m', 'bevrender_ros.node', '--ros-args',
-         '-p', f'map_path:={tmp_path / "missing.tif"}', '-p', f'cameras_file:={tmp_path}/c.yaml'],
+         '-p', f'map_path:={tmp_path / "missing.tif"}', '-p', f'cameras_file:={cameras}'],
         env=env, capture_output=True, text=True, timeout=120)
     assert result.returncode == 2, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]

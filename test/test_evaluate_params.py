@@ -21,7 +21,7 @@ SHIPPED = (ROOT / 'config' / 'localizer.yaml', ROOT / 'config' / 'localizer_bevr
 
 
 def _file_values(path: Path) -> dict:
-    return yaml.safe_load(path.read_text())['localizer']['ros__parameters']
+    return yaml.safe_load(path.read_text())['/**']['ros__parameters']
 
 
 @pytest.mark.parametrize('config', SHIPPED, ids=lambda p: p.name)
