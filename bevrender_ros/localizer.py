@@ -213,6 +213,14 @@ class Localizer:
         self._vio_correction = map_pose @ odom_pose.inverse()
         self._last_stamp_ns = None
         self._forget_history()
+        self.warm_up(map_pose)
+
+    def warm_up(self, map_pose: SE2) -> None:
+        """Decode the map tiles under the search region around ``map_pose`` in the background
+        (a windowed map decodes them on first use, ~0.3 s), so that the first frame after an
+        initial pose does not pay for it; without the search thread, nothing."""
+        if self._search_pool is not None:
+            self._search_pool.submit(self.matcher.prepare, map_pose)  # result not needed
 
     def reset(self) -> None:
         """Forget the initial pose, the filter and the renderer's window (time jump)."""

@@ -114,6 +114,8 @@ def _build_node_class() -> type:
             self.create_timer(self.settings['diagnostics_period_s'], self._on_diagnostics_timer)
             self._last_wait_log = 0.0
             self._pending_initial = self._configured_initial_pose()
+            if self._pending_initial is not None:
+                self.localizer.warm_up(self._pending_initial.pose)
             self._running = True
             self._worker = threading.Thread(target=self._work, name='localizer-worker',
                                             daemon=True)
@@ -324,6 +326,7 @@ def _build_node_class() -> type:
                     self.limits, np.asarray(self.settings['initial_pose_sigma']))
                 self._pending_initial = InitialPoseRequest(
                     pose, cov, 'stamp' if stamp else 'newest', stamp, 'initialpose')
+                self.localizer.warm_up(pose)  # while VIO reaches the pose's stamp
                 self._apply_pending_initial()
 
         def _apply_pending_initial(self) -> None:
