@@ -36,10 +36,9 @@ import math
 from pathlib import Path
 import sys
 import time
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
-import yaml
 
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import SE2
@@ -71,33 +70,33 @@ def nees_summary(values: np.ndarray) -> dict[str, float]:
 
 
 # --- record ------------------------------------------------------------------------------------
-def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None) -> Any:
+def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None,
+              use_filter: bool | None = False) -> Any:
+    """The node's settings from ``params`` (matched as rcl does: ``/**`` or the node's own
+    section) on ``world``'s map and calibration; ``use_filter`` None keeps the file's."""
     from dataclasses import replace
+    from bevrender_ros.evaluation.params_file import node_values
     from bevrender_ros.params import settings_from_values
-    values = yaml.safe_load(params.read_text())['localizer']['ros__parameters']
-    values = dict(values, map_path=str(world / 'map.tif'),
-                  cameras_file=str(world / 'cameras.yaml'), use_filter=False)
+    values = dict(node_values(params), map_path=str(world / 'map.tif'),
+                  cameras_file=str(world / 'cameras.yaml'))
+    if use_filter is not None:
+        values['use_filter'] = use_filter
     settings = settings_from_values(values)
     if matcher:
         settings = replace(settings, matcher=replace(settings.matcher, **matcher))
     return settings
 
 
-def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
-           matcher: dict[str, Any] | None = None) -> None:
-    """Run ``params``' localizer (filter off) over ``world`` and save the per-frame record."""
+def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None
+                     ) -> Iterator[tuple[Any, SE2, SE2]]:
+    """``(frame, truth, vio)`` for the frames of ``world`` that have ground truth; the
+    localizer is set to the truth at the first one, and ``vio`` is the VIO pose carried into
+    the map frame by that first correction."""
     from bevrender_ros.calibration import load_cameras
-    from bevrender_ros.pipeline import build_localizer
     from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 
-    settings = _settings(params, world, matcher)
-    loc, cameras = build_localizer(settings)
     truth = read_truth(world / 'bag')
-    rows: dict[str, list[Any]] = {k: [] for k in (
-        'stamp_ns', 'truth', 'odom', 'vio', 'peak', 'cov', 'score', 'psr', 'peak_ratio',
-        'peak_ok', 'computed')}
     correction = None
-    t0 = time.perf_counter()
     frames = read_frames(world / 'bag', RecordingTopics.for_rig(load_cameras(world /
                                                                              'cameras.yaml')))
     for i, frame in enumerate(frames):
@@ -109,7 +108,21 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
         if correction is None:
             correction = gt @ frame.odom_pose.inverse()
             loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
-        vio = correction @ frame.odom_pose
+        yield frame, gt, correction @ frame.odom_pose
+
+
+def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
+           matcher: dict[str, Any] | None = None) -> None:
+    """Run ``params``' localizer (filter off) over ``world`` and save the per-frame record."""
+    from bevrender_ros.pipeline import build_localizer
+
+    settings = _settings(params, world, matcher)
+    loc, _ = build_localizer(settings)
+    rows: dict[str, list[Any]] = {k: [] for k in (
+        'stamp_ns', 'truth', 'odom', 'vio', 'peak', 'cov', 'score', 'psr', 'peak_ratio',
+        'peak_ok', 'computed')}
+    t0 = time.perf_counter()
+    for frame, gt, vio in _anchored_frames(world, loc, max_frames):
         images = [decode_any(msg) for msg in frame.images]
         res = loc.process_images(images, frame.stamp_ns, frame.odom_pose)
         m = res.match
@@ -136,32 +149,14 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
 def closed_loop(world: Path, params: Path, max_frames: int | None = None) -> dict[str, Any]:
     """Run ``params``' localizer with its filter over ``world``: APE and NEES of the published
     fixes and the filtered pose against ground truth, the states, VIO alone beside it."""
-    from bevrender_ros.calibration import load_cameras
     from bevrender_ros.pipeline import build_localizer
-    from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
-    from bevrender_ros.params import settings_from_values
 
-    values = yaml.safe_load(params.read_text())['localizer']['ros__parameters']
-    settings = settings_from_values(dict(values, map_path=str(world / 'map.tif'),
-                                         cameras_file=str(world / 'cameras.yaml')))
-    loc, _ = build_localizer(settings)
-    truth = read_truth(world / 'bag')
-    correction = None
+    loc, _ = build_localizer(_settings(params, world, use_filter=None))
     vio_e, filt_e, filt_n, fix_e, fix_n, states = [], [], [], [], [], []
-    frames = read_frames(world / 'bag', RecordingTopics.for_rig(load_cameras(world /
-                                                                             'cameras.yaml')))
-    for i, frame in enumerate(frames):
-        if max_frames is not None and i >= max_frames:
-            break
-        gt = truth.lookup(frame.stamp_ns)
-        if gt is None:
-            continue
-        if correction is None:
-            correction = gt @ frame.odom_pose.inverse()
-            loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
+    for frame, gt, vio in _anchored_frames(world, loc, max_frames):
         res = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
                                  frame.odom_pose)
-        vio_e.append((correction @ frame.odom_pose).distance_to(gt))
+        vio_e.append(vio.distance_to(gt))
         e = np.array([res.filtered.x - gt.x, res.filtered.y - gt.y])
         filt_e.append(float(np.hypot(*e)))
         filt_n.append(float(nees(e[None], res.filtered_covariance[None, :2, :2])[0]))
