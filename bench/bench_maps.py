@@ -25,7 +25,6 @@ JSON (with command, git revision, CPU, date) goes to ``bench/results/maps-<date>
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import math
 import os
@@ -42,7 +41,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))  # for bench.bench_node and test.ros_harness as a script
 
-from bench.bench_node import proc_memory_mb, run_rate, select_messages  # noqa: E402
+from bench.bench_node import (proc_memory_mb, run_rate, select_messages,  # noqa: E402
+                              write_record)
 from bevrender_ros.maps import GeoMap, load_map, write_geotiff_tiles  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
 
@@ -323,12 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     for key, value in targets.items():
         met = value.get('met')
         print(f'target {key}: {"" if met is None else ("met" if met else "NOT met")} {value}')
-    print(f'load average {load_before[0]:.2f} -> {load_after[0]:.2f} on {os.cpu_count()} cores')
-    today = datetime.datetime.now(datetime.timezone.utc).date().isoformat()
-    out = args.json or ROOT / 'bench' / 'results' / f'maps-{today}.json'
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2) + '\n')
-    print(f'wrote {out}')
+    write_record(record, args.json, 'maps', load_before, load_after)
     return 0
 
 

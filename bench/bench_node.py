@@ -148,6 +148,19 @@ def run_rate(world: Path, messages: list[tuple[str, str, int, bytes]], native_hz
     }
 
 
+def write_record(record: dict[str, Any], out: Path | None, stem: str,
+                 load_before: tuple[float, ...], load_after: tuple[float, ...]) -> Path:
+    """Print the machine's load and write ``record`` as JSON to ``out``, by default
+    ``bench/results/<stem>-<date>.json``; returns the path."""
+    print(f'load average {load_before[0]:.2f} -> {load_after[0]:.2f} on {os.cpu_count()} cores')
+    today = datetime.datetime.now(datetime.timezone.utc).date().isoformat()
+    path = out or ROOT / 'bench' / 'results' / f'{stem}-{today}.json'
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=2) + '\n')
+    print(f'wrote {path}')
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the node bench; returns the exit code."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
@@ -209,12 +222,7 @@ def main(argv: list[str] | None = None) -> int:
               f'{r["duty_cycle"]:5.2f}')
     for key, value in record['targets'].items():
         print(f'target {key}: {"met" if value["met"] else "NOT met"} ({value})')
-    print(f'load average {load_before[0]:.2f} -> {load_after[0]:.2f} on {os.cpu_count()} cores')
-    today = datetime.datetime.now(datetime.timezone.utc).date().isoformat()
-    out = args.json or ROOT / 'bench' / 'results' / f'node-{args.renderer}-{today}.json'
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(record, indent=2) + '\n')
-    print(f'wrote {out}')
+    write_record(record, args.json, f'node-{args.renderer}', load_before, load_after)
     return 0
 
 
