@@ -527,6 +527,50 @@ class DerivedRaster(WindowedRaster):
         return np.ascontiguousarray(out), valid
 
 
+class DecimatedRaster(WindowedRaster):
+    """Another raster at ``factor`` times coarser pixels: each pixel the mean of a
+    ``factor x factor`` block of the base (a box low-pass, so nothing aliases), valid only when
+    the whole block is. Rows and columns of the base beyond a whole block are left out.
+
+    A coarse tile reads ``factor^2`` base tiles' worth of pixels once; its own cache then holds
+    ``factor^2`` times the area per tile (a wide search region fits it).
+    """
+
+    def __init__(self, base: WindowedRaster, factor: int, *, name: str = '',
+                 **kwargs: Any) -> None:
+        if factor < 2:
+            raise ValueError(f'factor must be >= 2, got {factor}')
+        kwargs.setdefault('tile_px', base.tile_px)
+        kwargs.setdefault('cache_tiles', base.cache_tiles)
+        kwargs.setdefault('max_pixels', base.max_pixels)
+        h, w = base.shape[0] // factor, base.shape[1] // factor
+        if h < 1 or w < 1:
+            raise MapError(f'{base.name}: {base.shape[1]} x {base.shape[0]} px is too small to '
+                           f'decimate by {factor}')
+        super().__init__(h, w, base.shape[2] if base.ndim == 3 else 0, base.has_mask,
+                         name=name or base.name, **kwargs)
+        self.base = base
+        self.factor = int(factor)
+
+    def _load_tile(self, v0: int, v1: int, u0: int, u1: int) -> Tile:
+        k = self.factor
+        pix, valid = self.base.read(v0 * k, v1 * k, u0 * k, u1 * k)
+        return block_mean(pix, k), None if valid is None else block_all(valid, k)
+
+
+def block_mean(pix: np.ndarray, k: int) -> np.ndarray:
+    """``(H, W[, C])`` uint8 -> ``(H // k, W // k[, C])``: the rounded mean of each k x k block."""
+    h, w = pix.shape[0] // k, pix.shape[1] // k
+    blocks = pix[:h * k, :w * k].reshape((h, k, w, k) + pix.shape[2:])
+    return np.rint(blocks.mean(axis=(1, 3), dtype=np.float32)).astype(np.uint8)
+
+
+def block_all(valid: np.ndarray, k: int) -> np.ndarray:
+    """``(H, W)`` bool -> ``(H // k, W // k)``: True where the whole k x k block is."""
+    h, w = valid.shape[0] // k, valid.shape[1] // k
+    return valid[:h * k, :w * k].reshape(h, k, w, k).all(axis=(1, 3))
+
+
 def erode_valid(valid: np.ndarray, radius_px: int) -> np.ndarray:
     """Shrink the valid area by ``radius_px`` (square structuring element); the raster's edge
     does not erode (pixels beyond it are not data, the crop's own test handles them)."""

@@ -46,7 +46,8 @@ import yaml
 from bevrender_ros.errors import MapError
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import to_gray
-from bevrender_ros.map_sources import (check_projected_crs, DEFAULT_CACHE_TILES,
+from bevrender_ros.map_sources import (block_all, block_mean, check_projected_crs,
+                                       DecimatedRaster, DEFAULT_CACHE_TILES,
                                        DEFAULT_MAX_PIXELS, DerivedRaster, erode_valid,
                                        FileMosaic, MapReadError, read_header,
                                        TILE_PX, WindowedRaster)
@@ -266,7 +267,8 @@ def crop_heading_up(geo_map: GeoMap, pose: SE2, size_px: int, resolution: float,
                               (size_px, size_px), flags=flag | cv2.WARP_INVERSE_MAP,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         valid &= data == 255
-        image[~valid] = 0
+    if not valid.all():
+        image[~valid] = 0  # beyond the raster too, not a blend with the border
     return image, valid
 
 
@@ -304,6 +306,27 @@ def matching_map(geo_map: GeoMap, weights: tuple[float, float, float],
         image = convert(geo_map.image)
         valid = None if geo_map.valid is None else erode_valid(geo_map.valid, radius)
     return GeoMap(image, geo_map.resolution, geo_map.corner_utm, geo_map.crs,
+                  geo_map.origin_utm, source, valid)
+
+
+def decimated_map(geo_map: GeoMap, factor: int) -> GeoMap:
+    """``geo_map`` at ``factor`` times coarser pixels (block means; a block is valid only when
+    all of it is), same north-west corner, frame and source: what a wide search matches on
+    (:meth:`bevrender_ros.registration.MapMatcher.widened`). A windowed map stays windowed
+    (:class:`~bevrender_ros.map_sources.DecimatedRaster`); ``factor`` 1 returns ``geo_map``."""
+    if factor == 1:
+        return geo_map
+    source = f'{geo_map.source} (1/{factor})'
+    if isinstance(geo_map.image, WindowedRaster):
+        image: np.ndarray | WindowedRaster = DecimatedRaster(geo_map.image, factor,
+                                                             name=source)
+        valid = None
+    else:
+        if min(geo_map.height_px, geo_map.width_px) < factor:
+            raise MapError(f'{geo_map.source}: too small to decimate by {factor}')
+        image = block_mean(geo_map.image, factor)
+        valid = None if geo_map.valid is None else block_all(geo_map.valid, factor)
+    return GeoMap(image, geo_map.resolution * factor, geo_map.corner_utm, geo_map.crs,
                   geo_map.origin_utm, source, valid)
 
 

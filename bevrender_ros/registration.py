@@ -60,7 +60,7 @@ from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.gates import peak_reasons, prior_reasons, template_reasons
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import LUMA_WEIGHTS, to_gray
-from bevrender_ros.maps import crop_heading_up, GeoMap, MapError, matching_map
+from bevrender_ros.maps import crop_heading_up, decimated_map, GeoMap, MapError, matching_map
 from bevrender_ros.match_covariance import softmax_covariance, to_map_covariance
 from bevrender_ros.ncc import BACKENDS, MaskSpectra, masked_ncc, METHODS, SearchImage
 from bevrender_ros.peaks import (integer_peak, peak_ratio, sidelobes, subpixel_peak,
@@ -321,29 +321,43 @@ class MapMatcher:
     """
 
     def __init__(self, geo_map: GeoMap, config: MatcherConfig | None = None,
-                 geometry: BevGeometry | None = None) -> None:
+                 geometry: BevGeometry | None = None, decimation: int = 1) -> None:
+        if isinstance(decimation, bool) or not isinstance(decimation, int) or decimation < 1:
+            raise ValueError(f'decimation must be a positive integer, got {decimation!r}')
         self.geo_map = geo_map
         self.config = config or MatcherConfig()
         self.geometry = geometry if geometry is not None else BevGeometry(
             map_resolution=geo_map.resolution)
+        #: Metres per pixel of the matching grid: the map's, times ``decimation``.
+        self.resolution = geo_map.resolution * decimation
+        self.decimation = decimation
         # Same georeference, one channel: goes through the one crop function unchanged (a
-        # windowed map is converted tile by tile as the crops need it).
-        self.gray_map = matching_map(geo_map, self.config.gray_weights, self.config.map_blur_m)
+        # windowed map is converted tile by tile as the crops need it), decimated by block
+        # means when the grid is coarser than the map.
+        self.gray_map = decimated_map(
+            matching_map(geo_map, self.config.gray_weights, self.config.map_blur_m), decimation)
         # BEV masks rarely change; the yaw candidates share one.
         self._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
 
     def widened(self, search_m: float) -> MapMatcher:
-        """A matcher for a larger search region (re-acquisition when lost), sharing this one's
-        gray map: the same settings with ``search_m`` and no jump gate."""
+        """A matcher for a larger search region (re-acquisition when lost): the same settings
+        with ``search_m`` and no jump gate, on a grid decimated by ``ceil(search_m /
+        config.search_m)``, so that a search of twice the side costs what the configured one
+        does (the fixes are coarser; the re-acquired filter refines them with the configured
+        matcher). Shares this matcher's gray map when no decimation is needed."""
+        config = replace(self.config, search_m=float(search_m), max_jump_m=math.inf)
+        factor = max(1, math.ceil(float(search_m) / self.config.search_m - 1e-9))
+        if factor > 1:
+            return MapMatcher(self.geo_map, config, self.geometry, self.decimation * factor)
         wide = copy.copy(self)
-        wide.config = replace(self.config, search_m=float(search_m), max_jump_m=math.inf)
+        wide.config = config
         wide._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
         return wide
 
     @property
     def search_size_px(self) -> int:
-        """Side of the search crop in map pixels."""
-        return max(1, int(round(self.config.search_m / self.geo_map.resolution)))
+        """Side of the search crop in matching-grid pixels (``resolution``)."""
+        return max(1, int(round(self.config.search_m / self.resolution)))
 
     def prepare(self, prior: SE2, full_template: bool = True) -> PreparedSearch:
         """The map side of a registration around ``prior``, before the BEV exists.
@@ -364,16 +378,16 @@ class MapMatcher:
     def template_size_px(self, bev_size_px: int | None = None, bev_res: float | None = None
                          ) -> int:
         """Side in map pixels of a BEV of ``bev_size_px`` (default the render size) at
-        ``bev_res`` m/px (default the geometry's) once resampled to the map's resolution."""
+        ``bev_res`` m/px (default the geometry's) once resampled to the matching grid."""
         n = self.geometry.render_size if bev_size_px is None else int(bev_size_px)
         res = self.geometry.map_resolution if bev_res is None else float(bev_res)
-        return max(1, int(round(n * res / self.geo_map.resolution)))
+        return max(1, int(round(n * res / self.resolution)))
 
     def _search_image(self, prior: SE2) -> SearchImage | None:
         """The prepared heading-up search crop around ``prior``; None when outside the map."""
         try:
             search_u8, search_valid = crop_heading_up(
-                self.gray_map, prior, self.search_size_px, self.geo_map.resolution,
+                self.gray_map, prior, self.search_size_px, self.gray_map.resolution,
                 centre_offset_m=(float(self.geometry.forward_offset_m), 0.0))
         except MapError:
             return None
@@ -407,7 +421,7 @@ class MapMatcher:
         """
         t0 = time.perf_counter()
         cfg = self.config
-        res_map = self.geo_map.resolution
+        res_map = self.resolution
         res_bev = float(self.geometry.map_resolution if bev_res is None else bev_res)
         gray, mask = _template_gray(bev, valid, cfg.gray_weights)
         if not (res_bev > 0 and math.isfinite(res_bev)):
@@ -496,7 +510,7 @@ class MapMatcher:
         u_s = cell[0] + offset[0] + c_t
         v_s = cell[1] + offset[1] + c_t
         p = self.geometry.bev_pixel_to_vehicle(np.array([u_s, v_s]), size=self.search_size_px,
-                                               resolution=self.geo_map.resolution)
+                                               resolution=self.resolution)
         # p is where the BEV centre (vehicle-frame (fwd, 0)) lies in the prior's frame.
         fwd = float(self.geometry.forward_offset_m)
         c, s = math.cos(dyaw), math.sin(dyaw)
@@ -530,7 +544,7 @@ class MapMatcher:
     def _analyse(self, cand: _Candidate, all_valid: bool) -> _Peak:
         """Sub-pixel peak, sharpness and covariance of the chosen candidate's surface."""
         cfg = self.config
-        excl = max(1, int(round(cfg.exclusion_radius_m / self.geo_map.resolution)))
+        excl = max(1, int(round(cfg.exclusion_radius_m / self.resolution)))
         psr, second = sidelobes(cand.surface, cand.iy, cand.ix, excl, all_valid)
         ratio = peak_ratio(cand.score, second)
         reasons: tuple[str, ...] = ()
@@ -541,7 +555,7 @@ class MapMatcher:
         peak = (cand.ix + sub[0], cand.iy + sub[1])
         if cfg.cov_window_m > 0:
             # The precision of this peak: the softmax over the cells around it only.
-            r = max(1, int(round(cfg.cov_window_m / self.geo_map.resolution)))
+            r = max(1, int(round(cfg.cov_window_m / self.resolution)))
             y0, x0 = max(0, cand.iy - r), max(0, cand.ix - r)
             win = cand.surface[y0:cand.iy + r + 1, x0:cand.ix + r + 1]
             cov_px = softmax_covariance(np.ascontiguousarray(win), cand.score,

@@ -11,8 +11,8 @@ import pytest
 import tifffile
 
 from bevrender_ros.geometry import SE2
-from bevrender_ros.maps import (crop_heading_up, GeoMap, load_map, MapError, matching_map,
-                                save_geotiff, save_image_yaml, split_into_tiles,
+from bevrender_ros.maps import (crop_heading_up, decimated_map, GeoMap, load_map, MapError,
+                                matching_map, save_geotiff, save_image_yaml, split_into_tiles,
                                 write_geotiff_tiles)
 from test.conftest import textured_image
 
@@ -220,6 +220,28 @@ def test_windowed_geotiff_decodes_nothing_at_start_and_crops_like_the_array(
         assert gray_w.windowed and gray_w.image.shape == m.image.shape[:2]
         np.testing.assert_array_equal(np.asarray(gray_w.image), gray_m.image)
         assert_same_crops(gray_m, gray_w)
+
+
+def test_decimated_map_is_block_means_in_memory_and_windowed_alike(tmp_path: Path) -> None:
+    m = textured_map()  # 900 x 700 px: not a multiple of the factor 4 nor of the tiles
+    alpha = np.ones((900, 700), bool)
+    alpha[300:340, 200:205] = False
+    m.image[~alpha] = 0  # as the windowed reader returns a hole
+    m = GeoMap(m.image, m.resolution, m.corner_utm, m.crs, m.origin_utm, m.source, alpha)
+    write_rgba_geotiff(tmp_path / 'm.tif', m, alpha)
+    w = load_map(tmp_path / 'm.tif', cache_tiles=4)
+    for factor in (2, 4):
+        dm, dw = decimated_map(m, factor), decimated_map(w, factor)
+        assert dw.windowed and dm.resolution == dw.resolution == m.resolution * factor
+        assert dm.image.shape == (900 // factor, 700 // factor, 3)
+        block = m.image[8 * factor:9 * factor, 20 * factor:21 * factor].reshape(-1, 3)
+        np.testing.assert_array_equal(dm.image[8, 20], np.rint(block.mean(axis=0)))
+        # A block touching the hole is invalid; the georeference is the same.
+        assert not dm.valid[300 // factor, 200 // factor] and dm.valid[0, 0]
+        np.testing.assert_allclose(dm.pixel_to_map(np.zeros(2)),
+                                   m.pixel_to_map(np.full(2, (factor - 1) / 2)))
+        assert_same_crops(dm, dw)
+    assert decimated_map(m, 1) is m
 
 
 def test_folder_of_tiles_and_vrt_read_as_the_single_file(tmp_path: Path) -> None:

@@ -115,6 +115,22 @@ def test_200m_search(geo_map):
     assert r.pose.distance_to(true) < 0.1
 
 
+def test_widened_search_runs_on_a_decimated_grid_at_the_configured_cost(geo_map):
+    m = MapMatcher(geo_map, MatcherConfig(search_m=100.0))
+    wide = m.widened(200.0)
+    assert wide.decimation == 2 and wide.resolution == pytest.approx(2 * RES)
+    assert wide.search_size_px == m.search_size_px  # the same FFT size
+    assert wide.config.max_jump_m == math.inf and m.config.max_jump_m == 25.0
+    true = SE2(180.0, 100.0, 0.4)
+    prior = SE2(137.4, 137.4, 0.4)  # 57 m off: outside the configured 100 m square
+    bev = bev_at(geo_map, true)
+    assert not m.register(*bev, prior).accepted
+    r = wide.register(*bev, prior)
+    assert r.accepted, r.reasons
+    assert r.pose.distance_to(true) < 0.3  # sub-pixel on the 0.46 m grid
+    assert m.widened(100.0).decimation == 1
+
+
 def test_near_map_edge_still_works(geo_map, matcher):
     # Prior 25 m from the west edge: a quarter of the 100 m search region is off the map.
     true = SE2(40.0, 140.0, 0.3)
