@@ -1,9 +1,10 @@
 """The ``localizer`` ROS 2 node: a thin rclpy layer over :mod:`bevrender_ros.localizer`.
 
 Threads: the executor thread only files incoming messages (camera sync, VIO buffer) and never
-decodes or renders; one worker thread localizes the newest complete frame. When frames arrive
-faster than they are processed, the waiting frame is replaced by the newer one and counted as
-dropped, so no queue grows. Everything that does not need rclpy lives in
+decodes or renders; one worker thread localizes the complete frames. When frames arrive faster
+than they are processed, the waiting frame is replaced by the newer one and counted as dropped
+(``dropped_busy``), so no queue grows; ``frame_queue_size`` > 1 lets that many wait instead
+(bag replays that must localize every frame). Everything that does not need rclpy lives in
 :mod:`bevrender_ros.pipeline`.
 """
 
@@ -90,7 +91,7 @@ def _build_node_class() -> type:
             self.assembler = FrameAssembler(
                 len(self.cameras), int(self.settings['sync_slop_s'] * 1e9),
                 self.settings['sync_queue_size'])
-            self.mailbox = FrameMailbox()
+            self.mailbox = FrameMailbox(self.settings['frame_queue_size'])
             self._init_input_policy()
             reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
             self.pub_fix = self.create_publisher(PoseStamped, '~/pose_fix', reliable)
@@ -302,8 +303,7 @@ def _build_node_class() -> type:
         def _reset(self, decision: Decision, evidence: str) -> None:
             with self._lock:
                 self.assembler.reset()
-                if self.mailbox.clear():
-                    self.counters.dropped_reset += 1
+                self.counters.dropped_reset += self.mailbox.clear()
                 self.localizer.reset()
                 self.speed_gate.reset()
                 self.counters.resets += 1

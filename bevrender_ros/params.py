@@ -81,6 +81,11 @@ PARAMS: tuple[ParamSpec, ...] = (
               min_value=0.0, max_value=1.0),
     ParamSpec('sync_queue_size', 5, 'Messages kept per camera while waiting for partners.',
               min_value=1, max_value=100),
+    ParamSpec('frame_queue_size', 1, 'Complete frames waiting for the worker. 1: the newest '
+              'frame replaces a waiting one (dropped_busy), the lowest latency for a live '
+              'vehicle. More: frames queue up and the oldest is dropped only when the queue is '
+              'full, for bag replays where every frame should be localized (latency then '
+              'grows while the worker catches up).', min_value=1, max_value=1000),
     ParamSpec('vio_timeout_s', 1.0, 'Stop publishing fixes when the newest VIO pose is older '
               'than this relative to the image stamp (s).', min_value=0.01),
     # --- renderer ------------------------------------------------------------------------------

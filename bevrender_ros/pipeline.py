@@ -6,6 +6,7 @@ all of it is testable without a ROS graph.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 import threading
 from typing import Any, Iterable
@@ -72,34 +73,43 @@ class Counters:
 
 
 class FrameMailbox:
-    """A one-slot hand-over between the executor and the worker: newest frame wins."""
+    """The hand-over between the executor and the worker: a queue of ``capacity`` frames.
 
-    def __init__(self) -> None:
+    ``capacity`` 1 (the default): the newest frame wins, a waiting one is replaced. Larger: the
+    oldest waiting frame is dropped only when the queue is full.
+    """
+
+    def __init__(self, capacity: int = 1) -> None:
+        if capacity < 1:
+            raise ValueError(f'capacity must be >= 1, got {capacity}')
         self._cond = threading.Condition()
-        self._frame: Frame | None = None
+        self._frames: deque[Frame] = deque()
+        self.capacity = capacity
         self._closed = False
 
     def put(self, frame: Frame) -> bool:
-        """Offer a frame; returns True when it replaced one that was still waiting."""
+        """Offer a frame; returns True when a waiting frame was dropped to make room."""
         with self._cond:
-            replaced = self._frame is not None
-            self._frame = frame
+            dropped = len(self._frames) >= self.capacity
+            if dropped:
+                self._frames.popleft()
+            self._frames.append(frame)
             self._cond.notify()
-            return replaced
+            return dropped
 
     def take(self, timeout: float = 0.5) -> Frame | None:
-        """Wait for a frame (None on timeout or after close)."""
+        """The oldest waiting frame; waits up to ``timeout`` s (None then, or after close)."""
         with self._cond:
-            if self._frame is None and not self._closed:
+            if not self._frames and not self._closed:
                 self._cond.wait(timeout)
-            frame, self._frame = self._frame, None
-            return frame
+            return self._frames.popleft() if self._frames else None
 
-    def clear(self) -> bool:
-        """Drop the waiting frame; returns True when there was one."""
+    def clear(self) -> int:
+        """Drop the waiting frames; returns how many there were."""
         with self._cond:
-            had, self._frame = self._frame is not None, None
-            return had
+            count = len(self._frames)
+            self._frames.clear()
+            return count
 
     def close(self) -> None:
         """Wake the worker for shutdown."""

@@ -22,6 +22,8 @@
     sync_slop_s: 0.05
     # Messages kept per camera while waiting for partners.
     sync_queue_size: 5
+    # Complete frames waiting for the worker. 1: the newest frame replaces a waiting one (dropped_busy), the lowest latency for a live vehicle. More: frames queue up and the oldest is dropped only when the queue is full, for bag replays where every frame should be localized (latency then grows while the worker catches up).
+    frame_queue_size: 1
     # Stop publishing fixes when the newest VIO pose is older than this relative to the image stamp (s).
     vio_timeout_s: 1.0
     # BEV renderer: 'bevrender' (the network; needs model_path), 'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).

@@ -68,7 +68,9 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     gt = read_truth(tiny_world / 'bag').lookup(first)
     params: dict[str, Any] = {'map_path': str(tiny_world / 'map.tif'),
                               'cameras_file': str(tiny_world / 'cameras.yaml'),
-                              'set_initial_pose': True, 'initial_pose': [gt.x, gt.y, gt.yaw]}
+                              'set_initial_pose': True, 'initial_pose': [gt.x, gt.y, gt.yaw],
+                              # Every frame waits for the worker, however loaded the machine.
+                              'frame_queue_size': 2 * len(frames)}
     peer = Peer()
     peer.listen(FIX, PoseStamped)
     peer.listen('/diagnostics', DiagnosticArray)
@@ -87,10 +89,8 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
                     replay(tiny_world, topics)
                     diag = settle(peer)
                     runs.append(fixes(peer, since))
-                    # Identical fixes need every frame processed: a worker too slow for real
-                    # time (an overloaded machine) replaces frames, which no replay can fix.
-                    assert int(diag['dropped_busy']) == 0, \
-                        f'worker too slow for --rate {RATE} (REPLAY_TEST_RATE): {diag}'
+                    # Identical fixes need every frame processed: the queue holds them all.
+                    assert int(diag['dropped_busy']) == 0, diag
                 log = (node_dir / 'node.log').read_text()
                 assert node.poll() is None, log
             finally:

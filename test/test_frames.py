@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from bevrender_ros.frames import FrameAssembler
+import pytest
+
+from bevrender_ros.frames import Frame, FrameAssembler
 from bevrender_ros.geometry import SE2
+from bevrender_ros.pipeline import FrameMailbox
 
 MS = 1_000_000
 
@@ -47,3 +50,24 @@ def test_reset_counts_what_was_queued() -> None:
     asm.reset()
     assert asm.stats.dropped_no_odom == 1 and asm.sync.stats.dropped_unmatched == 1
     assert len(asm.odom) == 0
+
+
+def _frame(stamp: int) -> Frame:
+    return Frame(stamp, [], SE2())
+
+
+def test_mailbox_newest_wins_or_queues_up_to_its_capacity() -> None:
+    live = FrameMailbox()
+    assert live.put(_frame(1)) is False and live.put(_frame(2)) is True  # 1 replaced
+    taken = live.take(0.0)
+    assert taken is not None and taken.stamp_ns == 2 and live.take(0.0) is None
+    replay = FrameMailbox(3)
+    assert [replay.put(_frame(s)) for s in (1, 2, 3, 4)] == [False, False, False, True]
+    assert [f.stamp_ns for f in iter(lambda: replay.take(0.0), None)] == [2, 3, 4]  # in order
+    replay.put(_frame(5))
+    replay.put(_frame(6))
+    assert replay.clear() == 2 and replay.take(0.0) is None
+    replay.close()
+    assert replay.take(5.0) is None  # closed: no wait
+    with pytest.raises(ValueError, match='capacity'):
+        FrameMailbox(0)

@@ -97,7 +97,9 @@ def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev
 
 def test_fixes_on_every_topic_match_offline_evaluation(world: dict[str, Any],
                                                        tmp_path: Path) -> None:
-    peer, diag, _ = _run(world, tmp_path)
+    # frame_queue_size: every frame waits for the worker (the same frames as offline, however
+    # loaded the machine); the default newest-wins hand-over is tested below.
+    peer, diag, _ = _run(world, tmp_path, frame_queue_size=2 * len(world['frames']))
     fixes = peer.received[OUT + 'pose_fix']
     covs = peer.received[OUT + 'pose_fix_cov']
     scores = peer.received[OUT + 'match_score']
@@ -164,7 +166,8 @@ def test_missing_camera_is_reported_then_recovers_and_loop_resets(world: dict[st
     gt = world['truth'].lookup(world['frames'][0].stamp_ns)
     peer, diag, code = _run(world, tmp_path, transform=drop_right_camera_early, passes=2,
                             initialpose=False, set_initial_pose=True,
-                            initial_pose=[gt.x, gt.y, gt.yaw])
+                            initial_pose=[gt.x, gt.y, gt.yaw],
+                            frame_queue_size=2 * len(world['frames']))
     assert int(diag['dropped_unsynchronised']) > 0, diag
     assert int(diag['resets']) >= 1, diag  # the second pass jumps back in time
     truth = world['truth']
