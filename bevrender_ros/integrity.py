@@ -15,7 +15,11 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   ``T_map_odom``; with a good VIO, the fixes of the last ``window_m`` metres imply the same one
   up to their covariance and the VIO drift between them. The window's chi-square spread about
   its weighted mean is tested (probability ``consistency_probability``); a window that fails
-  is rejected as a whole and cleared (reason ``'inconsistent_sequence'``).
+  is rejected as a whole and cleared (reason ``'inconsistent_sequence'``). A fix is fused only
+  when the window holds at least ``confirm_fixes`` independent fixes (as below) once it has
+  passed: the first fix after a cleared window or a stretch without fixes waits for one that
+  agrees with it (reason ``'unconfirmed'``), so a single confident wrong fix cannot move the
+  filter by itself.
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **States.** ``localizing``: a fix was fused within the last ``degraded_after_m`` metres and
@@ -65,6 +69,8 @@ class SupervisorConfig:
         window_m: travel covered by the sequence-consistency window (m).
         window_fixes: fixes kept in the window at most.
         consistency_probability: chi-square probability of the window's consistency test.
+        confirm_fixes: independent, mutually consistent fixes the window must hold before its
+            newest is fused (1: every fix that passes the tests alone).
         degraded_after_m: travel without a fused fix after which the state is degraded (m).
         degraded_sigma_m: filtered position standard deviation (largest axis) above which the
             state is degraded (m).
@@ -87,6 +93,7 @@ class SupervisorConfig:
     window_m: float = 100.0
     window_fixes: int = 400
     consistency_probability: float = 0.999
+    confirm_fixes: int = 2
     degraded_after_m: float = 60.0
     degraded_sigma_m: float = 10.0
     lost_after: int = 6
@@ -111,7 +118,7 @@ class SupervisorConfig:
         if not self.consistency_probability < 1.0:
             raise ValueError('SupervisorConfig.consistency_probability: expected a number in '
                              f'(0, 1), got {self.consistency_probability!r}')
-        for name in ('window_fixes', 'lost_after', 'reacquire_fixes'):
+        for name in ('window_fixes', 'confirm_fixes', 'lost_after', 'reacquire_fixes'):
             if not isinstance(getattr(self, name), int):
                 raise ValueError(f'SupervisorConfig.{name}: expected an integer, '
                                  f'got {getattr(self, name)!r}')
@@ -331,6 +338,8 @@ class FixSupervisor:
             self._window.clear()
             self.n_inconsistent += 1
             return self._reject(ev, 'inconsistent_sequence')
+        if len(self._independent()) < self.config.confirm_fixes:
+            return self._reject(ev, 'unconfirmed')  # stays in the window, to be confirmed
         # Gate with the honest covariance, update with the inflated one.
         inflation = self._inflation()
         if not self.filter.update(fix, cov, odom_pose, inflation=inflation):
@@ -350,7 +359,7 @@ class FixSupervisor:
             buf.popleft()
 
     def _reject(self, ev: _Evidence, why: str) -> bool:
-        if why != 'inconsistent_sequence':
+        if why not in ('inconsistent_sequence', 'unconfirmed'):
             self.n_gated += 1
         self.last_rejection = why
         self._rejected.append(ev)

@@ -72,13 +72,31 @@ def test_consistent_fixes_are_fused_and_decorrelated():
     assert sup.state == 'localizing'
     rng = np.random.default_rng(0)
     states, fused, *_ = drive(sup, 40, lambda k, t: t @ SE2(*rng.normal(0, 1, 2), 0.0))
-    assert sum(fused) >= 38 and states[-1] == 'localizing'
+    # The first fixes wait for an independent (N / 2 = 5 frames later) one to confirm them.
+    assert not any(fused[:5]) and sum(fused) >= 33 and states[-1] == 'localizing'
     # Fixes every frame of surfaces fused over 10 frames: each weighs a fifth (N / 2).
     assert sup.last_inflation == pytest.approx(5.0)
 
 
-def test_fixes_that_disagree_with_vio_motion_are_rejected_as_a_whole():
+def test_a_lone_fix_waits_for_an_independent_one_that_agrees_with_it():
     sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([400.0, 400.0, 0.01]))  # a vague prior: no gate help
+    before = sup.filter.correction
+    # 12 m off, alone, then one that contradicts it: neither moves the filter.
+    _, fused, odom, truth = drive(sup, 2, lambda k, t: t @ SE2(12.0 if k == 0 else -3.0, 0.0,
+                                                               0.0))
+    assert not any(fused) and sup.last_rejection == 'inconsistent_sequence'
+    assert sup.filter.correction.distance_to(before) < 1e-9
+    # Two that agree: the second is fused (the first confirmed it).
+    _, fused, *_ = drive(sup, 2, lambda k, t: t @ SE2(2.0, 0.0, 0.0), odom=odom, truth=truth)
+    assert fused == [False, True] and sup.last_rejection == ''
+    assert SupervisorConfig(confirm_fixes=1).confirm_fixes == 1
+    with pytest.raises(ValueError, match='confirm_fixes'):
+        SupervisorConfig(confirm_fixes=1.5)
+
+
+def test_fixes_that_disagree_with_vio_motion_are_rejected_as_a_whole():
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig(confirm_fixes=1))
     sup.set_pose(SE2(), SE2(), np.diag([400.0, 400.0, 0.01]))  # a vague prior: no gate help
     offsets = [(0.0, 0.0), (15.0, 0.0), (-15.0, 8.0), (5.0, -15.0)]
     before = sup.filter.correction
