@@ -568,7 +568,7 @@ def block_mean(pix: np.ndarray, k: int) -> np.ndarray:
 def block_all(valid: np.ndarray, k: int) -> np.ndarray:
     """``(H, W)`` bool -> ``(H // k, W // k)``: True where the whole k x k block is."""
     h, w = valid.shape[0] // k, valid.shape[1] // k
-    return valid[:h * k, :w * k].reshape(h, k, w, k).all(axis=(1, 3))
+    return np.asarray(valid[:h * k, :w * k].reshape(h, k, w, k).all(axis=(1, 3)))
 
 
 def erode_valid(valid: np.ndarray, radius_px: int) -> np.ndarray:

@@ -20,6 +20,17 @@ import time
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Float32
 
 from bevrender_ros.errors import BevrenderError
 from bevrender_ros.frames import Frame, FrameAssembler
@@ -47,8 +58,6 @@ HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
 
 def _descriptor(spec: ParamSpec) -> Any:
     """The ``ParameterDescriptor`` of a parameter: static type, range, choices, read-only."""
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-    from rclpy.parameter import Parameter
     descriptor = ParameterDescriptor(
         name=spec.name, description=spec.description, read_only=not spec.live,
         additional_constraints=spec.constraints(),
@@ -65,486 +74,477 @@ def _descriptor(spec: ParamSpec) -> Any:
     return descriptor
 
 
-def _build_node_class() -> type:
-    """Define the node class (imports rclpy, which only the running node needs)."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-    from nav_msgs.msg import Odometry
-    from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-    from rclpy.node import Node
-    from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import CompressedImage, Image
-    from std_msgs.msg import Float32
+class LocalizerNode(Node):
+    """Subscribes to cameras + VIO, publishes pose fixes; see the module docstring.
 
-    class LocalizerNode(Node):
-        """Subscribes to cameras + VIO, publishes pose fixes; see the module docstring."""
+    Args:
+        context: the rclpy context (default: the global one ``rclpy.init`` made).
+    """
 
-        def __init__(self) -> None:
-            super().__init__('localizer')
-            self.settings = self._declare_parameters()
-            self._staged: NodeSettings | None = None  # validated, applied after the set
-            self.add_on_set_parameters_callback(self._validate_parameter_change)
-            self.add_post_set_parameters_callback(self._apply_parameter_change)
-            self.localizer, self.cameras = build_localizer(self.settings)
-            self.counters = Counters()
-            self._lock = threading.Lock()  # guards localizer state between threads
-            self.assembler = FrameAssembler(
-                len(self.cameras), int(self.settings['sync_slop_s'] * 1e9),
-                self.settings['sync_queue_size'])
-            self.mailbox = FrameMailbox(self.settings['frame_queue_size'])
-            self._init_input_policy()
-            reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-            self.pub_fix = self.create_publisher(PoseStamped, '~/pose_fix', reliable)
-            self.pub_cov = self.create_publisher(PoseWithCovarianceStamped, '~/pose_fix_cov',
-                                                 reliable)
-            self.pub_score = self.create_publisher(Float32, '~/match_score', reliable)
-            self.pub_filtered = self.create_publisher(PoseWithCovarianceStamped,
-                                                      '~/filtered_pose', reliable)
-            self.pub_bev = self.create_publisher(Image, '~/bev_image', reliable)
-            self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
-            compressed = self.settings['image_transport'] == 'compressed'
-            for index, cam in enumerate(self.cameras):
-                topic = cam.topic + ('/compressed' if compressed else '')
-                self.create_subscription(CompressedImage if compressed else Image, topic,
-                                         functools.partial(self._on_image, index),
-                                         qos_profile_sensor_data)
-            self.create_subscription(Odometry, self.settings['odom_topic'], self._on_odom,
+    def __init__(self, context: Context | None = None) -> None:
+        super().__init__('localizer', context=context)
+        self.settings = self._declare_parameters()
+        self._staged: NodeSettings | None = None  # validated, applied after the set
+        self.add_on_set_parameters_callback(self._validate_parameter_change)
+        self.add_post_set_parameters_callback(self._apply_parameter_change)
+        self.localizer, self.cameras = build_localizer(self.settings)
+        self.counters = Counters()
+        self._lock = threading.Lock()  # guards localizer state between threads
+        self.assembler = FrameAssembler(
+            len(self.cameras), int(self.settings['sync_slop_s'] * 1e9),
+            self.settings['sync_queue_size'])
+        self.mailbox = FrameMailbox(self.settings['frame_queue_size'])
+        self._init_input_policy()
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.pub_fix = self.create_publisher(PoseStamped, '~/pose_fix', reliable)
+        self.pub_cov = self.create_publisher(PoseWithCovarianceStamped, '~/pose_fix_cov',
+                                             reliable)
+        self.pub_score = self.create_publisher(Float32, '~/match_score', reliable)
+        self.pub_filtered = self.create_publisher(PoseWithCovarianceStamped,
+                                                  '~/filtered_pose', reliable)
+        self.pub_bev = self.create_publisher(Image, '~/bev_image', reliable)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', reliable)
+        compressed = self.settings['image_transport'] == 'compressed'
+        for index, cam in enumerate(self.cameras):
+            topic = cam.topic + ('/compressed' if compressed else '')
+            self.create_subscription(CompressedImage if compressed else Image, topic,
+                                     functools.partial(self._on_image, index),
                                      qos_profile_sensor_data)
-            self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
-                                     self._on_initialpose, reliable)
-            self.create_timer(self.settings['diagnostics_period_s'], self._on_diagnostics_timer)
-            self._last_wait_log = 0.0
-            self._pending_initial = self._configured_initial_pose()
-            if self._pending_initial is not None:
-                self.localizer.warm_up(self._pending_initial.pose)
-            self._running = True
-            self._worker = threading.Thread(target=self._work, name='localizer-worker',
-                                            daemon=True)
-            self._worker.start()
-            self.get_logger().info(
-                f'localizer ready: map {self.settings["map_path"]} '
-                f'({self.localizer.geo_map.width_px}x{self.localizer.geo_map.height_px} px), '
-                f'renderer {self.settings["renderer"]}, cameras '
-                f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
+        self.create_subscription(Odometry, self.settings['odom_topic'], self._on_odom,
+                                 qos_profile_sensor_data)
+        self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
+                                 self._on_initialpose, reliable)
+        self.create_timer(self.settings['diagnostics_period_s'], self._on_diagnostics_timer)
+        self._last_wait_log = 0.0
+        self._pending_initial = self._configured_initial_pose()
+        if self._pending_initial is not None:
+            self.localizer.warm_up(self._pending_initial.pose)
+        self._running = True
+        self._worker = threading.Thread(target=self._work, name='localizer-worker',
+                                        daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f'localizer ready: map {self.settings["map_path"]} '
+            f'({self.localizer.geo_map.width_px}x{self.localizer.geo_map.height_px} px), '
+            f'renderer {self.settings["renderer"]}, cameras '
+            f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
 
-        def _declare_parameters(self) -> NodeSettings:
-            """Declare every parameter of :data:`PARAMS`; returns the validated settings.
+    def _declare_parameters(self) -> NodeSettings:
+        """Declare every parameter of :data:`PARAMS`; returns the validated settings.
 
-            First untyped, so that a wrong type or value in the params file stops start-up with
-            the validator's one-line message (and 200 is taken for 200.0); then again with the
-            validated value and the full descriptor: static type, range, choices and read-only
-            unless live, so that ``ros2 param set`` refuses what would not be applied.
-            """
-            values = {spec.name: self.declare_parameter(
-                spec.name, spec.default, ParameterDescriptor(dynamic_typing=True)).value
-                for spec in PARAMS}
-            settings = settings_from_values(values, self.get_fully_qualified_name())
-            for spec in PARAMS:
-                self.undeclare_parameter(spec.name)
-                self.declare_parameter(spec.name, settings[spec.name], _descriptor(spec),
-                                       ignore_override=True)
-            return settings
+        First untyped, so that a wrong type or value in the params file stops start-up with
+        the validator's one-line message (and 200 is taken for 200.0); then again with the
+        validated value and the full descriptor: static type, range, choices and read-only
+        unless live, so that ``ros2 param set`` refuses what would not be applied.
+        """
+        values = {spec.name: self.declare_parameter(
+            spec.name, spec.default, ParameterDescriptor(dynamic_typing=True)).value
+            for spec in PARAMS}
+        settings = settings_from_values(values, self.get_fully_qualified_name())
+        for spec in PARAMS:
+            self.undeclare_parameter(spec.name)
+            self.declare_parameter(spec.name, settings[spec.name], _descriptor(spec),
+                                   ignore_override=True)
+        return settings
 
-        def _validate_parameter_change(self, params: list[Any]) -> SetParametersResult:
-            """On-set callback: accept only valid values of live parameters."""
-            changes = {p.name: p.value for p in params if p.name in SPECS}
-            if not changes:
-                return SetParametersResult(successful=True)
-            try:
-                staged = apply_changes(self.settings, changes)
-                self.localizer.check_matcher_update(staged.matcher)
-            except (ConfigError, ValueError) as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
-            self._staged = staged
+    def _validate_parameter_change(self, params: list[Any]) -> SetParametersResult:
+        """On-set callback: accept only valid values of live parameters."""
+        changes = {p.name: p.value for p in params if p.name in SPECS}
+        if not changes:
             return SetParametersResult(successful=True)
+        try:
+            staged = apply_changes(self.settings, changes)
+            self.localizer.check_matcher_update(staged.matcher)
+        except (ConfigError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._staged = staged
+        return SetParametersResult(successful=True)
 
-        def _apply_parameter_change(self, params: list[Any]) -> None:
-            """Post-set callback: hand the validated settings to the localizer between frames."""
-            staged, self._staged = self._staged, None
-            if staged is None or not any(p.name in SPECS for p in params):
-                return
-            with self._lock:
-                self.localizer.update_matcher(staged.matcher)
-                self.settings = staged
-            self.get_logger().info('applied ' + ', '.join(
-                f'{p.name}={p.value}' for p in params if p.name in SPECS))
+    def _apply_parameter_change(self, params: list[Any]) -> None:
+        """Post-set callback: hand the validated settings to the localizer between frames."""
+        staged, self._staged = self._staged, None
+        if staged is None or not any(p.name in SPECS for p in params):
+            return
+        with self._lock:
+            self.localizer.update_matcher(staged.matcher)
+            self.settings = staged
+        self.get_logger().info('applied ' + ', '.join(
+            f'{p.name}={p.value}' for p in params if p.name in SPECS))
 
-        def _configured_initial_pose(self) -> InitialPoseRequest | None:
-            """``initial_pose`` as a request tied to ``initial_pose_stamp`` (0: the first image's
-            stamp); ConfigError when it lies outside the map."""
-            if not self.settings['set_initial_pose']:
-                return None
-            x, y, yaw = self.settings['initial_pose']
-            if not self.localizer.geo_map.contains(np.array([x, y])):
-                raise ConfigError(f'parameter initial_pose: ({x:.1f}, {y:.1f}) is outside the '
-                                  'map')
-            sigma = np.asarray(self.settings['initial_pose_sigma'])
-            stamp_s = self.settings['initial_pose_stamp']
-            return InitialPoseRequest(SE2(x, y, yaw), np.diag(sigma ** 2),
-                                      'stamp' if stamp_s > 0 else 'first_image',
-                                      int(round(stamp_s * 1e9)), 'initial_pose')
+    def _configured_initial_pose(self) -> InitialPoseRequest | None:
+        """``initial_pose`` as a request tied to ``initial_pose_stamp`` (0: the first image's
+        stamp); ConfigError when it lies outside the map."""
+        if not self.settings['set_initial_pose']:
+            return None
+        x, y, yaw = self.settings['initial_pose']
+        if not self.localizer.geo_map.contains(np.array([x, y])):
+            raise ConfigError(f'parameter initial_pose: ({x:.1f}, {y:.1f}) is outside the '
+                              'map')
+        sigma = np.asarray(self.settings['initial_pose_sigma'])
+        stamp_s = self.settings['initial_pose_stamp']
+        return InitialPoseRequest(SE2(x, y, yaw), np.diag(sigma ** 2),
+                                  'stamp' if stamp_s > 0 else 'first_image',
+                                  int(round(stamp_s * 1e9)), 'initial_pose')
 
-        def _init_input_policy(self) -> None:
-            """The entry guard, the input clock, the plausibility limits (ROS-free policy)."""
-            logger = self.get_logger()
-            self.guard = EntryGuard(self.counters, logger.warning, logger.error)
-            self.limits = InputLimits(self.settings['max_position_m'],
-                                      self.settings['max_vio_speed_mps'],
-                                      self.settings['quaternion_norm_tolerance'])
-            self.input_clock = InputClock(len(self.cameras) + 1)  # streams: cameras, then VIO
-            self.speed_gate = SpeedGate(self.limits.max_speed_mps)
-            self._pending_initial = None  # then _configured_initial_pose() in __init__
-            self._last_filtered: tuple[SE2, np.ndarray] | None = None
-            self._first_image_ns: int | None = None
-            self._first_odom_ns: int | None = None
-            self._last_wait_log = 0.0
-            if self.get_parameter('use_sim_time').value:
-                from rclpy.clock import JumpThreshold
-                from rclpy.duration import Duration
-                self._jump_handle = self.get_clock().create_jump_callback(
-                    JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-JUMP_NS),
-                                  on_clock_change=False),
-                    post_callback=self._on_clock_jump)
+    def _init_input_policy(self) -> None:
+        """The entry guard, the input clock, the plausibility limits (ROS-free policy)."""
+        logger = self.get_logger()
+        self.guard = EntryGuard(self.counters, logger.warning, logger.error)
+        self.limits = InputLimits(self.settings['max_position_m'],
+                                  self.settings['max_vio_speed_mps'],
+                                  self.settings['quaternion_norm_tolerance'])
+        self.input_clock = InputClock(len(self.cameras) + 1)  # streams: cameras, then VIO
+        self.speed_gate = SpeedGate(self.limits.max_speed_mps)
+        self._pending_initial = None  # then _configured_initial_pose() in __init__
+        self._last_filtered: tuple[SE2, np.ndarray] | None = None
+        self._first_image_ns: int | None = None
+        self._first_odom_ns: int | None = None
+        self._last_wait_log = 0.0
+        if self.get_parameter('use_sim_time').value:
+            from rclpy.clock import JumpThreshold
+            from rclpy.duration import Duration
+            self._jump_handle = self.get_clock().create_jump_callback(
+                JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-JUMP_NS),
+                              on_clock_change=False),
+                post_callback=self._on_clock_jump)
 
-        def _stream_name(self, stream: int) -> str:
-            return (self.cameras[stream].topic if stream < len(self.cameras)
-                    else self.settings['odom_topic'])
+    def _stream_name(self, stream: int) -> str:
+        return (self.cameras[stream].topic if stream < len(self.cameras)
+                else self.settings['odom_topic'])
 
-        # --- input (executor thread) -------------------------------------------------------------
-        def _on_image(self, index: int, msg: Any) -> None:
-            topic = self._stream_name(index)
-            with self.guard.entry(topic):
-                stamp = checked_stamp(msg.header.stamp, topic, 'images_rejected')
-                check_image_header(msg, self.cameras[index], topic)
-                self._admit(index, stamp, msg)
+    # --- input (executor thread) -------------------------------------------------------------
+    def _on_image(self, index: int, msg: Any) -> None:
+        topic = self._stream_name(index)
+        with self.guard.entry(topic):
+            stamp = checked_stamp(msg.header.stamp, topic, 'images_rejected')
+            check_image_header(msg, self.cameras[index], topic)
+            self._admit(index, stamp, msg)
 
-        def _on_odom(self, msg: Any) -> None:
-            topic = self.settings['odom_topic']
-            with self.guard.entry(topic):
-                stamp = checked_stamp(msg.header.stamp, topic, 'bad_odom')
-                pose = checked_pose(msg.pose.pose, topic, self.limits, 'bad_odom',
-                                    'odometry_out_of_bounds')
-                checked_covariance6(msg.pose.covariance, topic, 'odometry_bad_covariance')
-                self._admit(len(self.cameras), stamp, pose)
+    def _on_odom(self, msg: Any) -> None:
+        topic = self.settings['odom_topic']
+        with self.guard.entry(topic):
+            stamp = checked_stamp(msg.header.stamp, topic, 'bad_odom')
+            pose = checked_pose(msg.pose.pose, topic, self.limits, 'bad_odom',
+                                'odometry_out_of_bounds')
+            checked_covariance6(msg.pose.covariance, topic, 'odometry_bad_covariance')
+            self._admit(len(self.cameras), stamp, pose)
 
-        def _admit(self, stream: int, stamp_ns: int, payload: Any) -> None:
-            """Pass a message through the input clock; use what it releases."""
-            decision = self.input_clock.offer(stream, stamp_ns, payload, time.monotonic())
-            self._follow(decision, f'every input ({self._stream_name(stream)} last)')
+    def _admit(self, stream: int, stamp_ns: int, payload: Any) -> None:
+        """Pass a message through the input clock; use what it releases."""
+        decision = self.input_clock.offer(stream, stamp_ns, payload, time.monotonic())
+        self._follow(decision, f'every input ({self._stream_name(stream)} last)')
 
-        def _follow(self, decision: Decision, evidence: str) -> None:
-            if decision.dropped:
-                self.counters.dropped_stale += decision.dropped
-                if self.guard.throttle.ready('dropped_stale'):
-                    self.get_logger().warning(
-                        f'dropped {decision.dropped} message(s) stamped more than '
-                        f'{JUMP_NS * 1e-9:.0f} s off the input clock that no other input '
-                        'confirmed (stray stamps or leftovers from before a jump) '
-                        '[dropped_stale]')
-            if decision.kind == 'jump_back':
-                self._reset(decision, evidence)
-            elif decision.kind == 'jump_forward':
-                self.counters.clock_jumps_forward += 1
+    def _follow(self, decision: Decision, evidence: str) -> None:
+        if decision.dropped:
+            self.counters.dropped_stale += decision.dropped
+            if self.guard.throttle.ready('dropped_stale'):
                 self.get_logger().warning(
-                    f'time jumped forward by {decision.jump_ns * 1e-9:.1f} s on {evidence}: '
-                    'following it (frames across the jump are dropped)')
-            for held in decision.release:
-                with self.guard.entry(self._stream_name(held.stream)):
-                    self._use(held.stream, held.stamp_ns, held.payload)
-
-        def _use(self, stream: int, stamp_ns: int, payload: Any) -> None:
-            """A message on the clock: into the camera sync or the VIO buffer."""
-            if stream < len(self.cameras):
-                if self._first_image_ns is None:
-                    self._first_image_ns = stamp_ns
-                    self._warn_if_vio_late()
-                frames = self.assembler.add_image(stream, stamp_ns, payload)
-            else:
-                topic = self.settings['odom_topic']
-                if self.speed_gate.check(stamp_ns, payload, topic):
-                    self._vio_jumped(payload)
-                if self._first_odom_ns is None:
-                    self._first_odom_ns = stamp_ns
-                    self._warn_if_vio_late()
-                frames = self.assembler.add_odom(stamp_ns, payload)
-            self._apply_pending_initial()
-            for frame in frames:
-                self._offer(frame)
-
-        def _warn_if_vio_late(self) -> None:
-            if self._first_image_ns is not None and self._first_odom_ns is not None:
-                line = late_vio_warning(self._first_image_ns, self._first_odom_ns)
-                if line:
-                    self.get_logger().warning(line)
-
-        def _vio_jumped(self, pose: SE2) -> None:
-            """The VIO re-initialised (consistent poses far from the old track)."""
-            self.counters.vio_jumps += 1
-            with self._lock:
-                self.assembler.odom.clear()  # never interpolate across the jump
-                if self._last_filtered is not None and self.localizer.initialized:
-                    last, cov = self._last_filtered
-                    self._pending_initial = InitialPoseRequest(
-                        last, grown(cov, np.asarray(self.settings['initial_pose_sigma'])),
-                        'newest', source='last filtered pose')
+                    f'dropped {decision.dropped} message(s) stamped more than '
+                    f'{JUMP_NS * 1e-9:.0f} s off the input clock that no other input '
+                    'confirmed (stray stamps or leftovers from before a jump) '
+                    '[dropped_stale]')
+        if decision.kind == 'jump_back':
+            self._reset(decision, evidence)
+        elif decision.kind == 'jump_forward':
+            self.counters.clock_jumps_forward += 1
             self.get_logger().warning(
-                f'VIO jumped to ({pose.x:.1f}, {pose.y:.1f}) and stays there: taking it as a VIO '
-                're-initialisation; re-anchoring the last filtered pose [vio_jumps]')
+                f'time jumped forward by {decision.jump_ns * 1e-9:.1f} s on {evidence}: '
+                'following it (frames across the jump are dropped)')
+        for held in decision.release:
+            with self.guard.entry(self._stream_name(held.stream)):
+                self._use(held.stream, held.stamp_ns, held.payload)
 
-        def _on_clock_jump(self, jump: Any) -> None:
-            """/clock went back under use_sim_time: the evidence for a reset."""
-            with self.guard.entry('/clock'):
-                now = self.get_clock().now().nanoseconds
-                current = self.input_clock.clock_ns()
-                if current is not None and abs(current - now) <= JUMP_NS:
-                    return  # the inputs already jumped (and reset) together
-                self._follow(self.input_clock.restart_at(now, time.monotonic()), '/clock')
+    def _use(self, stream: int, stamp_ns: int, payload: Any) -> None:
+        """A message on the clock: into the camera sync or the VIO buffer."""
+        if stream < len(self.cameras):
+            if self._first_image_ns is None:
+                self._first_image_ns = stamp_ns
+                self._warn_if_vio_late()
+            frames = self.assembler.add_image(stream, stamp_ns, payload)
+        else:
+            topic = self.settings['odom_topic']
+            if self.speed_gate.check(stamp_ns, payload, topic):
+                self._vio_jumped(payload)
+            if self._first_odom_ns is None:
+                self._first_odom_ns = stamp_ns
+                self._warn_if_vio_late()
+            frames = self.assembler.add_odom(stamp_ns, payload)
+        self._apply_pending_initial()
+        for frame in frames:
+            self._offer(frame)
 
-        def _reset(self, decision: Decision, evidence: str) -> None:
-            with self._lock:
-                self.assembler.reset()
-                self.counters.dropped_reset += self.mailbox.clear()
-                self.localizer.reset()
-                self.speed_gate.reset()
-                self.counters.resets += 1
-                request, line = after_reset(
-                    decision.start_ns, self.input_clock.first_stamp_ns,
-                    self._configured_initial_pose(), self._last_filtered,
-                    self._pending_initial, np.asarray(self.settings['initial_pose_sigma']))
-                self._pending_initial = request
-                self._last_filtered = None
-                self._first_image_ns = self._first_odom_ns = None
-                self.counters.last_reset = line
-            self.get_logger().warning(
-                f'time jumped back by {-decision.jump_ns * 1e-9:.1f} s on {evidence}: reset '
-                f'window, buffers and filter; {line}')
+    def _warn_if_vio_late(self) -> None:
+        if self._first_image_ns is not None and self._first_odom_ns is not None:
+            line = late_vio_warning(self._first_image_ns, self._first_odom_ns)
+            if line:
+                self.get_logger().warning(line)
 
-        def _on_initialpose(self, msg: Any) -> None:
-            with self.guard.entry('initialpose'):
-                pose, cov, stamp = checked_initialpose(
-                    msg, self.settings['map_frame'], self.localizer.geo_map.contains,
-                    self.limits, np.asarray(self.settings['initial_pose_sigma']))
+    def _vio_jumped(self, pose: SE2) -> None:
+        """The VIO re-initialised (consistent poses far from the old track)."""
+        self.counters.vio_jumps += 1
+        with self._lock:
+            self.assembler.odom.clear()  # never interpolate across the jump
+            if self._last_filtered is not None and self.localizer.initialized:
+                last, cov = self._last_filtered
                 self._pending_initial = InitialPoseRequest(
-                    pose, cov, 'stamp' if stamp else 'newest', stamp, 'initialpose')
-                self.localizer.warm_up(pose)  # while VIO reaches the pose's stamp
-                self._apply_pending_initial()
+                    last, grown(cov, np.asarray(self.settings['initial_pose_sigma'])),
+                    'newest', source='last filtered pose')
+        self.get_logger().warning(
+            f'VIO jumped to ({pose.x:.1f}, {pose.y:.1f}) and stays there: taking it as a VIO '
+            're-initialisation; re-anchoring the last filtered pose [vio_jumps]')
 
-        def _apply_pending_initial(self) -> None:
-            request = self._pending_initial
-            if request is None:
+    def _on_clock_jump(self, jump: Any) -> None:
+        """/clock went back under use_sim_time: the evidence for a reset."""
+        with self.guard.entry('/clock'):
+            now = self.get_clock().now().nanoseconds
+            current = self.input_clock.clock_ns()
+            if current is not None and abs(current - now) <= JUMP_NS:
+                return  # the inputs already jumped (and reset) together
+            self._follow(self.input_clock.restart_at(now, time.monotonic()), '/clock')
+
+    def _reset(self, decision: Decision, evidence: str) -> None:
+        with self._lock:
+            self.assembler.reset()
+            self.counters.dropped_reset += self.mailbox.clear()
+            self.localizer.reset()
+            self.speed_gate.reset()
+            self.counters.resets += 1
+            request, line = after_reset(
+                decision.start_ns, self.input_clock.first_stamp_ns,
+                self._configured_initial_pose(), self._last_filtered,
+                self._pending_initial, np.asarray(self.settings['initial_pose_sigma']))
+            self._pending_initial = request
+            self._last_filtered = None
+            self._first_image_ns = self._first_odom_ns = None
+            self.counters.last_reset = line
+        self.get_logger().warning(
+            f'time jumped back by {-decision.jump_ns * 1e-9:.1f} s on {evidence}: reset '
+            f'window, buffers and filter; {line}')
+
+    def _on_initialpose(self, msg: Any) -> None:
+        with self.guard.entry('initialpose'):
+            pose, cov, stamp = checked_initialpose(
+                msg, self.settings['map_frame'], self.localizer.geo_map.contains,
+                self.limits, np.asarray(self.settings['initial_pose_sigma']))
+            self._pending_initial = InitialPoseRequest(
+                pose, cov, 'stamp' if stamp else 'newest', stamp, 'initialpose')
+            self.localizer.warm_up(pose)  # while VIO reaches the pose's stamp
+            self._apply_pending_initial()
+
+    def _apply_pending_initial(self) -> None:
+        request = self._pending_initial
+        if request is None:
+            return
+        anchored = anchor_odom(request, self.assembler.odom, self._first_image_ns)
+        if anchored is None:
+            return  # VIO has not reached the stamp yet
+        self._pending_initial = None
+        if anchored.warning:
+            self.get_logger().warning(anchored.warning)
+        try:
+            with self._lock:
+                self.localizer.set_pose(request.pose, anchored.odom, request.covariance)
+        except ValueError as exc:  # nothing was changed (Localizer.set_pose is atomic)
+            self.counters.initialpose_rejected += 1
+            self.get_logger().error(f'refused {request.source}: {exc} '
+                                    '[initialpose_rejected]')
+            return
+        pose = request.pose
+        self.get_logger().info(f'initial pose set from {request.source}: x={pose.x:.2f} '
+                               f'y={pose.y:.2f} yaw={math.degrees(pose.yaw):.1f} deg at '
+                               f'{anchored.stamp_ns * 1e-9:.3f} s')
+
+    def _offer(self, frame: Frame) -> None:
+        self.counters.frames_received += 1
+        if self.mailbox.put(frame):
+            self.counters.dropped_busy += 1
+
+    def _on_diagnostics_timer(self) -> None:
+        with self.guard.entry('diagnostics timer'):
+            self._publish_diagnostics()
+
+    # --- processing (worker thread) ----------------------------------------------------------
+    def _work(self) -> None:
+        while self._running:
+            with self.guard.entry('worker'):
+                frame = self.mailbox.take()
+                if frame is not None:
+                    self._process(frame)
+
+    def _process(self, frame: Frame) -> None:
+        t0 = time.perf_counter()
+        newest_vio = self.assembler.odom.newest_stamp_ns
+        if newest_vio is None or frame.stamp_ns - newest_vio > \
+                self.settings['vio_timeout_s'] * 1e9:
+            self.counters.dropped_vio_stale += 1
+            self.get_logger().warning('VIO is stale: no fixes until vio/odom resumes',
+                                      throttle_duration_sec=5.0)
+            return
+        with self._lock:
+            if not self.localizer.initialized:
+                self.counters.dropped_not_initialized += 1
+                now = time.monotonic()
+                if now - self._last_wait_log > 5.0:
+                    self._last_wait_log = now
+                    self.get_logger().warning(
+                        'no initial pose yet: publish one on initialpose (rviz 2D Pose '
+                        'Estimate) or set initial_pose and set_initial_pose')
                 return
-            anchored = anchor_odom(request, self.assembler.odom, self._first_image_ns)
-            if anchored is None:
-                return  # VIO has not reached the stamp yet
-            self._pending_initial = None
-            if anchored.warning:
-                self.get_logger().warning(anchored.warning)
             try:
-                with self._lock:
-                    self.localizer.set_pose(request.pose, anchored.odom, request.covariance)
-            except ValueError as exc:  # nothing was changed (Localizer.set_pose is atomic)
-                self.counters.initialpose_rejected += 1
-                self.get_logger().error(f'refused {request.source}: {exc} '
-                                        '[initialpose_rejected]')
-                return
-            pose = request.pose
-            self.get_logger().info(f'initial pose set from {request.source}: x={pose.x:.2f} '
-                                   f'y={pose.y:.2f} yaw={math.degrees(pose.yaw):.1f} deg at '
-                                   f'{anchored.stamp_ns * 1e-9:.3f} s')
-
-        def _offer(self, frame: Frame) -> None:
-            self.counters.frames_received += 1
-            if self.mailbox.put(frame):
-                self.counters.dropped_busy += 1
-
-        def _on_diagnostics_timer(self) -> None:
-            with self.guard.entry('diagnostics timer'):
-                self._publish_diagnostics()
-
-        # --- processing (worker thread) ----------------------------------------------------------
-        def _work(self) -> None:
-            while self._running:
-                with self.guard.entry('worker'):
-                    frame = self.mailbox.take()
-                    if frame is not None:
-                        self._process(frame)
-
-        def _process(self, frame: Frame) -> None:
-            t0 = time.perf_counter()
-            newest_vio = self.assembler.odom.newest_stamp_ns
-            if newest_vio is None or frame.stamp_ns - newest_vio > \
-                    self.settings['vio_timeout_s'] * 1e9:
-                self.counters.dropped_vio_stale += 1
-                self.get_logger().warning('VIO is stale: no fixes until vio/odom resumes',
+                result = self.localizer.process(frame)
+            except ImageDecodeError as exc:
+                self.counters.dropped_decode += 1
+                self.get_logger().warning(f'dropping frame: {exc}',
                                           throttle_duration_sec=5.0)
                 return
-            with self._lock:
-                if not self.localizer.initialized:
-                    self.counters.dropped_not_initialized += 1
-                    now = time.monotonic()
-                    if now - self._last_wait_log > 5.0:
-                        self._last_wait_log = now
-                        self.get_logger().warning(
-                            'no initial pose yet: publish one on initialpose (rviz 2D Pose '
-                            'Estimate) or set initial_pose and set_initial_pose')
-                    return
-                try:
-                    result = self.localizer.process(frame)
-                except ImageDecodeError as exc:
-                    self.counters.dropped_decode += 1
-                    self.get_logger().warning(f'dropping frame: {exc}',
-                                              throttle_duration_sec=5.0)
-                    return
-                except (NotInitialized, MapError, ValueError) as exc:
-                    self.counters.dropped_error += 1
-                    self.get_logger().warning(f'dropping frame: {exc}',
-                                              throttle_duration_sec=5.0)
-                    return
-                except Exception as exc:  # noqa: BLE001 - an unexpected error must not end
-                    # the worker thread (the node would go silent while looking alive).
-                    self.counters.dropped_error += 1
-                    self.get_logger().error(f'dropping frame: {type(exc).__name__}: {exc}',
-                                            throttle_duration_sec=5.0)
-                    return
-                if finite_pose(result.filtered):
-                    self._last_filtered = (result.filtered, result.filtered_covariance)
-            self.counters.frames_processed += 1
-            self._publish(result)
-            self.counters.latency_ms.append(1e3 * (time.perf_counter() - t0))
-            del self.counters.latency_ms[:-200]
-
-        # --- output ------------------------------------------------------------------------------
-        def _header(self, msg: Any, stamp_ns: int) -> None:
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-            msg.header.frame_id = self.settings['map_frame']
-
-        def _fill_pose(self, pose_msg: Any, pose: SE2) -> None:
-            (x, y, z), (qx, qy, qz, qw) = pose_msg_fields(pose)
-            pose_msg.position.x, pose_msg.position.y, pose_msg.position.z = x, y, z
-            o = pose_msg.orientation
-            o.x, o.y, o.z, o.w = qx, qy, qz, qw
-
-        def _publish(self, result: FrameResult) -> None:
-            fix_ok = (result.fix is not None and result.fix_covariance is not None
-                      and finite_pose(result.fix) and bool(np.all(np.isfinite(
-                          result.fix_covariance))))
-            if result.fix is not None and not fix_ok:
-                self._suppress('fix', result)
-            if fix_ok:
-                assert result.fix is not None and result.fix_covariance is not None
-                self.counters.fixes += 1
-                fix = PoseStamped()
-                self._header(fix, result.stamp_ns)
-                self._fill_pose(fix.pose, result.fix)
-                cov = PoseWithCovarianceStamped()
-                self._header(cov, result.stamp_ns)
-                self._fill_pose(cov.pose.pose, result.fix)
-                cov.pose.covariance = covariance6(result.fix_covariance)
-                score = Float32()
-                score.data = float(result.score)
-                self.pub_fix.publish(fix)
-                self.pub_cov.publish(cov)
-                self.pub_score.publish(score)
-            else:
-                self.counters.rejected += 1
-                reason = result.match.reason if result.match is not None else 'no match'
-                self.counters.reasons[reason] = self.counters.reasons.get(reason, 0) + 1
-            self.counters.last_score = result.score
-            if not finite_pose(result.filtered):
-                self._suppress('filtered pose', result)
+            except (NotInitialized, MapError, ValueError) as exc:
+                self.counters.dropped_error += 1
+                self.get_logger().warning(f'dropping frame: {exc}',
+                                          throttle_duration_sec=5.0)
                 return
-            filtered = PoseWithCovarianceStamped()
-            self._header(filtered, result.stamp_ns)
-            self._fill_pose(filtered.pose.pose, result.filtered)
-            filtered.pose.covariance = covariance6(result.filtered_covariance)
-            self.pub_filtered.publish(filtered)
-            if self.pub_bev.get_subscription_count() > 0:
-                bev = result.bev.copy()
-                bev[~result.bev_valid] = 0
-                image = Image(**image_fields(bev))
-                self._header(image, result.stamp_ns)
-                image.header.frame_id = self.settings['base_frame']
-                self.pub_bev.publish(image)
-                self.counters.bev_images += 1
+            except Exception as exc:  # noqa: BLE001 - an unexpected error must not end
+                # the worker thread (the node would go silent while looking alive).
+                self.counters.dropped_error += 1
+                self.get_logger().error(f'dropping frame: {type(exc).__name__}: {exc}',
+                                        throttle_duration_sec=5.0)
+                return
+            if finite_pose(result.filtered):
+                self._last_filtered = (result.filtered, result.filtered_covariance)
+        self.counters.frames_processed += 1
+        self._publish(result)
+        self.counters.latency_ms.append(1e3 * (time.perf_counter() - t0))
+        del self.counters.latency_ms[:-200]
 
-        def _suppress(self, what: str, result: FrameResult) -> None:
-            self.counters.outputs_non_finite += 1
-            if self.guard.throttle.ready(f'non-finite {what}'):
-                self.get_logger().error(f'not publishing a non-finite {what} at '
-                                        f'{result.stamp_ns * 1e-9:.3f} s [outputs_non_finite]')
+    # --- output ------------------------------------------------------------------------------
+    def _header(self, msg: Any, stamp_ns: int) -> None:
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.header.frame_id = self.settings['map_frame']
 
-        def _publish_diagnostics(self) -> None:
-            c = self.counters
-            status = DiagnosticStatus()
-            status.name = f'{self.get_fully_qualified_name()}: localization'
-            status.hardware_id = 'bevrender_ros'
-            lat = sorted(c.latency_ms)
-            if self.assembler.odom.newest_stamp_ns is None:
-                odom = self.resolve_topic_name(self.settings['odom_topic'])
-                status.level, status.message = status.WARN, f'waiting for VIO on {odom}'
-            elif not self.localizer.initialized:
-                status.level, status.message = status.WARN, 'waiting for an initial pose'
-            elif c.dropped_vio_stale and c.frames_processed == 0:
-                status.level, status.message = status.WARN, 'VIO stale'
-            else:
-                # The integrity state (bevrender_ros.integrity): localizing / degraded / lost.
-                state = self.localizer.state
-                status.level = {'localizing': status.OK, 'degraded': status.WARN}.get(
-                    state, status.ERROR)
-                status.message = (state if state == 'localizing'
-                                  else f'{state}: {self.localizer.state_reason}')
-            sync = self.assembler.sync
-            values = {
-                # Inputs: images_received = 3 * frames_synchronised + dropped_unsynchronised +
-                # images_queued; frames_synchronised = frames_received + dropped_no_odom +
-                # frames_waiting_for_vio; frames_received = frames_processed + dropped_*.
-                'images_received': sync.stats.received,
-                'frames_synchronised': sync.stats.matched_sets,
-                'images_queued': sync.queued,
-                'frames_waiting_for_vio': self.assembler.pending,
-                'frames_received': c.frames_received, 'frames_processed': c.frames_processed,
-                'dropped_busy': c.dropped_busy, 'dropped_decode': c.dropped_decode,
-                'dropped_not_initialized': c.dropped_not_initialized,
-                'dropped_vio_stale': c.dropped_vio_stale, 'dropped_error': c.dropped_error,
-                'dropped_reset': c.dropped_reset, 'dropped_stale': c.dropped_stale,
-                'dropped_unsynchronised': self.assembler.sync.stats.dropped_unmatched,
-                'dropped_no_odom': self.assembler.stats.dropped_no_odom,
-                'bad_odometry': c.bad_odom, 'fixes_published': c.fixes,
-                'fixes_rejected': c.rejected, 'resets': c.resets,
-                'bev_images_published': c.bev_images,
-                'last_score': f'{c.last_score:.3f}',
-                'latency_ms_median': f'{lat[len(lat) // 2]:.1f}' if lat else 'n/a',
-                'rejection_reasons': ', '.join(f'{k}: {v}' for k, v in c.reasons.items()),
-                # Hostile input and stray stamps (input_guard, time_policy).
-                'messages_held_off_clock': self.input_clock.held,
-                'clock_jumps_forward': c.clock_jumps_forward,
-                'images_rejected': c.images_rejected,
-                'odometry_out_of_order': self.assembler.stats.odom_rejected,
-                'odometry_out_of_bounds': c.odometry_out_of_bounds,
-                'odometry_too_fast': c.odometry_too_fast,
-                'odometry_bad_covariance': c.odometry_bad_covariance,
-                'vio_jumps': c.vio_jumps, 'initialpose_rejected': c.initialpose_rejected,
-                'outputs_non_finite': c.outputs_non_finite,
-                'callback_errors': c.callback_errors,
-                'callback_error_sources': ', '.join(
-                    f'{k}: {v}' for k, v in c.callback_error_sources.items()),
-                'last_reset': c.last_reset,
-                # Integrity: state, reason, fixes fused / gated / inconsistent, re-acquisitions.
-                **self.localizer.diagnostics(),
-            }
-            status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
-            array = DiagnosticArray()
-            array.header.stamp = self.get_clock().now().to_msg()
-            array.status = [status]
-            self.pub_diag.publish(array)
+    def _fill_pose(self, pose_msg: Any, pose: SE2) -> None:
+        (x, y, z), (qx, qy, qz, qw) = pose_msg_fields(pose)
+        pose_msg.position.x, pose_msg.position.y, pose_msg.position.z = x, y, z
+        o = pose_msg.orientation
+        o.x, o.y, o.z, o.w = qx, qy, qz, qw
 
-        def shutdown(self) -> None:
-            """Stop the worker thread."""
-            self._running = False
-            self.mailbox.close()
-            self._worker.join(timeout=5.0)
+    def _publish(self, result: FrameResult) -> None:
+        fix_ok = (result.fix is not None and result.fix_covariance is not None
+                  and finite_pose(result.fix) and bool(np.all(np.isfinite(
+                      result.fix_covariance))))
+        if result.fix is not None and not fix_ok:
+            self._suppress('fix', result)
+        if fix_ok:
+            assert result.fix is not None and result.fix_covariance is not None
+            self.counters.fixes += 1
+            fix = PoseStamped()
+            self._header(fix, result.stamp_ns)
+            self._fill_pose(fix.pose, result.fix)
+            cov = PoseWithCovarianceStamped()
+            self._header(cov, result.stamp_ns)
+            self._fill_pose(cov.pose.pose, result.fix)
+            cov.pose.covariance = covariance6(result.fix_covariance)
+            score = Float32()
+            score.data = float(result.score)
+            self.pub_fix.publish(fix)
+            self.pub_cov.publish(cov)
+            self.pub_score.publish(score)
+        else:
+            self.counters.rejected += 1
+            reason = result.match.reason if result.match is not None else 'no match'
+            self.counters.reasons[reason] = self.counters.reasons.get(reason, 0) + 1
+        self.counters.last_score = result.score
+        if not finite_pose(result.filtered):
+            self._suppress('filtered pose', result)
+            return
+        filtered = PoseWithCovarianceStamped()
+        self._header(filtered, result.stamp_ns)
+        self._fill_pose(filtered.pose.pose, result.filtered)
+        filtered.pose.covariance = covariance6(result.filtered_covariance)
+        self.pub_filtered.publish(filtered)
+        if self.pub_bev.get_subscription_count() > 0:
+            bev = result.bev.copy()
+            bev[~result.bev_valid] = 0
+            image = Image(**image_fields(bev))
+            self._header(image, result.stamp_ns)
+            image.header.frame_id = self.settings['base_frame']
+            self.pub_bev.publish(image)
+            self.counters.bev_images += 1
 
-    return LocalizerNode
+    def _suppress(self, what: str, result: FrameResult) -> None:
+        self.counters.outputs_non_finite += 1
+        if self.guard.throttle.ready(f'non-finite {what}'):
+            self.get_logger().error(f'not publishing a non-finite {what} at '
+                                    f'{result.stamp_ns * 1e-9:.3f} s [outputs_non_finite]')
+
+    def _publish_diagnostics(self) -> None:
+        c = self.counters
+        status = DiagnosticStatus()
+        status.name = f'{self.get_fully_qualified_name()}: localization'
+        status.hardware_id = 'bevrender_ros'
+        lat = sorted(c.latency_ms)
+        if self.assembler.odom.newest_stamp_ns is None:
+            odom = self.resolve_topic_name(self.settings['odom_topic'])
+            status.level, status.message = status.WARN, f'waiting for VIO on {odom}'
+        elif not self.localizer.initialized:
+            status.level, status.message = status.WARN, 'waiting for an initial pose'
+        elif c.dropped_vio_stale and c.frames_processed == 0:
+            status.level, status.message = status.WARN, 'VIO stale'
+        else:
+            # The integrity state (bevrender_ros.integrity): localizing / degraded / lost.
+            state = self.localizer.state
+            status.level = {'localizing': status.OK, 'degraded': status.WARN}.get(
+                state, status.ERROR)
+            status.message = (state if state == 'localizing'
+                              else f'{state}: {self.localizer.state_reason}')
+        sync = self.assembler.sync
+        values = {
+            # Inputs: images_received = 3 * frames_synchronised + dropped_unsynchronised +
+            # images_queued; frames_synchronised = frames_received + dropped_no_odom +
+            # frames_waiting_for_vio; frames_received = frames_processed + dropped_*.
+            'images_received': sync.stats.received,
+            'frames_synchronised': sync.stats.matched_sets,
+            'images_queued': sync.queued,
+            'frames_waiting_for_vio': self.assembler.pending,
+            'frames_received': c.frames_received, 'frames_processed': c.frames_processed,
+            'dropped_busy': c.dropped_busy, 'dropped_decode': c.dropped_decode,
+            'dropped_not_initialized': c.dropped_not_initialized,
+            'dropped_vio_stale': c.dropped_vio_stale, 'dropped_error': c.dropped_error,
+            'dropped_reset': c.dropped_reset, 'dropped_stale': c.dropped_stale,
+            'dropped_unsynchronised': self.assembler.sync.stats.dropped_unmatched,
+            'dropped_no_odom': self.assembler.stats.dropped_no_odom,
+            'bad_odometry': c.bad_odom, 'fixes_published': c.fixes,
+            'fixes_rejected': c.rejected, 'resets': c.resets,
+            'bev_images_published': c.bev_images,
+            'last_score': f'{c.last_score:.3f}',
+            'latency_ms_median': f'{lat[len(lat) // 2]:.1f}' if lat else 'n/a',
+            'rejection_reasons': ', '.join(f'{k}: {v}' for k, v in c.reasons.items()),
+            # Hostile input and stray stamps (input_guard, time_policy).
+            'messages_held_off_clock': self.input_clock.held,
+            'clock_jumps_forward': c.clock_jumps_forward,
+            'images_rejected': c.images_rejected,
+            'odometry_out_of_order': self.assembler.stats.odom_rejected,
+            'odometry_out_of_bounds': c.odometry_out_of_bounds,
+            'odometry_too_fast': c.odometry_too_fast,
+            'odometry_bad_covariance': c.odometry_bad_covariance,
+            'vio_jumps': c.vio_jumps, 'initialpose_rejected': c.initialpose_rejected,
+            'outputs_non_finite': c.outputs_non_finite,
+            'callback_errors': c.callback_errors,
+            'callback_error_sources': ', '.join(
+                f'{k}: {v}' for k, v in c.callback_error_sources.items()),
+            'last_reset': c.last_reset,
+            # Integrity: state, reason, fixes fused / gated / inconsistent, re-acquisitions.
+            **self.localizer.diagnostics(),
+        }
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self.pub_diag.publish(array)
+
+    def shutdown(self) -> None:
+        """Stop the worker thread."""
+        self._running = False
+        self.mailbox.close()
+        self._worker.join(timeout=5.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -578,7 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     try:
-        node = _build_node_class()()
+        node = LocalizerNode()
     except (BevrenderError, ValueError, OSError) as exc:
         print(f'localizer: cannot start: {exc}', file=sys.stderr)
         rclpy.try_shutdown()

@@ -27,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from sensor_msgs.msg import Image  # noqa: E402
 
 from bevrender_ros.geometry import SE2  # noqa: E402
-from bevrender_ros.node import _build_node_class  # noqa: E402
+from bevrender_ros.node import LocalizerNode  # noqa: E402
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS
@@ -44,17 +44,7 @@ class Harness:
         self.context = rclpy.context.Context()
         rclpy.init(args=['--ros-args', '--params-file', str(params)], context=self.context,
                    domain_id=int(DOMAIN_ID))
-        node_class = _build_node_class()
-        # The node class creates its node on the default context; point it at ours.
-        original = rclpy.node.Node.__init__
-
-        def init(node: Any, name: str, **kwargs: Any) -> None:
-            original(node, name, context=self.context, **kwargs)
-        rclpy.node.Node.__init__ = init  # type: ignore[method-assign]
-        try:
-            self.node = node_class()
-        finally:
-            rclpy.node.Node.__init__ = original  # type: ignore[method-assign]
+        self.node = LocalizerNode(context=self.context)
         self.peer = rclpy.create_node('injector', context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
