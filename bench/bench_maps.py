@@ -45,6 +45,7 @@ from bench.bench_node import (proc_memory_mb, run_rate, select_messages,  # noqa
                               write_record)
 from bevrender_ros.maps import GeoMap, load_map, write_geotiff_tiles  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
+from bevrender_ros.world_folder import WorldFolder  # noqa: E402
 
 #: Issue 17 targets.
 TARGET_RSS_DELTA_MB = 100.0
@@ -242,10 +243,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--write-only', action='store_true', help='only write the maps')
     args = parser.parse_args(argv)
     world = args.world.resolve()
-    world_map = load_map(world / 'map.tif')
+    layout = WorldFolder(world)
+    world_map = load_map(layout.map_path)
     args.maps_dir.mkdir(parents=True, exist_ok=True)
 
-    maps: list[tuple[str, Path]] = [('world 700 m', world / 'map.tif')]
+    maps: list[tuple[str, Path]] = [('world 700 m', layout.map_path)]
     written = {}
     largest = max(args.sizes_km)
     for km in args.sizes_km:
@@ -258,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.write_only:
         return 0
     maps.append((f'{largest:g} km folder of {args.folder_tile_m:g} m tiles', folder))
-    maps.append(('world 700 m (again)', world / 'map.tif'))
+    maps.append(('world 700 m (again)', layout.map_path))
 
     readers = compare_readers(args.maps_dir / f'{world.name}-{largest:g}km.tif')
     print(f'readers on the {largest:g} km map: {readers}', flush=True)
@@ -267,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     n_frames = sum(1 for m in messages if m[0].endswith('image_raw')) // 3
     print(f'{n_frames} frames of {world.name} at {args.rate:g} Hz per map', flush=True)
     from bevrender_ros.recording import read_truth
-    truth = read_truth(world / 'bag')
+    truth = read_truth(layout.bag_path)
     stamps = sorted({t for topic, _, t, _ in messages if topic.endswith('image_raw')})
     priors = [p for p in (truth.lookup(t) for t in stamps[::3]) if p is not None]
     in_memory = GeoMap.create(np.asarray(world_map.image), world_map.resolution,
@@ -279,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i, (label, path) in enumerate(maps):
-            params = {'map_path': str(path), 'cameras_file': str(world / 'cameras.yaml'),
+            params = {'map_path': str(path), 'cameras_file': str(layout.cameras_path),
                       'renderer': 'ipm', 'map_origin_utm': origin, **IPM_TUNED}
             row = {'map': label, 'path': str(path), **open_cost(path)}
             geo = load_map(path, origin_utm=world_map.origin_utm, resolution=0.229)

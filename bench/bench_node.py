@@ -44,6 +44,7 @@ from bevrender_ros.calibration import load_cameras  # noqa: E402
 from bevrender_ros.pipeline import localizer_status  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
 from bevrender_ros.recording import read_truth, RecordingTopics  # noqa: E402
+from bevrender_ros.world_folder import WorldFolder  # noqa: E402
 from test.ros_harness import (bag_messages, initialpose_msg, Peer, play,  # noqa: E402
                               start_node, stop_node)
 
@@ -77,9 +78,9 @@ def select_messages(world: Path, frames: int) -> tuple[list[tuple[str, str, int,
                                                        float, int]:
     """Camera + VIO messages of the first ``frames`` camera frames; the recording's camera rate
     (Hz) and the first camera stamp (ns)."""
-    cameras = load_cameras(world / 'cameras.yaml')
+    cameras = load_cameras(WorldFolder(world).cameras_path)
     topics = RecordingTopics.for_rig(cameras)
-    messages = bag_messages(world / 'bag', [*topics.cameras, topics.odom])
+    messages = bag_messages(WorldFolder(world).bag_path, [*topics.cameras, topics.odom])
     first_cam = [t for topic, _, t, _ in messages if topic == topics.cameras[0]]
     if len(first_cam) < 2:
         raise ValueError(f'{world}: fewer than 2 camera frames')
@@ -106,8 +107,8 @@ def run_rate(world: Path, messages: list[tuple[str, str, int, bytes]], native_hz
         startup_s = time.monotonic() - t_start
         pub = peer.publisher('/initialpose', PoseWithCovarianceStamped)
         peer.spin_until(lambda: pub.get_subscription_count() > 0, 10.0)
-        pub.publish(initialpose_msg(read_truth(world / 'bag').lookup(first_stamp),
-                                    first_stamp))
+        truth = read_truth(WorldFolder(world).bag_path)
+        pub.publish(initialpose_msg(truth.lookup(first_stamp), first_stamp))
         peer.spin(0.5)
         cpu0, wall0 = proc_cpu_s(node.pid), time.monotonic()
         play(peer, messages, hz / native_hz)
@@ -176,8 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.renderer == 'bevrender' and not (args.model and args.model.is_file()):
         parser.error('--renderer bevrender needs --model PATH (an exported model)')
     world = args.world.resolve()
-    params: dict[str, Any] = {'map_path': str(world / 'map.tif'),
-                              'cameras_file': str(world / 'cameras.yaml'),
+    params: dict[str, Any] = {'map_path': str(WorldFolder(world).map_path),
+                              'cameras_file': str(WorldFolder(world).cameras_path),
                               'renderer': args.renderer, 'search_m': args.search_m}
     if args.model:
         params['model_path'] = str(args.model.resolve())

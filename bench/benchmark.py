@@ -48,11 +48,11 @@ import sys
 import time
 from typing import Any
 
-import yaml
-
+from bevrender_ros.errors import WorldError
 from bevrender_ros.evaluation.cli import node_values_for
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.provenance import provenance
+from bevrender_ros.world_folder import WorldFolder
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIGS = ('config/localizer.yaml', 'config/localizer_bevrender.yaml')
@@ -99,9 +99,8 @@ SUITES = ('short', 'hard', 'long', 'ortho')
 
 def _complete(world: Path) -> bool:
     try:
-        return (yaml.safe_load((world / 'world.yaml').read_text()) or {}).get(
-            'status') == 'complete'
-    except (OSError, yaml.YAMLError):
+        return WorldFolder(world).meta().get('status') == 'complete'
+    except WorldError:
         return False
 
 
@@ -119,10 +118,10 @@ def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
     if not _complete(world):
         print(f'simulating {spec.name}: {shlex.join(command[1:])}', flush=True)
         subprocess.run(command, check=True, cwd=ROOT)
-    meta = yaml.safe_load((world / 'world.yaml').read_text())
+    meta = WorldFolder(world).meta()
     return {'suite': spec.suite, 'path': str(world),
             'simulate': ('bevrender ' + shlex.join(command[3:])) if spec.path is None
-            else f'made elsewhere (see {world / "world.yaml"})',
+            else f'made elsewhere (see {WorldFolder(world).meta_path})',
             'preset': meta.get('preset'), 'seed': meta.get('seed'), 'frames': meta.get('frames'),
             'map_image': meta.get('map_image'), 'image_format': meta.get('image_format', 'raw'),
             'length_m': meta['trajectory']['length_m'],

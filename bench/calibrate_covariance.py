@@ -44,6 +44,7 @@ from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, PRIOR_GATES
+from bevrender_ros.world_folder import WorldFolder
 
 #: 95 % quantile of the chi-square distribution with 2 degrees of freedom.
 CHI2_95_2DOF = 5.991
@@ -77,8 +78,8 @@ def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None,
     from dataclasses import replace
     from bevrender_ros.evaluation.params_file import node_values
     from bevrender_ros.params import settings_from_values
-    values = dict(node_values(params), map_path=str(world / 'map.tif'),
-                  cameras_file=str(world / 'cameras.yaml'))
+    values = dict(node_values(params), map_path=str(WorldFolder(world).map_path),
+                  cameras_file=str(WorldFolder(world).cameras_path))
     if use_filter is not None:
         values['use_filter'] = use_filter
     settings = settings_from_values(values)
@@ -95,10 +96,11 @@ def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None
     from bevrender_ros.calibration import load_cameras
     from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 
-    truth = read_truth(world / 'bag')
+    folder = WorldFolder(world)
+    truth = read_truth(folder.bag_path)
     correction = None
-    frames = read_frames(world / 'bag', RecordingTopics.for_rig(load_cameras(world /
-                                                                             'cameras.yaml')))
+    frames = read_frames(folder.bag_path,
+                         RecordingTopics.for_rig(load_cameras(folder.cameras_path)))
     for i, frame in enumerate(frames):
         if max_frames is not None and i >= max_frames:
             break

@@ -13,7 +13,6 @@ from typing import Any, Sequence
 
 import numpy as np
 from tqdm import tqdm
-import yaml
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.metrics import error_stats, ErrorStats, nees_2d, nees_stats
@@ -27,6 +26,7 @@ from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.renderers import make_renderer, RENDERERS
+from bevrender_ros.world_folder import WorldFolder
 
 #: Evaluation methods: the renderers, and VIO alone (no correction).
 METHODS = (*RENDERERS, 'vio')
@@ -46,21 +46,13 @@ class EvalSequence:
         """A simulated world folder (``bevrender simulate --out``).
 
         Raises:
-            ValueError: the folder's ``world.yaml`` says the world is not complete (its
-                simulation is still running or was interrupted: the bag may be cut short).
+            WorldError: the folder's ``world.yaml`` is unreadable, or says the world is not
+                complete (its simulation is still running or was interrupted: the bag may be
+                cut short); a ``ValueError``.
         """
-        world = Path(world)
-        meta = world / 'world.yaml'
-        if meta.is_file():
-            try:
-                status = (yaml.safe_load(meta.read_text()) or {}).get('status')
-            except (yaml.YAMLError, AttributeError):
-                raise ValueError(f'{meta}: not a readable world description') from None
-            if status != 'complete':
-                raise ValueError(f'{meta}: status {status!r}, expected \'complete\' (is '
-                                 'bevrender simulate still running, or was it interrupted? '
-                                 'run it again)')
-        return EvalSequence(world.name, world / 'bag', world / 'map.tif', world / 'cameras.yaml')
+        folder = WorldFolder(world)
+        folder.check_complete()
+        return EvalSequence(folder.name, folder.bag_path, folder.map_path, folder.cameras_path)
 
 
 @dataclass

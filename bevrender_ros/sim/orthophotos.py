@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from bevrender_ros.errors import CorpusError
+from bevrender_ros.world_folder import WorldFolder
 
 
 def _sources_path() -> Path:
@@ -221,13 +222,7 @@ def make_worlds(folder: str | Path, out_dir: str | Path, seeds: list[int], frame
 
 
 def _complete(world: Path, image: Path, seed: int, frames: int, preset: str) -> bool:
-    meta = world / 'world.yaml'
-    if not meta.is_file():
-        return False
-    data = yaml.safe_load(meta.read_text()) or {}
-    return (data.get('status') == 'complete' and data.get('seed') == int(seed)
-            and data.get('frames') == int(frames) and data.get('preset') == preset
-            and Path(str(data.get('map_image'))).name == image.name)
+    return WorldFolder(world).was_made_with(preset, seed, frames, map_image=image.name)
 
 
 # --- the ``bevrender orthophotos`` subcommand ---------------------------------------------------

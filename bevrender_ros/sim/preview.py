@@ -21,6 +21,7 @@ from bevrender_ros.images import decode_any
 from bevrender_ros.maps import crop_heading_up, load_map
 from bevrender_ros.recording import recorded_camera_topic
 from bevrender_ros.sim.simulate import is_world_dir, SimError
+from bevrender_ros.world_folder import WorldFolder
 
 
 def read_frame(world_dir: str | Path, frame: int | None = None
@@ -33,8 +34,9 @@ def read_frame(world_dir: str | Path, frame: int | None = None
     from rosbags.highlevel import AnyReader
     from bevrender_ros.sim.bagwriter import TOPIC_GT_POSE, TYPESTORE
     world = Path(world_dir)
-    cameras = load_cameras(world / 'cameras.yaml')
-    with AnyReader([world / 'bag'], default_typestore=TYPESTORE) as reader:
+    folder = WorldFolder(world)
+    cameras = load_cameras(folder.cameras_path)
+    with AnyReader([folder.bag_path], default_typestore=TYPESTORE) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         topics = [recorded_camera_topic(counts, '/' + c.topic.lstrip('/')) for c in cameras]
         n = min(counts.get(t, 0) for t in topics)
@@ -88,8 +90,8 @@ def save_preview(world_dir: str | Path, png_path: str | Path, frame: int | None 
     if not is_world_dir(world):
         raise SimError(f'{world} holds no world from bevrender simulate')
     images, pose, k, _ = read_frame(world, frame)
-    geo_map = load_map(world / 'map.tif')
-    cameras = load_cameras(world / 'cameras.yaml')
+    geo_map = load_map(WorldFolder(world).map_path)
+    cameras = load_cameras(WorldFolder(world).cameras_path)
     res = geo_map.resolution
     crop, _valid = crop_heading_up(geo_map, pose, crop_px, res)
     crop = np.ascontiguousarray(crop)

@@ -43,10 +43,9 @@ from bevrender_ros.sim import styles
 from bevrender_ros.sim.render import Renderer
 from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
 from bevrender_ros.sim.vio import simulate_vio
+from bevrender_ros.world_folder import (BAG_DIR, CAMERAS_FILE, GENERATOR, MAP_FILE, WORLD_FILES,
+                                        WorldFolder)
 
-GENERATOR = 'bevrender_ros.sim'
-#: Files and folders of a world directory (only these are replaced when regenerating).
-WORLD_FILES = ('map.tif', 'bag', 'cameras.yaml', 'world.yaml')
 #: Recording start of every sequence (2024-06-15 16:00:00 UTC), plus the seed in hours.
 BASE_TIME_NS = 1_718_467_200 * 1_000_000_000
 #: Ground height of the map's z = 0 above the WGS84 ellipsoid (m); Pittsburgh is ~300 m.
@@ -104,14 +103,7 @@ def build_cameras(rig: RigParams) -> list[PinholeCamera]:
 # --- output directory --------------------------------------------------------------------------
 def is_world_dir(path: Path) -> bool:
     """Whether ``path`` holds a world written by this generator (its world.yaml says so)."""
-    meta = path / 'world.yaml'
-    if not meta.is_file():
-        return False
-    try:
-        data = yaml.safe_load(meta.read_text())
-    except (yaml.YAMLError, OSError, UnicodeDecodeError):
-        return False
-    return isinstance(data, dict) and data.get('generator') == GENERATOR
+    return WorldFolder(path).is_generated()
 
 
 def prepare_output(out_dir: Path) -> None:
@@ -130,8 +122,8 @@ def prepare_output(out_dir: Path) -> None:
                 target.unlink()
     out_dir.mkdir(parents=True, exist_ok=True)
     # Mark the directory at once, so that a rerun may replace an interrupted world.
-    (out_dir / 'world.yaml').write_text(yaml.safe_dump({'generator': GENERATOR,
-                                                        'status': 'incomplete'}))
+    WorldFolder(out_dir).meta_path.write_text(yaml.safe_dump({'generator': GENERATOR,
+                                                              'status': 'incomplete'}))
 
 
 # --- timing ------------------------------------------------------------------------------------
@@ -254,6 +246,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     t_start = time.perf_counter()
     say = log or (lambda _msg: None)
     out = Path(out_dir)
+    folder = WorldFolder(out)
     if frames < 1:
         raise SimError(f'--frames must be at least 1, got {frames}')
     if storage not in ('mcap', 'sqlite3'):
@@ -326,9 +319,9 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     else:
         aerial = np.asarray(ground.geo_map.image)
     geo_map = GeoMap.create(aerial, ground.geo_map.resolution, ground.geo_map.corner_utm,
-                            ground.geo_map.crs, source=str(out / 'map.tif'))
-    save_geotiff(out / 'map.tif', geo_map)
-    save_cameras(out / 'cameras.yaml', cameras)
+                            ground.geo_map.crs, source=str(folder.map_path))
+    save_geotiff(folder.map_path, geo_map)
+    save_cameras(folder.cameras_path, cameras)
     app = draw_appearance(params.appearance, params.world.map_sun_yaw_deg,
                           params.world.map_sun_elevation_deg, len(cameras), rng_app)
     texture = ground_texture(ground, objects, aerial, app)
@@ -350,7 +343,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     n_workers = default_workers() if workers is None else max(1, int(workers))
     say(f'rendering {frames} frames x {len(cameras)} cameras')
     t_render = time.perf_counter()
-    bag_path = out / 'bag'
+    bag_path = folder.bag_path
     with bw.BagWriter(bag_path, cameras, storage, image_format) as writer:
         pending = iter(small)
         nxt = next(pending, None)
@@ -382,8 +375,8 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     counts = dict(writer.counts)
     total_s = time.perf_counter() - t_start
     x0, y0, x1, y1 = geo_map.bounds_map
-    summary = SimSummary(out, preset, int(seed), int(frames), out / 'map.tif', bag_path,
-                         out / 'cameras.yaml', out / 'world.yaml', (x1 - x0, y1 - y0),
+    summary = SimSummary(out, preset, int(seed), int(frames), folder.map_path, bag_path,
+                         folder.cameras_path, folder.meta_path, (x1 - x0, y1 - y0),
                          truth.length_m, stamps.duration, world_s, render_s, total_s,
                          n_workers, counts,
                          sum(f.stat().st_size for f in bag_path.rglob('*') if f.is_file()))
@@ -487,7 +480,7 @@ def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, trut
         'storage': storage,
         'image_format': image_format,
         'map_image': None if map_image is None else str(map_image),
-        'files': {'map': 'map.tif', 'bag': 'bag', 'cameras': 'cameras.yaml'},
+        'files': {'map': MAP_FILE, 'bag': BAG_DIR, 'cameras': CAMERAS_FILE},
         'map': {
             'crs': geo_map.crs, 'resolution': geo_map.resolution,
             'corner_utm': [float(v) for v in geo_map.corner_utm],
