@@ -7,7 +7,7 @@
   the other threads and made the network path ~6x slower (bench: 948 -> 57 ms per frame with
   ``OMP_WAIT_POLICY=PASSIVE``). A short spin (``GOMP_SPINCOUNT=10000``) is as fast as the
   default when the network runs alone, but with the map search beside it the network step took
-  104 ms (``bevrender bench``, 2026-12-14): threads wait passively. A user's own
+  104 ms (``bench/bench_pipeline.py``, 2026-12-14): threads wait passively. A user's own
   ``OMP_WAIT_POLICY`` wins.
 * **Freed memory stays in the process.** glibc serves blocks above its mmap threshold with
   fresh ``mmap`` pages and returns them on free, so every large tensor of every frame (the

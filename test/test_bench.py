@@ -1,4 +1,5 @@
-"""``bevrender bench --quick`` on the tiny world: the JSON holds every stage, with sane numbers.
+"""``bench/bench_pipeline.py --quick`` on the tiny world: the JSON holds every stage, with sane
+numbers.
 
 No timing thresholds here (targets are the benchmark's job, on a quiet machine); only that the
 bench runs, measures what it says and writes what it prints.
@@ -14,15 +15,40 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bevrender_ros import cli
+from bench import bench_pipeline
+from bench.bench_pipeline import NAIVE_WINDOW, NaiveWindowRenderer, TimedModelRenderer
 from bevrender_ros.geometry import BevGeometry, SE2
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_bench_is_a_script_of_the_source_tree_not_a_subcommand(tmp_path: Path) -> None:
+    """``python bench/bench_pipeline.py --help`` runs from anywhere (it finds this checkout's
+    package itself); ``bevrender`` has no ``bench`` subcommand and the package no bench module."""
+    import os
+    import pkgutil
+    import subprocess
+    import sys
+    import bevrender_ros
+    from bevrender_ros import cli
+    env = {k: v for k, v in os.environ.items() if k != 'PYTHONPATH'}
+    done = subprocess.run([sys.executable, str(ROOT / 'bench' / 'bench_pipeline.py'), '--help'],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    for option in ('--world', '--model', '--json', '--quick', '--rounds', '--warmup',
+                   '--no-network', '--cases', '--no-results'):
+        assert option in done.stdout
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(['bench', '--quick'])
+    assert 'bench' not in {m.name for m in pkgutil.iter_modules(bevrender_ros.__path__)}
 
 
 def test_quick_bench_writes_stages_and_sane_numbers(tiny_world: Path, tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / 'bench.json'
-    code = cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-network',
-                     '--no-results', '--json', str(out), '--warmup', '1', '--rounds', '3'])
+    code = bench_pipeline.main(['--world', str(tiny_world), '--quick', '--no-network',
+                                '--no-results', '--json', str(out), '--warmup', '1',
+                                '--rounds', '3'])
     assert code == 0
     printed = capsys.readouterr().out
     record = json.loads(out.read_text())
@@ -53,13 +79,13 @@ def test_quick_bench_writes_stages_and_sane_numbers(tiny_world: Path, tmp_path: 
 
 def test_cases_filter_runs_only_the_named_cases(tiny_world: Path, tmp_path: Path) -> None:
     out = tmp_path / 'bench.json'
-    assert cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-network',
-                     '--cases', 'ipm 3cam 200m', '--no-results', '--json', str(out),
-                     '--warmup', '1', '--rounds', '2']) == 0
+    assert bench_pipeline.main(['--world', str(tiny_world), '--quick', '--no-network',
+                                '--cases', 'ipm 3cam 200m', '--no-results', '--json', str(out),
+                                '--warmup', '1', '--rounds', '2']) == 0
     names = {r['name'] for r in json.loads(out.read_text())['cases']}
     assert names == {'ipm 3cam 200m', 'matcher-only 200m'}
-    assert cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-network',
-                     '--cases', 'no such case', '--no-results']) == 2
+    assert bench_pipeline.main(['--world', str(tiny_world), '--quick', '--no-network',
+                                '--cases', 'no such case', '--no-results']) == 2
 
 
 class _StubNet:
@@ -82,7 +108,6 @@ class _StubNet:
 
 def test_naive_window_runs_six_steps_per_frame_and_incremental_one() -> None:
     pytest.importorskip('torch')
-    from bevrender_ros.bench import NAIVE_WINDOW, NaiveWindowRenderer, TimedModelRenderer
     from bevrender_ros.model.renderer import ModelRenderer
     geometry = BevGeometry()
     images = [np.full((20, 30, 3), 100, np.uint8)] * 3
@@ -103,8 +128,8 @@ def test_naive_window_runs_six_steps_per_frame_and_incremental_one() -> None:
 def test_quick_bench_times_the_network_paths(tiny_world: Path, tmp_path: Path) -> None:
     """The network rows (incremental and the naive window) go through the localizer too."""
     out = tmp_path / 'bench.json'
-    code = cli.main(['bench', '--world', str(tiny_world), '--quick', '--no-results', '--json',
-                     str(out), '--warmup', '1', '--rounds', '2'])
+    code = bench_pipeline.main(['--world', str(tiny_world), '--quick', '--no-results', '--json',
+                                str(out), '--warmup', '1', '--rounds', '2'])
     assert code == 0
     rows = {r['name']: r for r in json.loads(out.read_text())['cases']}
     network = [r for r in rows.values() if r['renderer'] not in ('ipm', 'matcher')]

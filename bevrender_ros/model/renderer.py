@@ -32,8 +32,8 @@ render that the network learns from context and history.
 Threads: ``torch.set_num_threads(threads)`` once at load, default 1. On the 2-core target the
 localizer prepares the map side of the search in a second thread while the network runs, and
 the node's executor needs CPU too: with one torch thread the whole path took 52-53 ms per
-frame, with two 62 ms (``bevrender bench``, 2026-12-14); the network alone is barely faster on
-two passive-waiting threads than on one (36.5 vs 40 ms: its ops are small).
+frame, with two 62 ms (``bench/bench_pipeline.py``, 2026-12-14); the network alone is barely
+faster on two passive-waiting threads than on one (36.5 vs 40 ms: its ops are small).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``bevrender bench``: per-frame cost of the node's localization path, by stage, on this machine.
+"""Per-frame cost of the node's localization path, by stage, on this machine.
 
 What is timed (wall clock, ms): :meth:`bevrender_ros.localizer.Localizer.process` on recorded
 frames of a world, exactly as the node's worker thread calls it (decode the raw
@@ -43,6 +43,10 @@ Without a model the network cases use an untrained network of the default config
 
 Results: a table on stdout, JSON with provenance in ``bench/results/bench-<date>.json`` (and
 ``--json PATH``). Statistics per stage: median and 95th percentile over the timed rounds.
+
+    .venv/bin/python bench/bench_pipeline.py [--world .cache/worlds/offroad-11] [--model PT]
+        [--quick] [--rounds 40] [--warmup 6] [--no-network] [--cases "ipm 3cam 200m"]
+        [--json OUT] [--no-results]
 """
 
 from __future__ import annotations
@@ -61,20 +65,25 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from bevrender_ros.calibration import load_cameras
-from bevrender_ros.errors import BevrenderError
-from bevrender_ros.frames import Frame
-from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
-from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
-from bevrender_ros.maps import crop_heading_up, GeoMap, load_map
-from bevrender_ros.params import NETWORK_MATCHING, NodeSettings, settings_from_values
-from bevrender_ros.provenance import provenance
-from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
-from bevrender_ros.registration import MapMatcher
-from bevrender_ros.renderers import make_renderer
-from bevrender_ros.world_folder import WorldFolder
-
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))  # the package of this checkout when run as a script
+
+from bevrender_ros.calibration import load_cameras  # noqa: E402
+from bevrender_ros.errors import BevrenderError  # noqa: E402
+from bevrender_ros.frames import Frame  # noqa: E402
+from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2  # noqa: E402
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer  # noqa: E402
+from bevrender_ros.maps import crop_heading_up, GeoMap, load_map  # noqa: E402
+from bevrender_ros.params import (NETWORK_MATCHING, NodeSettings,  # noqa: E402
+                                  settings_from_values)
+from bevrender_ros.provenance import provenance  # noqa: E402
+from bevrender_ros.recording import read_frames, read_truth, RecordingTopics  # noqa: E402
+from bevrender_ros.registration import MapMatcher  # noqa: E402
+from bevrender_ros.renderers import make_renderer  # noqa: E402
+from bevrender_ros.runtime import configure_process  # noqa: E402
+from bevrender_ros.world_folder import WorldFolder  # noqa: E402
+
 DEFAULT_WORLD = ROOT / '.cache' / 'worlds' / 'offroad-11'
 DEFAULT_MODEL = ROOT / 'models' / 'bevrender_offroad.pt'
 RESULTS_DIR = ROOT / 'bench' / 'results'
@@ -561,10 +570,10 @@ def write_record(record: dict[str, Any], json_out: Path | None,
 
 
 # --- command line -------------------------------------------------------------------------------
-def register(sub: argparse._SubParsersAction) -> None:
-    """Add the ``bench`` subcommand."""
-    p = sub.add_parser(
-        'bench', help="time the node's per-frame path by stage (ipm, network, naive window)",
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``python bench/bench_pipeline.py``."""
+    p = argparse.ArgumentParser(
+        prog='bench_pipeline.py',
         description='Time Localizer.process (decode, preprocess, network, NCC, gate/filter) '
                     'on recorded frames: ipm and bevrender at 100/200/400 m search and with '
                     '1/2/3 cameras, the naive 6-frame window recompute against the incremental '
@@ -585,19 +594,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                         '(also matches its serial twin); the matcher-only case always runs')
     p.add_argument('--no-results', action='store_true',
                    help='do not write bench/results/bench-<date>.json (only --json)')
-    p.set_defaults(func=run_cli)
+    return p
 
 
 def run_cli(args: argparse.Namespace) -> int:
-    """Run the bench from parsed arguments; returns the exit code."""
+    """Run the bench from parsed arguments; returns the exit code (2: bad input, one line)."""
     model = args.model
     if model is None and DEFAULT_MODEL.is_file():
         model = DEFAULT_MODEL
     if model is not None and not Path(model).is_file():
-        print(f'bevrender bench: model {model} does not exist', file=sys.stderr)
+        print(f'bench_pipeline: model {model} does not exist', file=sys.stderr)
         return 2
     if not WorldFolder(args.world).has_recording():
-        print(f'bevrender bench: {args.world} is not a world folder (bevrender simulate --out '
+        print(f'bench_pipeline: {args.world} is not a world folder (bevrender simulate --out '
               'DIR)', file=sys.stderr)
         return 2
     only = [c.strip() for c in args.cases.split(',')] if args.cases else None
@@ -606,7 +615,7 @@ def run_cli(args: argparse.Namespace) -> int:
                            warmup=args.warmup, rounds=args.rounds,
                            progress=sys.stderr.isatty(), only=only)
     except (BevrenderError, ValueError) as exc:
-        print(f'bevrender bench: {exc}', file=sys.stderr)
+        print(f'bench_pipeline: {exc}', file=sys.stderr)
         return 2
     print(format_table(record))
     for path in write_record(record, args.json, None if args.no_results else RESULTS_DIR):
@@ -615,10 +624,9 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m bevrender_ros.bench``."""
-    parser = argparse.ArgumentParser(prog='bevrender-bench')
-    register(parser.add_subparsers(dest='command', required=True))
-    return run_cli(parser.parse_args(['bench', *(argv if argv is not None else sys.argv[1:])]))
+    """``python bench/bench_pipeline.py [options]``; returns the exit code."""
+    configure_process()  # before torch loads, as the node and the ``bevrender`` command do
+    return run_cli(build_parser().parse_args(argv))
 
 
 if __name__ == '__main__':
