@@ -23,14 +23,21 @@ import numpy as np
 
 from bevrender_ros.dds import use_large_image_profile
 from bevrender_ros.evaluation.metrics import error_stats
-from bevrender_ros.geometry import SE2
+from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.images import decode_image
+from bevrender_ros.messages import pose_to_se2
 from bevrender_ros.pipeline import localizer_status
-from bevrender_ros.params import NETWORK_MATCHING, yaml_template
+from bevrender_ros.sync import stamp_to_ns
+from bevrender_ros.params import NETWORK_MATCHING, PARAMS, yaml_template
 from bevrender_ros.paths import resolve_resource, resource_arg
 from bevrender_ros.world_folder import WorldFolder
 
 DEMO_SEED = 7
-DEMO_FRAMES = 300
+#: 150 s of driving at 3 Hz, with VIO drifting 2 % of the distance (``simulate --vio-drift``).
+DEMO_FRAMES = 450
+DEMO_VIO_DRIFT = 2.0
+#: Replay speed (frames queue for the node, which catches up after the replay).
+DEMO_RATE = 2.0
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 
@@ -51,7 +58,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--model', type=resource_arg, default=None,
                    help='TorchScript model for --renderer bevrender (absolute, '
                         f'package://PKG/PATH or relative; default {SHIPPED_MODEL})')
-    p.add_argument('--rate', type=float, default=2.0, help='replay speed (default 2x)')
+    p.add_argument('--vio-drift', type=float, default=DEMO_VIO_DRIFT,
+                   help='VIO drift of a new world, %% of distance (default %(default)s)')
+    p.add_argument('--rate', type=float, default=DEMO_RATE,
+                   help='replay speed (default %(default)sx)')
+    p.add_argument('--no-baseline', action='store_true',
+                   help='skip the other renderer, run offline on the same world for the table')
     p.add_argument('--domain-id', type=int, default=None,
                    help='ROS_DOMAIN_ID for the demo (default: a free one from the PID)')
     p.add_argument('--out', type=Path, default=None,
@@ -59,13 +71,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _ensure_world(world: Path, frames: int, seed: int) -> None:
-    if WorldFolder(world).has_recording() and WorldFolder(world).map_path.exists():
-        print(f'demo: using the cached world in {world}')
-        return
+def _ensure_world(world: Path, frames: int, seed: int, vio_drift: float) -> None:
+    """Make the demo world unless the folder holds one made with these settings."""
+    folder = WorldFolder(world)
+    if folder.has_recording() and folder.map_path.exists():
+        meta = folder.meta()
+        made = (meta.get('seed'), meta.get('frames'), (meta.get('vio') or {}).get('drift_percent'))
+        if not meta or made == (seed, frames, vio_drift):
+            print(f'demo: using the cached world in {world}')
+            return
+        print(f'demo: the world in {world} was made with seed, frames, drift {made}')
     from bevrender_ros.sim.simulate import simulate
-    print(f'demo: generating a synthetic world in {world} ({frames} frames, seed {seed})')
-    simulate(world, preset='offroad', seed=seed, frames=frames)
+    print(f'demo: generating a synthetic world in {world} ({frames} frames, seed {seed}, VIO '
+          f'drift {vio_drift:g} %)')
+    simulate(world, preset='offroad', seed=seed, frames=frames, vio_drift=vio_drift)
 
 
 #: How long the demo waits for the node to load the map (and model) and subscribe.
@@ -85,34 +104,49 @@ def _model(args: argparse.Namespace) -> Path | str:
     return resolve_resource(SHIPPED_MODEL) if args.renderer == 'bevrender' else ''
 
 
+def _node_values(world: Path, renderer: str, model: Path | str, start: SE2,
+                 first_stamp_ns: int) -> dict[str, Any]:
+    """The node's parameters for the demo with ``renderer`` (its shipped matching)."""
+    folder = WorldFolder(world)
+    return {
+        'map_path': str(folder.map_path.resolve()),
+        'cameras_file': str(folder.cameras_path.resolve()),
+        'renderer': renderer, 'model_path': str(model),
+        'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
+        'initial_pose_stamp': first_stamp_ns * 1e-9,  # the truth's stamp, not the first image's
+        # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
+        **(NETWORK_MATCHING if renderer == 'bevrender' else {})}
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender demo``."""
     from bevrender_ros.calibration import load_cameras
-    from bevrender_ros.recording import read_truth, RecordingTopics
+    from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
     from bevrender_ros.sim.simulate import SimError
     world = args.world
     try:
-        _ensure_world(world, args.frames, args.seed)
+        _ensure_world(world, args.frames, args.seed, args.vio_drift)
     except SimError as exc:
         print(f'demo: {exc}', file=sys.stderr)
         return 2
+    folder = WorldFolder(world)
     out = args.out or world / 'demo_results'
     out.mkdir(parents=True, exist_ok=True)
-    truth = read_truth(WorldFolder(world).bag_path)
+    truth = read_truth(folder.bag_path)
     first_stamp = truth.oldest_stamp_ns
     start = truth.lookup(first_stamp) if first_stamp is not None else None
     if start is None or first_stamp is None:
         print('demo: the world has no ground truth', file=sys.stderr)
         return 2
+    topics = RecordingTopics.for_rig(load_cameras(folder.cameras_path))
+    frames = list(read_frames(folder.bag_path, topics))
+    panel_stamp = frames[len(frames) // 2].stamp_ns  # the frame shown as cameras | BEV | map
     params = out / 'localizer.yaml'
-    params.write_text(yaml_template({
-        'map_path': str(WorldFolder(world).map_path.resolve()),
-        'cameras_file': str(WorldFolder(world).cameras_path.resolve()),
-        'renderer': args.renderer, 'model_path': str(_model(args)),
-        'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
-        'initial_pose_stamp': first_stamp * 1e-9,  # the truth's stamp, not the first image's
-        # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
-        **(NETWORK_MATCHING if args.renderer == 'bevrender' else {})}))
+    # Every frame waits for the worker (a bag replay faster than the node: it catches up
+    # after the replay instead of dropping frames; a live vehicle keeps the default of 1).
+    params.write_text(yaml_template({**_node_values(world, args.renderer, _model(args), start,
+                                                    first_stamp),
+                                     'frame_queue_size': len(frames)}))
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(args.domain_id if args.domain_id is not None
                                else 100 + os.getpid() % 100)
@@ -121,12 +155,10 @@ def run(args: argparse.Namespace) -> int:
     env.update({k: v for k, v in os.environ.items() if k == 'FASTRTPS_DEFAULT_PROFILES_FILE'})
     node = subprocess.Popen([_executable('localizer'), '--ros-args', '--params-file',
                              str(params), '-p', 'use_sim_time:=true'], env=env)
-    records: dict[str, list[tuple[int, SE2]]] = {'fix': [], 'filtered': []}
     try:
-        recorder = _Recorder(env['ROS_DOMAIN_ID'], records)
+        recorder = _Recorder(env['ROS_DOMAIN_ID'], panel_stamp)
         # The node subscribes to its inputs once it has loaded the map (and model): frames
         # played before that are lost, and a loaded machine can take longer than a fixed wait.
-        topics = RecordingTopics.for_rig(load_cameras(WorldFolder(world).cameras_path))
         inputs = [*topics.cameras, topics.odom]
         deadline = time.monotonic() + NODE_START_TIMEOUT_S
         while not recorder.subscribed(inputs) and node.poll() is None \
@@ -140,8 +172,7 @@ def run(args: argparse.Namespace) -> int:
                   f'{NODE_START_TIMEOUT_S:.0f} s', file=sys.stderr)
             return 2
         t0 = time.monotonic()
-        replay = subprocess.Popen([_executable('bevrender'), 'replay',
-                                   str(WorldFolder(world).bag_path),
+        replay = subprocess.Popen([_executable('bevrender'), 'replay', str(folder.bag_path),
                                    '--clock', '--rate', str(args.rate),
                                    '--wait-for', *inputs], env=env)
         while replay.poll() is None:
@@ -149,9 +180,8 @@ def run(args: argparse.Namespace) -> int:
         if replay.returncode != 0:
             print(f'demo: the replayer failed with code {replay.returncode}', file=sys.stderr)
             return 2
-        recorder.spin(2.0)  # the last frames are still being processed
+        recorder.wait_until_idle()  # the node works off the frames still queued
         wall = time.monotonic() - t0
-        diagnostics = recorder.last_diagnostics
         recorder.close()
     finally:
         if node.poll() is None:
@@ -160,18 +190,37 @@ def run(args: argparse.Namespace) -> int:
                 node.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 node.kill()
-    return _report(records, truth, world, out, wall, diagnostics)
+    baseline = None if args.no_baseline else _baseline(world, args, start, first_stamp)
+    from bevrender_ros.renderers import make_renderer
+    model = _model(args)
+    geometry = make_renderer(args.renderer, load_cameras(folder.cameras_path),
+                             Path(model) if model else None).geometry
+    return _report(recorder, baseline, truth, frames, world, out, wall, args.renderer, geometry)
+
+
+def _baseline(world: Path, args: argparse.Namespace, start: SE2, first_stamp_ns: int
+              ) -> tuple[str, dict[int, SE2]]:
+    """The other renderer over the same world, offline through the node's core (the same
+    localizer the node builds, from the same initial pose): its filtered pose per frame."""
+    from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
+    other = 'ipm' if args.renderer == 'bevrender' else 'bevrender'
+    model = args.model or resolve_resource(SHIPPED_MODEL)
+    print(f'demo: {other} over the same world, offline, for comparison')
+    values = {p.name: p.default for p in PARAMS}
+    values.update(_node_values(world, other, model, start, first_stamp_ns))
+    runs = evaluate_sequence(EvalSequence.from_world(world), [other], node_values=values)
+    return other, {r.stamp_ns: r.filtered for r in runs[other].records}
 
 
 class _Recorder:
-    """Subscribes to the node's outputs in this process (its own rclpy context)."""
+    """Subscribes to the node's outputs in this process (its own rclpy context): fixes with
+    their covariance, the filtered pose, the last diagnostics and one BEV image."""
 
-    def __init__(self, domain_id: str, records: dict[str, list[tuple[int, SE2]]]) -> None:
+    def __init__(self, domain_id: str, panel_stamp_ns: int) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseWithCovarianceStamped
-        from bevrender_ros.messages import pose_to_se2
-        from bevrender_ros.sync import stamp_to_ns
+        from sensor_msgs.msg import Image
         self._rclpy = rclpy
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=int(domain_id))
@@ -179,15 +228,43 @@ class _Recorder:
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.last_diagnostics: dict[str, str] = {}
-
-        def keep(name: str) -> Any:
-            return lambda msg: records[name].append((stamp_to_ns(msg.header.stamp),
-                                                     pose_to_se2(msg.pose.pose)))
+        #: stamp (ns) -> (fix ``T_map_base``, its ``(2, 2)`` x/y covariance in m^2).
+        self.fixes: dict[int, tuple[SE2, np.ndarray]] = {}
+        #: stamp (ns) -> filtered ``T_map_base``.
+        self.filtered: dict[int, SE2] = {}
+        #: The node's BEV of the frame nearest ``panel_stamp_ns``: (stamp, (N, N, 3) RGB).
+        self.bev: tuple[int, np.ndarray] | None = None
+        self._panel_stamp = panel_stamp_ns
         self.node.create_subscription(PoseWithCovarianceStamped, '/localizer/pose_fix_cov',
-                                      keep('fix'), 50)
+                                      self._on_fix, 50)
         self.node.create_subscription(PoseWithCovarianceStamped, '/localizer/filtered_pose',
-                                      keep('filtered'), 50)
+                                      self._on_filtered, 50)
+        self.node.create_subscription(Image, '/localizer/bev_image', self._on_bev, 5)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+
+    def _on_fix(self, msg: Any) -> None:
+        cov = np.asarray(msg.pose.covariance, float).reshape(6, 6)[:2, :2]
+        self.fixes[stamp_to_ns(msg.header.stamp)] = (pose_to_se2(msg.pose.pose), cov)
+
+    def _on_filtered(self, msg: Any) -> None:
+        self.filtered[stamp_to_ns(msg.header.stamp)] = pose_to_se2(msg.pose.pose)
+
+    def _on_bev(self, msg: Any) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        best = None if self.bev is None else abs(self.bev[0] - self._panel_stamp)
+        if best is None or abs(stamp - self._panel_stamp) < best:
+            self.bev = (stamp, decode_image(msg))
+
+    def wait_until_idle(self, quiet_s: float = 3.0, limit_s: float = 300.0) -> None:
+        """Spin until no filtered pose arrived for ``quiet_s`` (the node has worked off its
+        queue), at most ``limit_s``."""
+        end = time.monotonic() + limit_s
+        count, since = -1, time.monotonic()
+        while time.monotonic() < end and time.monotonic() - since < quiet_s:
+            self.spin(0.5)
+            if len(self.filtered) != count:
+                count, since = len(self.filtered), time.monotonic()
+        self.spin(1.5)  # one more diagnostics period
 
     def subscribed(self, topics: list[str]) -> bool:
         """Whether every topic has a subscriber in the ROS graph (the node's, once it is up)."""
@@ -207,74 +284,47 @@ class _Recorder:
         self._rclpy.shutdown(context=self.context)
 
 
-def _report(records: dict[str, list[tuple[int, SE2]]], truth: Any, world: Path, out: Path,
-            wall_s: float, diagnostics: dict[str, str]) -> int:
-    from bevrender_ros.maps import load_map
-    from bevrender_ros.recording import read_frames, RecordingTopics
-    from bevrender_ros.calibration import load_cameras
-    # Score per camera frame, as evaluate does: frames without a fix count as misses.
-    cameras = load_cameras(WorldFolder(world).cameras_path)
-    frames = list(read_frames(WorldFolder(world).bag_path, RecordingTopics.for_rig(cameras)))
-    fixes = dict(records['fix'])
-    filtered = dict(records['filtered'])
+def _report(recorder: _Recorder, baseline: tuple[str, dict[int, SE2]] | None, truth: Any,
+            frames: list[Any], world: Path, out: Path, wall_s: float, renderer: str,
+            geometry: BevGeometry) -> int:
+    """Score per camera frame, as evaluate does (frames without an estimate count as misses),
+    print the table, write the JSON and the figure; 0 when the node published fixes."""
     gt0 = truth.lookup(frames[0].stamp_ns)
     correction = gt0 @ frames[0].odom_pose.inverse()
-    rows: dict[str, list[float | None]] = {'node fixes': [], 'node filtered': [], 'VIO alone': []}
+    fixes = {s: pose for s, (pose, _) in recorder.fixes.items()}
+    estimates: dict[str, dict[int, SE2]] = {
+        f'node fixes ({renderer})': fixes, f'node filtered ({renderer})': recorder.filtered}
+    if baseline is not None:
+        estimates[f'{baseline[0]} filtered (offline)'] = baseline[1]
+    estimates['VIO alone'] = {f.stamp_ns: correction @ f.odom_pose for f in frames}
+    errors: dict[str, list[float | None]] = {name: [] for name in estimates}
     for frame in frames:
         gt = truth.lookup(frame.stamp_ns)
         if gt is None:
             continue
-        fix, filt = fixes.get(frame.stamp_ns), filtered.get(frame.stamp_ns)
-        rows['node fixes'].append(fix.distance_to(gt) if fix else None)
-        rows['node filtered'].append(filt.distance_to(gt) if filt else None)
-        rows['VIO alone'].append((correction @ frame.odom_pose).distance_to(gt))
+        for name, poses in estimates.items():
+            pose = poses.get(frame.stamp_ns)
+            errors[name].append(pose.distance_to(gt) if pose else None)
     print()
-    print(f'{"estimate":<15} {"frames":>6} {"published":>9} {"APE mean ± std (m)":>19} '
-          f'{"median":>7} {"match %":>8}')
+    print(f'{"estimate":<28} {"frames":>6} {"published":>9} {"APE mean ± std (m)":>19} '
+          f'{"median":>7} {"max":>6}')
     summary = {}
-    for name, errors in rows.items():
-        s = error_stats(errors)
-        summary[name] = s.to_dict()
-        mean = '-' if s.estimates == 0 else f'{s.mean_m:.2f} ± {s.std_m:.2f}'
-        median = '-' if s.estimates == 0 else f'{s.median_m:.2f}'
-        print(f'{name:<15} {s.frames:>6} {s.estimates:>9} {mean:>19} {median:>7} '
-              f'{100 * s.match_rate:>8.1f}')
+    for name, errs in errors.items():
+        st = error_stats(errs)
+        summary[name] = st.to_dict()
+        mean = '-' if st.estimates == 0 else f'{st.mean_m:.2f} ± {st.std_m:.2f}'
+        median = '-' if st.estimates == 0 else f'{st.median_m:.2f}'
+        worst = '-' if st.estimates == 0 else f'{st.max_m:.2f}'
+        print(f'{name:<28} {st.frames:>6} {st.estimates:>9} {mean:>19} {median:>7} {worst:>6}')
+    diagnostics = recorder.last_diagnostics
     print(f'\nreplay + localization took {wall_s:.1f} s wall; node diagnostics: '
           + ', '.join(f'{k}={v}' for k, v in diagnostics.items()
-                      if k.startswith(('frames', 'dropped', 'fixes', 'latency'))))
+                      if k.startswith(('frames', 'dropped', 'fixes', 'latency', 'state'))))
     plot = out / 'demo_trajectory.png'
-    _plot(plot, load_map(WorldFolder(world).map_path), frames, truth, correction, fixes, filtered)
+    from bevrender_ros.demo_plot import plot_demo
+    plot_demo(plot, world, frames, truth, correction, recorder.fixes, estimates, recorder.bev,
+              geometry)
     (out / 'demo_results.json').write_text(json.dumps(
         {'summary': summary, 'wall_s': wall_s, 'diagnostics': diagnostics}, indent=2))
-    print(f'trajectory plot: {plot}\nresults: {out / "demo_results.json"}')
-    return 0 if rows['node fixes'] and any(e is not None for e in rows['node fixes']) else 1
-
-
-def _plot(path: Path, geo_map: Any, frames: list[Any], truth: Any, correction: SE2,
-          fixes: dict[int, SE2], filtered: dict[int, SE2]) -> None:
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    gt = np.array([[p.x, p.y] for p in (truth.lookup(f.stamp_ns) for f in frames) if p])
-    vio = np.array([[p.x, p.y] for p in (correction @ f.odom_pose for f in frames)])
-    fx = np.array([[p.x, p.y] for p in fixes.values()]).reshape(-1, 2)
-    fl = np.array([[p.x, p.y] for _, p in sorted(filtered.items())]).reshape(-1, 2)
-    allxy = np.vstack([gt, vio])
-    x0, y0 = allxy.min(axis=0) - 40
-    x1, y1 = allxy.max(axis=0) + 40
-    (u0, v1), (u1, v0) = geo_map.map_to_pixel(np.array([[x0, y0], [x1, y1]]))
-    u0, v0 = max(int(u0), 0), max(int(v0), 0)
-    fig, ax = plt.subplots(figsize=(8, 8))
-    ax.imshow(geo_map.image[v0:int(v1) + 1, u0:int(u1) + 1], extent=(x0, x1, y0, y1))
-    ax.plot(gt[:, 0], gt[:, 1], 'k-', lw=2, label='ground truth')
-    ax.plot(vio[:, 0], vio[:, 1], 'r--', lw=1.5, label='VIO alone')
-    ax.scatter(fx[:, 0], fx[:, 1], s=6, c='tab:green', label='node: per-frame fixes')
-    ax.plot(fl[:, 0], fl[:, 1], '-', c='tab:blue', lw=1.2, label='node: filtered')
-    ax.set_xlabel('map x (m, east)')
-    ax.set_ylabel('map y (m, north)')
-    ax.set_title('bevrender demo: localizer node on a replayed synthetic world')
-    ax.legend(loc='best')
-    ax.set_aspect('equal')
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    print(f'figure: {plot}\nresults: {out / "demo_results.json"}')
+    return 0 if fixes else 1
