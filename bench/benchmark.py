@@ -49,7 +49,7 @@ import time
 from typing import Any
 
 from bevrender_ros.errors import WorldError
-from bevrender_ros.evaluation.cli import node_values_for
+from bevrender_ros.evaluation.cli import evaluation_values
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.provenance import provenance
 from bevrender_ros.world_folder import WorldFolder
@@ -139,11 +139,7 @@ def results_path(config: str) -> Path:
 def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: int | None,
                resume: bool, out: Path, notes: list[str]) -> None:
     """Evaluate every world with one params file; the JSON is rewritten after each world."""
-    args = argparse.Namespace(params=Path(config), search_m=None, ncc=None, min_sharpness=None,
-                              map_blur_m=None, fusion_frames=None, gray_weights=None,
-                              network_matching=False, no_filter=False, model=None)
-    values = node_values_for(args)
-    assert values is not None
+    values = evaluation_values(Path(config))
     renderer = str(values.get('renderer', 'ipm'))
     record: dict[str, Any] = {}
     if resume and out.is_file():

@@ -70,3 +70,32 @@ def test_an_unfinished_world_is_refused(tmp_path: Path, capsys) -> None:
     assert cli.main(['evaluate', '--world', str(world), '--method', 'vio', '--quiet']) == 2
     err = capsys.readouterr().err
     assert "world.yaml: status 'incomplete', expected 'complete'" in err
+
+
+def test_every_matcher_flag_is_the_nodes_parameter(tiny_world: Path, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from bevrender_ros.evaluation.cli import PARAMETER_FLAGS
+    from bevrender_ros.params import PARAMS, SPECS
+    out = tmp_path / 'eval.json'
+    given = {'search_m': 150.0, 'ncc_method': 'ccorr_normed', 'yaw_search_deg': 2.0,
+             'min_score': 0.5, 'min_sharpness': 2.5, 'max_jump_m': 30.0,
+             'gray_weights': [0.0, 1.0, 0.0], 'map_blur_m': 0.5, 'fusion_frames': 4.0}
+    assert set(given) == set(PARAMETER_FLAGS)
+    argv = ['evaluate', '--world', str(tiny_world), '--method', 'ipm', '--frames', '3',
+            '--quiet', '--json', str(out)]
+    for name, value in given.items():
+        text = ','.join(map(str, value)) if isinstance(value, list) else str(value)
+        argv += ['--' + name.replace('_', '-'), text]
+    assert cli.main(argv) == 0
+    params = json.loads(out.read_text())['node_parameters']
+    assert {k: params[k] for k in given} == given
+    # Everything else is the node's default: evaluate runs what the node runs.
+    assert {k: v for k, v in params.items() if k not in given} == {
+        p.name: p.default for p in PARAMS if p.name not in (*given, 'map_path', 'cameras_file')}
+    # The flags' help is the parameter table's.
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        cli.main(['evaluate', '--help'])
+    help_text = ' '.join(capsys.readouterr().out.split())
+    for name in PARAMETER_FLAGS:
+        assert f'node parameter {name}; default {SPECS[name].default!r}' in help_text

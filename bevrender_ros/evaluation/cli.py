@@ -11,12 +11,10 @@ from typing import Any
 from bevrender_ros.errors import BevrenderError
 from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
                                              node_settings_for)
-from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.maps import load_map
-from bevrender_ros.params import NETWORK_MATCHING, SPECS
+from bevrender_ros.params import NETWORK_MATCHING, PARAMS, SPECS
 from bevrender_ros.paths import resource_arg
 from bevrender_ros.provenance import provenance
-from bevrender_ros.registration import MatcherConfig
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -47,30 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--method', default=None,
                    help=f'comma-separated methods from {",".join(METHODS)} (default: '
                         f'{DEFAULT_METHODS}; with --params: its renderer,vio)')
-    p.add_argument('--search-m', type=float, default=None,
-                   help='side of the square search region around the prior, m (default 200)')
-    p.add_argument('--ncc', choices=('ccoeff_normed', 'ccorr_normed'), default=None,
-                   help="NCC variant: zero-mean TM_CCOEFF_NORMED (default) or the paper's "
-                        'TM_CCORR_NORMED')
-    p.add_argument('--min-sharpness', type=float, default=None,
-                   help='gate: reject matches whose peak-to-sidelobe ratio is below this (the '
-                        f"node's min_sharpness; default {MatcherConfig.min_sharpness}, tuned on "
-                        'IPM BEVs)')
-    p.add_argument('--gray-weights', type=_weights, default=None,
-                   metavar='R,G,B',
-                   help='weights of the red, green and blue channels in the matched image (the '
-                        "node's gray_weights; default: luma 0.299,0.587,0.114)")
-    p.add_argument('--map-blur-m', type=float, default=None,
-                   help='Gaussian low-pass of the map before matching, sigma in m (the node\'s '
-                        f'map_blur_m; default {MatcherConfig.map_blur_m} = none)')
-    p.add_argument('--fusion-frames', type=float, default=None,
-                   help='average the NCC surfaces over this effective number of frames, '
-                        'carried by the VIO motion (the node\'s fusion_frames; default '
-                        f'{MatcherConfig.fusion_frames} = every frame alone, as in the paper)')
+    add_parameter_flags(p)
     p.add_argument('--network-matching', action='store_true',
                    help='use the matcher settings chosen for the shipped network ('
                         + ', '.join(f'{k} {v}' for k, v in NETWORK_MATCHING.items())
-                        + '; config/localizer_bevrender.yaml) instead of the three flags above')
+                        + '; config/localizer_bevrender.yaml); explicit flags still override them')
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '
                         'filter)')
@@ -79,6 +58,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--plots', type=Path, help='write PNG plots into this folder')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     p.set_defaults(func=run)
+
+
+#: Node parameters that ``evaluate`` also takes as flags (``--search-m`` sets ``search_m``):
+#: each flag's type, choices, help and default come from the node's parameter table.
+PARAMETER_FLAGS = ('search_m', 'ncc_method', 'yaw_search_deg', 'min_score', 'min_sharpness',
+                   'max_jump_m', 'gray_weights', 'map_blur_m', 'fusion_frames')
+#: Older spellings kept working.
+FLAG_ALIASES = {'ncc_method': ('--ncc',)}
+
+
+def add_parameter_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per name of :data:`PARAMETER_FLAGS`, generated from its
+    :class:`~bevrender_ros.params.ParamSpec` (None when not given: the params file's or the
+    node's default value applies)."""
+    for name in PARAMETER_FLAGS:
+        spec = SPECS[name]
+        kwargs: dict[str, Any] = {
+            'dest': name, 'default': None,
+            'help': f'{spec.description} (node parameter {name}; default {spec.default!r})'}
+        if isinstance(spec.default, list):
+            kwargs.update(type=_weights, metavar='R,G,B')
+        elif spec.choices:
+            kwargs.update(choices=spec.choices)
+        else:
+            kwargs.update(type=type(spec.default))
+        parser.add_argument('--' + name.replace('_', '-'), *FLAG_ALIASES.get(name, ()), **kwargs)
 
 
 def _sequences(args: argparse.Namespace) -> list[EvalSequence]:
@@ -150,17 +155,14 @@ DEFAULT_METHODS = 'ipm,ipm-accum,vio'
 
 
 def _flag_overrides(args: argparse.Namespace) -> dict[str, object]:
-    """Node parameter values of the flags given on the command line (None = not given)."""
+    """Node parameter values of the flags given on the command line."""
     values: dict[str, object] = {}
-    for flag, name in (('search_m', 'search_m'), ('ncc', 'ncc_method'),
-                       ('min_sharpness', 'min_sharpness'), ('map_blur_m', 'map_blur_m'),
-                       ('fusion_frames', 'fusion_frames')):
-        if getattr(args, flag) is not None:
-            values[name] = getattr(args, flag)
-    if args.gray_weights is not None:
-        values['gray_weights'] = list(args.gray_weights)
     if args.network_matching:
         values.update(NETWORK_MATCHING)
+    for name in PARAMETER_FLAGS:
+        value = getattr(args, name)
+        if value is not None:
+            values[name] = list(value) if isinstance(value, tuple) else value
     if args.no_filter:
         values['use_filter'] = False
     if args.model is not None:
@@ -168,20 +170,28 @@ def _flag_overrides(args: argparse.Namespace) -> dict[str, object]:
     return values
 
 
-def node_values_for(args: argparse.Namespace) -> dict[str, object] | None:
-    """The node parameter values ``--params`` and the explicit flags give (None without
-    ``--params``). Parameters the node does not declare are left out with a warning, as the
-    node ignores them (``use_sim_time`` is rclpy's own, silently)."""
-    if args.params is None:
-        return None
-    from bevrender_ros.evaluation.params_file import node_values
-    values = node_values(args.params)
-    unknown = sorted(k for k in values if k not in SPECS and k != 'use_sim_time')
-    if unknown:
-        print(f'bevrender evaluate: {args.params}: the node ignores unknown parameters '
-              f'{unknown}', file=sys.stderr)
-    values = {k: v for k, v in values.items() if k in SPECS}
-    values.update(_flag_overrides(args))
+def node_values_for(args: argparse.Namespace) -> dict[str, object]:
+    """The node parameter values of the command line (see :func:`evaluation_values`)."""
+    return evaluation_values(args.params, _flag_overrides(args))
+
+
+def evaluation_values(params: Path | None = None,
+                      overrides: dict[str, object] | None = None) -> dict[str, object]:
+    """The node parameter values evaluate runs with: the node's defaults, then the params file
+    ``params``, then ``overrides``. Parameters of the file that the node does not declare are
+    left out with a warning, as the node ignores them (``use_sim_time`` is rclpy's own,
+    silently); the map and calibration come from each sequence."""
+    values: dict[str, object] = {p.name: p.default for p in PARAMS
+                                 if p.name not in ('map_path', 'cameras_file')}
+    if params is not None:
+        from bevrender_ros.evaluation.params_file import node_values
+        from_file = node_values(params)
+        unknown = sorted(k for k in from_file if k not in SPECS and k != 'use_sim_time')
+        if unknown:
+            print(f'bevrender evaluate: {params}: the node ignores unknown parameters '
+                  f'{unknown}', file=sys.stderr)
+        values.update({k: v for k, v in from_file.items() if k in SPECS})
+    values.update(overrides or {})
     return values
 
 
@@ -192,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
         node_values = node_values_for(args)
         if args.method is not None:
             method_text = args.method
-        elif node_values is not None:
+        elif args.params is not None:
             method_text = f'{node_values.get("renderer", SPECS["renderer"].default)},vio'
         else:
             method_text = DEFAULT_METHODS
@@ -202,27 +212,15 @@ def run(args: argparse.Namespace) -> int:
             print(f'bevrender evaluate: unknown method(s) {unknown}; choose from {METHODS}',
                   file=sys.stderr)
             return 2
-        matching = {'fusion_frames': _given(args.fusion_frames, MatcherConfig.fusion_frames),
-                    'gray_weights': _given(args.gray_weights, MatcherConfig.gray_weights),
-                    'map_blur_m': _given(args.map_blur_m, MatcherConfig.map_blur_m)}
-        if args.network_matching:
-            matching.update(NETWORK_MATCHING)
-        matcher = MatcherConfig(search_m=_given(args.search_m, 200.0),
-                                method=_given(args.ncc, 'ccoeff_normed'),
-                                min_sharpness=_given(args.min_sharpness,
-                                                     MatcherConfig.min_sharpness), **matching)
-        filter_config = None if args.no_filter else FilterConfig()
         settings = None
         for seq in _sequences(args):
-            if node_values is not None:
-                # What the node runs: the same validator, the same construction.
-                settings = node_settings_for(seq, node_values, methods[0] if methods[0] != 'vio'
-                                             else str(node_values.get('renderer', 'ipm')))
-                matcher, filter_config = settings.matcher, settings.filter
+            # What the node runs: the same validator, the same construction (the settings of
+            # the first renderer go into the JSON; every method is built the same way).
+            renderer = next((m for m in methods if m != 'vio'), str(node_values['renderer']))
+            settings = node_settings_for(seq, node_values, renderer)
             geo_map = load_map(seq.map_path)
-            runs = evaluate_sequence(seq, methods, matcher_config=matcher,
-                                     filter_config=filter_config, model_path=args.model,
-                                     max_frames=args.frames, progress=not args.quiet,
+            runs = evaluate_sequence(seq, methods, max_frames=args.frames,
+                                     progress=not args.quiet,
                                      example_every=40 if args.plots else 0, geo_map=geo_map,
                                      node_values=node_values)
             results[seq.name] = runs
@@ -232,28 +230,23 @@ def run(args: argparse.Namespace) -> int:
         print(f'bevrender evaluate: {exc}', file=sys.stderr)
         return 2
     print(format_table(results))
-    if args.json:
+    if args.json and settings is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
+        matcher = settings.matcher
         record = {
             'provenance': provenance(), 'search_m': matcher.search_m, 'ncc': matcher.method,
             'matcher': {'min_sharpness': matcher.min_sharpness,
                         'gray_weights': list(matcher.gray_weights),
                         'map_blur_m': matcher.map_blur_m, 'fusion_frames': matcher.fusion_frames},
-            'filter': filter_config is not None,
+            'filter': settings.filter is not None,
             'params_file': None if args.params is None else str(args.params),
+            'node_parameters': {k: v for k, v in settings.values.items()
+                                if k not in ('map_path', 'cameras_file')},
             'sequences': {seq: {m: r.summary() for m, r in runs.items()}
                           for seq, runs in results.items()}}
-        if settings is not None:
-            record['node_parameters'] = {k: v for k, v in settings.values.items()
-                                         if k not in ('map_path', 'cameras_file')}
         args.json.write_text(json.dumps(record, indent=2))
         print(f'wrote {args.json}')
     return 0
-
-
-def _given(value: Any, default: Any) -> Any:
-    """A flag's value, or ``default`` when the flag was not given (None)."""
-    return default if value is None else value
 
 
 def _write_plots(folder: Path, name: str, runs: dict[str, MethodRun], geo_map) -> None:
