@@ -1,10 +1,13 @@
 """``bevrender demo``: the whole product on the bundled synthetic world, as separate processes.
 
-1. Generate (once, cached) a synthetic off-road world: aerial map, calibration, rosbag2 bag.
-2. Start the ``localizer`` node and ``bevrender replay`` as two processes that talk over DDS on a
-   private ROS domain; this process records the node's outputs.
-3. Stop everything cleanly, score the fixes against the ground truth of the bag, print the
-   table (node vs VIO alone) and write a trajectory plot.
+1. Generate (once, cached) a synthetic off-road world: aerial map, calibration, rosbag2 bag
+   (150 s of driving, VIO drifting 2 % of the distance).
+2. Start the ``localizer`` node (the shipped network by default) and ``bevrender replay`` as two
+   processes that talk over DDS on a private ROS domain; this process records the node's
+   outputs. Frames queue for the node, which catches up after the replay.
+3. Stop everything cleanly, run the other renderer (IPM beside the network) offline through the
+   same core for comparison, score everything against the ground truth of the bag, print the
+   table and write the figure (:mod:`bevrender_ros.demo_plot`).
 """
 
 from __future__ import annotations
@@ -53,8 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help='where the demo world is (made if missing; default %(default)s)')
     p.add_argument('--frames', type=int, default=DEMO_FRAMES, help='frames of a new world')
     p.add_argument('--seed', type=int, default=DEMO_SEED, help='seed of a new world')
-    p.add_argument('--renderer', default='ipm', choices=('ipm', 'ipm-accum', 'bevrender'),
-                   help='BEV renderer of the node (default %(default)s)')
+    p.add_argument('--renderer', default='bevrender', choices=('ipm', 'ipm-accum', 'bevrender'),
+                   help='BEV renderer of the node (default %(default)s: the shipped network; '
+                        'the table adds the other of ipm / bevrender, run offline)')
     p.add_argument('--model', type=resource_arg, default=None,
                    help='TorchScript model for --renderer bevrender (absolute, '
                         f'package://PKG/PATH or relative; default {SHIPPED_MODEL})')
