@@ -6,7 +6,7 @@ views of 224 x 224), in both supervision modes of ``sample.supervise``:
 * ``last`` (the paper): T - 1 history steps under ``no_grad``, the current step, one render;
 * ``all`` (the shipped stage 2): every step with gradients (state detached between frames)
   and a render after each, T supervised renders per window
-  (:class:`~bevrender_ros.training.train.EveryFrameRenders`).
+  (:class:`~bevrender_ros.training.model_setup.EveryFrameRenders`).
 
 Stages: loading the batch (from a world's dataset cache with ``--world``, else random data of
 the same shape), the fused photometric augmentation + normalisation, forward (steps + renders),
@@ -38,7 +38,9 @@ from bevrender_ros.geometry import BevGeometry
 from bevrender_ros.model import BevRenderConfig, BevRenderNet
 from bevrender_ros.model.rig import trinocular_rig
 from bevrender_ros.provenance import provenance
-from bevrender_ros.training.train import augment_normalized, collate, EveryFrameRenders
+from bevrender_ros.training.augment import augment_normalized
+from bevrender_ros.training.model_setup import EveryFrameRenders
+from bevrender_ros.training.step import collate
 from bevrender_ros.training.validate import masked_loss
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -51,7 +51,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if args.checkpoint:
-        from bevrender_ros.training.train import load_checkpoint, model_from_checkpoint
+        from bevrender_ros.training.checkpoints import load_checkpoint, model_from_checkpoint
         net = model_from_checkpoint(load_checkpoint(args.checkpoint))
     else:
         net = BevRenderNet(BevGeometry(cell_size_m=1.832), trinocular_rig(),

@@ -52,7 +52,7 @@ def test_the_payload_really_executes_with_a_plain_unpickle(tmp_path: Path) -> No
 
 
 def test_training_checkpoints_refuse_pickled_code(tmp_path: Path) -> None:
-    from bevrender_ros.training.train import load_checkpoint
+    from bevrender_ros.training.checkpoints import load_checkpoint
     marker = tmp_path / 'marker'
     path = malicious_checkpoint(tmp_path / 'evil.pt', marker)
     with pytest.raises(Exception, match='(?i)weights_only|unsupported global|unpickl'):

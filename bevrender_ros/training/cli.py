@@ -8,6 +8,8 @@ from pathlib import Path
 import sys
 from typing import Any
 
+from bevrender_ros.training.args import add_train_arguments
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``train``, ``export`` and ``card`` subcommands."""
@@ -52,19 +54,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=run_card)
 
 
-def add_train_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments shared by ``bevrender train`` and the torchrun entry point (no torch import)."""
-    p.add_argument('--config', type=Path, help='training config YAML (default: built-in)')
-    p.add_argument('--set', dest='overrides', action='append', default=[], metavar='KEY=VALUE',
-                   help='override a config value, e.g. --set train.lr=5e-4 (repeatable)')
-    p.add_argument('--run-dir', help='output folder (= --set run_dir=...)')
-    p.add_argument('--max-steps', type=int, help='= --set train.max_steps=N')
-    p.add_argument('--max-minutes', type=float, help='= --set train.max_minutes=M')
-    p.add_argument('--resume', nargs='?', const='auto',
-                   help='resume from CKPT, or from <run_dir>/last.pt when given without a path')
-    p.add_argument('--no-progress', action='store_true', help='no progress bar')
-
-
 def run_train(args: argparse.Namespace) -> int:
     """``bevrender train``: torch is imported only now."""
     from bevrender_ros.training.train import run_train as _run
@@ -101,7 +90,7 @@ def _without_sequences(entry: dict[str, Any]) -> dict[str, Any]:
 def run_export(args: argparse.Namespace) -> int:
     """Export; returns the exit code."""
     from bevrender_ros.model.export import export_torchscript
-    from bevrender_ros.training.train import load_checkpoint, model_from_checkpoint
+    from bevrender_ros.training.checkpoints import load_checkpoint, model_from_checkpoint
     try:
         ckpt = load_checkpoint(args.checkpoint)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:

@@ -14,6 +14,8 @@ Two numbers per validation:
 
 from __future__ import annotations
 
+import math
+import time
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -25,6 +27,7 @@ from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.maps import GeoMap, load_map
 from bevrender_ros.model.renderer import ModelRenderer
 from bevrender_ros.registration import MapMatcher, MatcherConfig
+from bevrender_ros.training.augment import normalize_uint8
 from bevrender_ros.training.cache import SequenceCache
 from bevrender_ros.training.dataset import WindowDataset
 
@@ -93,6 +96,38 @@ def val_loss(model: nn.Module, dataset: WindowDataset, samples: int, batch: int,
             count += len(items)
     model.train(was_training)
     return total / max(count, 1)
+
+
+def validation_entry(model: nn.Module, dataset: WindowDataset,
+                     validator: NccValidator | None, input_size: tuple[int, int], samples: int,
+                     batch: int, kind: str, ncc_weight: float, step: int, elapsed_s: float
+                     ) -> dict[str, Any]:
+    """One validation of a run: ``{'step', 'elapsed_s', 'val_loss', ['ncc'], 'val_s'}``.
+
+    ``val_loss`` over ``samples`` held-out windows (:func:`val_loss`), ``ncc`` from the
+    validator when there is one (:meth:`NccValidator.run`); ``elapsed_s`` (training time so
+    far) and ``val_s`` (this validation's wall time) in s, rounded to 0.1 s.
+    """
+    entry: dict[str, Any] = {'step': step, 'elapsed_s': round(elapsed_s, 1)}
+    t0 = time.perf_counter()
+    entry['val_loss'] = val_loss(model, dataset, samples, batch, kind, normalize_uint8,
+                                 ncc_weight)
+    if validator is not None:
+        entry['ncc'] = validator.run(model, input_size)
+    entry['val_s'] = round(time.perf_counter() - t0, 1)
+    return entry
+
+
+def is_best(entry: dict[str, Any], history: list[dict[str, Any]]) -> bool:
+    """Whether ``entry`` is at least as good as every entry of ``history``.
+
+    Better = higher NCC match rate, then lower validation loss (NaN counts as worst).
+    """
+    def key(e: dict[str, Any]) -> tuple[float, float]:
+        rate = float(e.get('ncc', {}).get('match_rate', -1.0))
+        loss = float(e.get('val_loss', math.inf))
+        return (rate if rate == rate else -1.0, -loss if loss == loss else -math.inf)
+    return all(key(entry) >= key(e) for e in history)
 
 
 class NccValidator:

@@ -57,6 +57,6 @@ def test_two_ranks_end_with_identical_weights(tmp_path: Path) -> None:
     for name in a:
         assert torch.equal(a[name], b[name]), name
     # ... and training did change them (the ranks saw different samples).
-    from bevrender_ros.training.train import load_checkpoint
+    from bevrender_ros.training.checkpoints import load_checkpoint
     ckpt = load_checkpoint(tmp_path / 'run' / 'last.pt')
     assert ckpt['step'] == 4 and ckpt['world_size'] == 2

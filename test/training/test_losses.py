@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from bevrender_ros.training.augment import augment_normalized, normalize_uint8
+from bevrender_ros.training.checkpoints import load_checkpoint
 from bevrender_ros.training.dataset import SampleConfig, split_frames, TRAIN, WindowDataset
-from bevrender_ros.training.train import (augment_normalized, EveryFrameRenders,
-                                          load_checkpoint, normalize_uint8, train)
+from bevrender_ros.training.model_setup import EveryFrameRenders
+from bevrender_ros.training.train import train
 from bevrender_ros.training.validate import masked_gray_ncc, masked_loss
 
 
@@ -89,7 +91,7 @@ def test_supervise_all_samples_carry_every_frames_label() -> None:
 def test_every_frame_renders_match_the_recurrent_loop(tiny_world: Path) -> None:
     from bevrender_ros.calibration import load_cameras
     from bevrender_ros.model.network import BevRenderNet
-    from bevrender_ros.training.train import split_model_config
+    from bevrender_ros.training.model_setup import split_model_config
     from trainingtest_utils import TINY_MODEL
     geometry, net_cfg = split_model_config(dict(TINY_MODEL))
     net = BevRenderNet(geometry, load_cameras(tiny_world / 'cameras.yaml'), net_cfg).eval()

@@ -15,7 +15,9 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.model import ModelLoadError
 from bevrender_ros.model.renderer import ModelRenderer
 from bevrender_ros.training.config import ConfigError, load_config
-from bevrender_ros.training.train import load_checkpoint, lr_factor, train
+from bevrender_ros.training.checkpoints import load_checkpoint
+from bevrender_ros.training.optimizer import lr_factor
+from bevrender_ros.training.train import train
 
 
 @pytest.fixture(scope='module')
