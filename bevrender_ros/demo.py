@@ -1,7 +1,7 @@
 """``bevrender demo``: the whole product on the bundled synthetic world, as separate processes.
 
 1. Generate (once, cached) a synthetic off-road world: aerial map, calibration, rosbag2 bag
-   (150 s of driving, VIO drifting 2 % of the distance).
+   (200 s of driving, VIO drifting 2 % of the distance).
 2. Start the ``localizer`` node (the shipped network by default) and ``bevrender replay`` as two
    processes that talk over DDS on a private ROS domain; this process records the node's
    outputs. Frames queue for the node, which catches up after the replay.
@@ -36,8 +36,8 @@ from bevrender_ros.paths import resolve_resource, resource_arg
 from bevrender_ros.world_folder import WorldFolder
 
 DEMO_SEED = 7
-#: 150 s of driving at 3 Hz, with VIO drifting 2 % of the distance (``simulate --vio-drift``).
-DEMO_FRAMES = 450
+#: 200 s of driving at 3 Hz, with VIO drifting 2 % of the distance (``simulate --vio-drift``).
+DEMO_FRAMES = 600
 DEMO_VIO_DRIFT = 2.0
 #: Replay speed (frames queue for the node, which catches up after the replay).
 DEMO_RATE = 2.0
@@ -268,7 +268,7 @@ class _Recorder:
             self.spin(0.5)
             if len(self.filtered) != count:
                 count, since = len(self.filtered), time.monotonic()
-        self.spin(1.5)  # one more diagnostics period
+        self.spin(2.5)  # diagnostics after the last frame
 
     def subscribed(self, topics: list[str]) -> bool:
         """Whether every topic has a subscriber in the ROS graph (the node's, once it is up)."""

@@ -59,7 +59,7 @@ def plot_demo(path: Path, world: Path, frames: list[Any], truth: Any, correction
     stamps = [f.stamp_ns for f in frames]
     gt = {s: p for s in stamps if (p := truth.lookup(s)) is not None}
     fig = plt.figure(figsize=(15, 9.5))
-    grid = fig.add_gridspec(2, 1, height_ratios=[2.6, 1.0], hspace=0.12)
+    grid = fig.add_gridspec(2, 1, height_ratios=[2.6, 1.0], hspace=0.2)
     top = grid[0].subgridspec(1, 2, width_ratios=[1.0, 1.35], wspace=0.16)
     _trajectories(fig.add_subplot(top[0]), geo_map, gt, estimates)
     _errors(fig.add_subplot(top[1]), stamps, gt, fixes, estimates)
