@@ -31,7 +31,7 @@ from bevrender_ros.images import decode_image
 from bevrender_ros.messages import pose_to_se2
 from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.sync import stamp_to_ns
-from bevrender_ros.params import NETWORK_MATCHING, PARAMS, yaml_template
+from bevrender_ros.params import SHIPPED_MODEL, yaml_template
 from bevrender_ros.paths import resolve_resource, resource_arg
 from bevrender_ros.world_folder import WorldFolder
 
@@ -41,8 +41,6 @@ DEMO_FRAMES = 600
 DEMO_VIO_DRIFT = 2.0
 #: Replay speed (frames queue for the node, which catches up after the replay).
 DEMO_RATE = 2.0
-#: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
-SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -118,8 +116,7 @@ def _node_values(world: Path, renderer: str, model: Path | str, start: SE2,
         'renderer': renderer, 'model_path': str(model),
         'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],
         'initial_pose_stamp': first_stamp_ns * 1e-9,  # the truth's stamp, not the first image's
-        # The network is matched with the settings chosen for it (localizer_bevrender.yaml).
-        **(NETWORK_MATCHING if renderer == 'bevrender' else {})}
+    }  # the rest, matching included, are the node's defaults for the renderer
 
 
 def run(args: argparse.Namespace) -> int:
@@ -210,8 +207,7 @@ def _baseline(world: Path, args: argparse.Namespace, start: SE2, first_stamp_ns:
     other = 'ipm' if args.renderer == 'bevrender' else 'bevrender'
     model = args.model or resolve_resource(SHIPPED_MODEL)
     print(f'demo: {other} over the same world, offline, for comparison')
-    values = {p.name: p.default for p in PARAMS}
-    values.update(_node_values(world, other, model, start, first_stamp_ns))
+    values = _node_values(world, other, model, start, first_stamp_ns)
     runs = evaluate_sequence(EvalSequence.from_world(world), [other], node_values=values)
     return other, {r.stamp_ns: r.filtered for r in runs[other].records}
 

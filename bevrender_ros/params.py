@@ -89,8 +89,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('vio_timeout_s', 1.0, 'Stop publishing fixes when the newest VIO pose is older '
               'than this relative to the image stamp (s).', min_value=0.01),
     # --- renderer ------------------------------------------------------------------------------
-    ParamSpec('renderer', 'ipm', "BEV renderer: 'bevrender' (the network; needs model_path), "
-              "'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).",
+    ParamSpec('renderer', 'ipm', "BEV renderer: 'bevrender' (the network: the shipped model "
+              'and the matching chosen for it unless model_path, gray_weights, map_blur_m or '
+              "fusion_frames say otherwise), 'ipm' (ground-plane projection) or 'ipm-accum' "
+              '(IPM fused over recent frames).',
               choices=('bevrender', 'ipm', 'ipm-accum')),
     ParamSpec('model_path', '', 'Exported TorchScript model (bevrender export); its BEV '
               'geometry and camera calibration must match cameras_file. ' + PATH_FORMS),
@@ -166,6 +168,18 @@ SPECS = {spec.name: spec for spec in PARAMS}
 #: in red and are smooth. ``config/localizer_bevrender.yaml`` is generated with them.
 NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0,
                                     'fusion_frames': 20.0}
+#: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
+SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
+#: Defaults that depend on the renderer: a parameter left unset takes its renderer's value
+#: here, else the :data:`PARAMS` default. ``renderer: bevrender`` alone thus runs the shipped
+#: network with the matching chosen for it, not the network with IPM's matching.
+RENDERER_DEFAULTS: dict[str, dict[str, Any]] = {
+    'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING}}
+
+
+def default_for(name: str, renderer: str) -> Any:
+    """The default of parameter ``name`` when the renderer is ``renderer``."""
+    return RENDERER_DEFAULTS.get(renderer, {}).get(name, SPECS[name].default)
 
 
 @dataclass(frozen=True)
@@ -216,7 +230,8 @@ def _check_type(spec: ParamSpec, value: Any) -> Any:
 
 
 def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSettings:
-    """Validate parameter values (missing ones take their defaults) into :class:`NodeSettings`.
+    """Validate parameter values (missing ones take their defaults, those of
+    :data:`RENDERER_DEFAULTS` for the renderer first) into :class:`NodeSettings`.
 
     ``node_name``: the node's fully qualified name (``/ugv/localizer``), named in the error
     about a missing required parameter (usually a params file keyed for another node).
@@ -224,7 +239,9 @@ def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSet
     unknown = sorted(set(values) - set(SPECS))
     if unknown:
         raise ConfigError(f'unknown parameters {unknown}')
-    checked = {spec.name: _check_type(spec, values.get(spec.name, spec.default))
+    renderer = _check_type(SPECS['renderer'], values.get('renderer', SPECS['renderer'].default))
+    checked = {spec.name: _check_type(spec, values.get(spec.name,
+                                                       default_for(spec.name, renderer)))
                for spec in PARAMS}
     for name in ('map_path', 'cameras_file'):
         if not checked[name]:
@@ -303,19 +320,31 @@ def _range_text(p: ParamSpec) -> str:
 def markdown_table() -> str:
     """The README's parameter table, generated from :data:`PARAMS`."""
     rows = [TABLE_HEADER, '|---|---|---|---|---|']
-    rows += [f'| `{p.name}` | `{_yaml_value(p.default)}` | {_range_text(p)} | '
+    rows += [f'| `{p.name}` | {_default_text(p)} | {_range_text(p)} | '
              f'{"yes" if p.live else ""} | {p.description} |' for p in PARAMS]
     return '\n'.join(rows)
 
 
+def _default_text(p: ParamSpec) -> str:
+    """The default column: the value, and the renderers' own where they differ."""
+    text = f'`{_yaml_value(p.default)}`'
+    for renderer, values in RENDERER_DEFAULTS.items():
+        if p.name in values:
+            text += f' (`{renderer}`: `{_yaml_value(values[p.name])}`)'
+    return text
+
+
 def yaml_template(overrides: dict[str, Any] | None = None) -> str:
-    """A commented ``localizer.yaml`` with every parameter (defaults unless overridden), keyed
-    ``/**:`` so that it applies under any node name and namespace."""
+    """A commented ``localizer.yaml`` with every parameter (defaults unless overridden, those
+    of the overrides' renderer first), keyed ``/**:`` so that it applies under any node name
+    and namespace."""
     overrides = overrides or {}
+    renderer = str(overrides.get('renderer', SPECS['renderer'].default))
     lines = [f'{PARAMS_FILE_KEY}:', '  ros__parameters:']
     for p in PARAMS:
         lines.append(f'    # {p.description}')
-        lines.append(f'    {p.name}: {_yaml_value(overrides.get(p.name, p.default))}')
+        lines.append(f'    {p.name}: '
+                     f'{_yaml_value(overrides.get(p.name, default_for(p.name, renderer)))}')
     return '\n'.join(lines) + '\n'
 
 

@@ -26,7 +26,7 @@
     frame_queue_size: 1
     # Stop publishing fixes when the newest VIO pose is older than this relative to the image stamp (s).
     vio_timeout_s: 1.0
-    # BEV renderer: 'bevrender' (the network; needs model_path), 'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).
+    # BEV renderer: 'bevrender' (the network: the shipped model and the matching chosen for it unless model_path, gray_weights, map_blur_m or fusion_frames say otherwise), 'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).
     renderer: 'ipm'
     # Exported TorchScript model (bevrender export); its BEV geometry and camera calibration must match cameras_file. Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the working directory, else to the bevrender_ros share directory).
     model_path: ''

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 import re
 
-from bevrender_ros.params import markdown_table, NETWORK_MATCHING, yaml_template
+from bevrender_ros.params import markdown_table, yaml_template
 
 ROOT = Path(__file__).resolve().parents[1]
 HEADER = (
@@ -24,10 +24,8 @@ HEADER = (
 
 DEMO_PATHS = {'map_path': '.cache/demo_world/map.tif',
               'cameras_file': '.cache/demo_world/cameras.yaml'}
-#: The shipped network with the matcher settings chosen for it.
-NETWORK = {'renderer': 'bevrender',
-           'model_path': 'package://bevrender_ros/models/bevrender_offroad.pt',
-           **NETWORK_MATCHING}
+#: The shipped network; the template fills in its model and matching (params.RENDERER_DEFAULTS).
+NETWORK = {'renderer': 'bevrender'}
 NETWORK_HEADER = HEADER.replace('localizer.yaml', 'localizer_bevrender.yaml').replace(
     '#   ros2 run',
     '# The network renderer (the shipped model, found in the package share) with the\n'

@@ -159,3 +159,28 @@ def test_exceptions_at_every_entry_point_are_caught_counted_and_the_node_goes_on
 def _frame() -> Any:
     from bevrender_ros.frames import Frame
     return Frame(T0, [], SE2())
+
+
+def test_renderer_bevrender_alone_brings_the_networks_model_and_matching(
+        tiny_world: Path) -> None:
+    """``-p renderer:=bevrender`` and nothing else: the node runs the shipped model with the
+    matching chosen for it (params.RENDERER_DEFAULTS), and an explicit value still wins."""
+    from bevrender_ros.params import NETWORK_MATCHING, SHIPPED_MODEL
+    context = rclpy.context.Context()
+    rclpy.init(args=['--ros-args', '-p', f'map_path:={tiny_world / "map.tif"}',
+                     '-p', f'cameras_file:={tiny_world / "cameras.yaml"}',
+                     '-p', 'renderer:=bevrender', '-p', 'map_blur_m:=0.5'],
+               context=context, domain_id=int(DOMAIN_ID))
+    try:
+        node = LocalizerNode(context=context)
+        try:
+            assert node.get_parameter('model_path').value == SHIPPED_MODEL
+            assert node.get_parameter('gray_weights').value == NETWORK_MATCHING['gray_weights']
+            assert node.get_parameter('fusion_frames').value == NETWORK_MATCHING['fusion_frames']
+            assert node.get_parameter('map_blur_m').value == 0.5  # given: kept
+            assert node.settings.matcher.gray_weights == (1.0, 0.0, 0.0)
+        finally:
+            node.shutdown()
+            node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

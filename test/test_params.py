@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from bevrender_ros.params import (ConfigError, markdown_table, PARAMS, settings_from_values,
-                                  SPECS)
+                                  SPECS, yaml_template)
 
 ROOT = Path(__file__).resolve().parents[1]
 REQUIRED = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
@@ -41,7 +41,7 @@ def test_defaults_validate_and_build_the_core_configs() -> None:
     ({'use_filter': 1}, 'parameter use_filter: expected a bool'),
     ({'initial_pose': [1.0, 2.0]}, 'parameter initial_pose: expected 3 finite numbers'),
     ({'sync_queue_size': 2.5}, 'parameter sync_queue_size: expected an integer'),
-    ({'renderer': 'bevrender'}, 'model_path is required'),
+    ({'renderer': 'bevrender', 'model_path': ''}, 'model_path is required'),
     ({'cameras_file': ''}, 'parameter cameras_file is required'),
     ({'initial_pose_sigma': [0.0, 1.0, 1.0]}, 'standard deviations must be > 0'),
     ({'typo_param': 1}, "unknown parameters \\['typo_param'\\]"),
@@ -84,3 +84,20 @@ def test_constraints_are_spelled_for_the_descriptors() -> None:
                                                'read-only after start-up')
     assert SPECS['search_m'].constraints() == '>= 10; <= 2000; can be set while running'
     assert SPECS['gray_weights'].constraints() == '3 numbers; read-only after start-up'
+
+
+def test_defaults_follow_the_renderer_unless_given() -> None:
+    from bevrender_ros.params import default_for, NETWORK_MATCHING, SHIPPED_MODEL
+    paths = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
+    net = settings_from_values({**paths, 'renderer': 'bevrender'})
+    assert net['model_path'] == SHIPPED_MODEL
+    assert {k: net[k] for k in NETWORK_MATCHING} == NETWORK_MATCHING
+    assert net.matcher.fusion_frames == NETWORK_MATCHING['fusion_frames']
+    ipm = settings_from_values({**paths, 'renderer': 'ipm'})
+    assert ipm['gray_weights'] == SPECS['gray_weights'].default and ipm['model_path'] == ''
+    given = settings_from_values({**paths, 'renderer': 'bevrender', 'fusion_frames': 3.0})
+    assert given['fusion_frames'] == 3.0 and given['gray_weights'] == [1.0, 0.0, 0.0]
+    assert default_for('search_m', 'bevrender') == SPECS['search_m'].default
+    # The template writes the renderer's defaults too (config/localizer_bevrender.yaml).
+    assert "model_path: 'package://bevrender_ros/models/bevrender_offroad.pt'" in \
+        yaml_template({'renderer': 'bevrender'})

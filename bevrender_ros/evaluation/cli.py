@@ -12,7 +12,7 @@ from bevrender_ros.errors import BevrenderError
 from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
                                              node_settings_for)
 from bevrender_ros.maps import load_map
-from bevrender_ros.params import NETWORK_MATCHING, PARAMS, SPECS
+from bevrender_ros.params import NETWORK_MATCHING, SPECS
 from bevrender_ros.paths import resource_arg
 from bevrender_ros.provenance import provenance
 
@@ -177,12 +177,12 @@ def node_values_for(args: argparse.Namespace) -> dict[str, object]:
 
 def evaluation_values(params: Path | None = None,
                       overrides: dict[str, object] | None = None) -> dict[str, object]:
-    """The node parameter values evaluate runs with: the node's defaults, then the params file
-    ``params``, then ``overrides``. Parameters of the file that the node does not declare are
-    left out with a warning, as the node ignores them (``use_sim_time`` is rclpy's own,
-    silently); the map and calibration come from each sequence."""
-    values: dict[str, object] = {p.name: p.default for p in PARAMS
-                                 if p.name not in ('map_path', 'cameras_file')}
+    """The node parameter values evaluate runs with: the params file ``params``, then
+    ``overrides``; what neither sets takes the node's default for each method's renderer
+    (:func:`~bevrender_ros.params.default_for`). Parameters of the file that the node does not
+    declare are left out with a warning, as the node ignores them (``use_sim_time`` is rclpy's
+    own, silently); the map and calibration come from each sequence."""
+    values: dict[str, object] = {}  # unset: the node's default for each method's renderer
     if params is not None:
         from bevrender_ros.evaluation.params_file import node_values
         from_file = node_values(params)
@@ -216,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
         for seq in _sequences(args):
             # What the node runs: the same validator, the same construction (the settings of
             # the first renderer go into the JSON; every method is built the same way).
-            renderer = next((m for m in methods if m != 'vio'), str(node_values['renderer']))
+            renderer = next((m for m in methods if m != 'vio'),
+                            str(node_values.get('renderer', SPECS['renderer'].default)))
             settings = node_settings_for(seq, node_values, renderer)
             geo_map = load_map(seq.map_path)
             runs = evaluate_sequence(seq, methods, max_frames=args.frames,
