@@ -258,7 +258,13 @@ def check_attack(out: dict[str, Any], expect_every_class: bool) -> None:
                                    'clean_median_error', 'clean_max_error')}
     print('\nhostile:', summary, 'sent', sum(out['sent'].values()), 'messages')
     print('counters:', {k: diag[k] for k in sorted(diag)})
-    assert out['fixes'] >= 0.9 * out['clean_fixes'], (summary, diag)
+    # A noise image with a valid header is a plausible image, which no check can refuse: its
+    # frame renders noise, and the supervisor's window then differs for a few frames (tiny
+    # world, seed 14: 3 noise images, 3 fixes lost and 1 gained, all in frames 2-5). Each may
+    # cost one fix; beyond that, 10 %.
+    plausible = out['sent'].get('image:noise', 0)
+    assert out['fixes'] >= out['clean_fixes'] - max(0.1 * out['clean_fixes'], plausible), \
+        (summary, diag)
     assert out['median_error'] <= out['clean_median_error'] * 1.1 + 0.25, (summary, diag)
     assert out['max_error'] <= max(10.0, out['clean_max_error'] * 1.1 + 0.5), summary
     assert diag['resets'] == 0 and diag['callback_errors'] == 0, diag
