@@ -90,27 +90,20 @@ def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None,
 
 def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None
                      ) -> Iterator[tuple[Any, SE2, SE2]]:
-    """``(frame, truth, vio)`` for the frames of ``world`` that have ground truth; the
-    localizer is set to the truth at the first one, and ``vio`` is the VIO pose carried into
-    the map frame by that first correction."""
+    """``(frame, truth, vio)`` for the frames of ``world`` that have ground truth
+    (:func:`~bevrender_ros.evaluation.runner.anchored_frames`); the localizer is set to the
+    truth at the first one."""
     from bevrender_ros.calibration import load_cameras
-    from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+    from bevrender_ros.evaluation.runner import anchored_frames
+    from bevrender_ros.recording import read_truth
 
     folder = WorldFolder(world)
-    truth = read_truth(folder.bag_path)
-    correction = None
-    frames = read_frames(folder.bag_path,
-                         RecordingTopics.for_rig(load_cameras(folder.cameras_path)))
-    for i, frame in enumerate(frames):
-        if max_frames is not None and i >= max_frames:
-            break
-        gt = truth.lookup(frame.stamp_ns)
-        if gt is None:
-            continue
-        if correction is None:
-            correction = gt @ frame.odom_pose.inverse()
+    for _, frame, gt, vio, first in anchored_frames(
+            folder.bag_path, load_cameras(folder.cameras_path), read_truth(folder.bag_path),
+            max_frames):
+        if first:
             loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
-        yield frame, gt, correction @ frame.odom_pose
+        yield frame, gt, vio
 
 
 def record(world: Path, params: Path, out: Path, max_frames: int | None = None,

@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 
 from bevrender_ros.calibration import load_cameras
+from bevrender_ros.evaluation.runner import anchored_frames
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
 from bevrender_ros.maps import load_map
-from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from bevrender_ros.recording import read_truth
 from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.renderers import make_renderer
 
@@ -22,18 +23,13 @@ def test_filtered_pose_is_no_worse_than_vio_and_its_covariance_is_honest(tiny_wo
     loc = Localizer(geo_map, make_renderer('ipm', cameras), MatcherConfig(), FilterConfig(),
                     overlap_search=False)
     truth = read_truth(tiny_world / 'bag')
-    correction = None
     vio_err, filt_err, nees, states = [], [], [], []
-    for frame in read_frames(tiny_world / 'bag', RecordingTopics.for_rig(cameras)):
-        gt = truth.lookup(frame.stamp_ns)
-        if gt is None:
-            continue
-        if correction is None:
-            correction = gt @ frame.odom_pose.inverse()
+    for _, frame, gt, vio, first in anchored_frames(tiny_world / 'bag', cameras, truth):
+        if first:
             loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
         result = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
                                     frame.odom_pose)
-        vio_err.append((correction @ frame.odom_pose).distance_to(gt))
+        vio_err.append(vio.distance_to(gt))
         e = np.array([result.filtered.x - gt.x, result.filtered.y - gt.y])
         filt_err.append(float(np.hypot(*e)))
         nees.append(float(e @ np.linalg.solve(result.filtered_covariance[:2, :2], e)))
@@ -59,11 +55,8 @@ def test_kidnapped_start_on_a_simulated_world_recovers_within_60_s(tmp_path):
                     FilterConfig(), overlap_search=False)
     truth = read_truth(world / 'bag')
     states, result, gt = [], None, None
-    for frame in read_frames(world / 'bag', RecordingTopics.for_rig(cameras)):
-        gt = truth.lookup(frame.stamp_ns)
-        if gt is None:
-            continue
-        if not loc.initialized:
+    for _, frame, gt, _, first in anchored_frames(world / 'bag', cameras, truth):
+        if first:
             loc.set_pose(gt @ SE2(80.0, 0.0, 0.0), frame.odom_pose,
                          np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
         result = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,

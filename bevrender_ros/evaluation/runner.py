@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 import time
-from typing import Any, Sequence
+from typing import Any, Iterator, NamedTuple, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -17,13 +17,15 @@ from tqdm import tqdm
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.metrics import error_stats, ErrorStats, nees_2d, nees_stats
 from bevrender_ros.filtering import FilterConfig
-from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.frames import Frame
+from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, FrameResult, Localizer
 from bevrender_ros.maps import GeoMap, load_map
 from bevrender_ros.params import NodeSettings, settings_from_values
 from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from bevrender_ros.sync import PoseBuffer
 from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.renderers import make_renderer, RENDERERS
 from bevrender_ros.world_folder import WorldFolder
@@ -141,6 +143,34 @@ def node_settings_for(seq: EvalSequence, values: dict[str, Any], renderer: str
                                  'cameras_file': str(seq.cameras_path), 'renderer': renderer})
 
 
+class AnchoredFrame(NamedTuple):
+    """A recorded frame with ground truth, as :func:`anchored_frames` yields it."""
+
+    frame_index: int  # among all frames read (with or without truth)
+    frame: Frame
+    truth: SE2    # ground-truth ``T_map_base`` at the frame's stamp
+    vio: SE2      # VIO pose in ``map``, carried by the correction of the first such frame
+    first: bool   # the first frame with truth: where localizers start (at ``truth``)
+
+
+def anchored_frames(bag: Path, cameras: list[PinholeCamera], truth: PoseBuffer,
+                    max_frames: int | None = None) -> Iterator[AnchoredFrame]:
+    """The frames of ``bag`` among its first ``max_frames`` that have ground truth, each with
+    its truth and its VIO pose put on the map by the correction ``T_map_odom`` that matches the
+    truth at the first of them (VIO alone, as the operator's initial pose would start it)."""
+    correction: SE2 | None = None
+    for i, frame in enumerate(read_frames(bag, RecordingTopics.for_rig(cameras))):
+        if max_frames is not None and i >= max_frames:
+            return
+        gt = truth.lookup(frame.stamp_ns)
+        if gt is None:
+            continue
+        first = correction is None
+        if correction is None:
+            correction = gt @ frame.odom_pose.inverse()
+        yield AnchoredFrame(i, frame, gt, correction @ frame.odom_pose, first)
+
+
 def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
                       geometry: BevGeometry | None = None,  # of the IPM renderers
                       matcher_config: MatcherConfig | None = None,
@@ -178,22 +208,14 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
         localizers[method] = Localizer(geo_map, renderer, matcher_config, filter_config)
     runs = {m: MethodRun(m, localizers[m].geometry if m in localizers else None)
             for m in methods}
-    correction: SE2 | None = None
-    frames = read_frames(seq.bag, RecordingTopics.for_rig(cameras))
-    bar = tqdm(frames, desc=f'evaluate {seq.name}', unit='frame', disable=not progress,
-               total=max_frames)
     cov0 = np.diag(np.square(sigmas))
-    for i, frame in enumerate(bar):
-        if max_frames is not None and i >= max_frames:
-            break
-        gt = truth.lookup(frame.stamp_ns)
-        if gt is None:
-            continue
-        if correction is None:
-            correction = gt @ frame.odom_pose.inverse()
+    frames = tqdm(anchored_frames(seq.bag, cameras, truth, max_frames),
+                  desc=f'evaluate {seq.name}', unit='frame', disable=not progress,
+                  total=max_frames)
+    for i, frame, gt, vio, first in frames:
+        if first:
             for loc in localizers.values():
                 loc.set_pose(gt, frame.odom_pose, cov0)
-        vio = correction @ frame.odom_pose
         t0 = time.perf_counter()
         images = [decode_any(msg) for msg in frame.images]
         decode_ms = 1e3 * (time.perf_counter() - t0)
