@@ -108,7 +108,7 @@ def _model(args: argparse.Namespace) -> Path | str:
 
 def _node_values(world: Path, renderer: str, model: Path | str, start: SE2,
                  first_stamp_ns: int) -> dict[str, Any]:
-    """The node's parameters for the demo with ``renderer`` (its shipped matching)."""
+    """The node's parameters for the demo with ``renderer``; the rest are its defaults."""
     folder = WorldFolder(world)
     return {
         'map_path': str(folder.map_path.resolve()),
