@@ -167,7 +167,8 @@ def map_side_cost(geo_map: GeoMap, priors: list[Any]) -> dict[str, float]:
     :meth:`~bevrender_ros.registration.MapMatcher.prepare`) along the drive, in this process:
     the first frame (cold cache) and the median of the rest (ms)."""
     from bevrender_ros.geometry import BevGeometry
-    from bevrender_ros.registration import MapMatcher, MatcherConfig
+    from bevrender_ros.matcher_config import MatcherConfig
+    from bevrender_ros.registration import MapMatcher
     matcher = MapMatcher(geo_map, MatcherConfig(), BevGeometry())
     times = []
     for prior in priors:

@@ -255,7 +255,8 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     def localizer(renderer: Any, search_m: float, overlap: bool = True,
                   **overrides: Any) -> Localizer:
         s = node_settings(world, search_m, **overrides)
-        return Localizer(geo_map, renderer, s.matcher, s.filter, overlap_search=overlap)
+        return Localizer(geo_map, renderer, s.matcher, s.filter, overlap_search=overlap,
+                         supervisor_config=s.supervisor)
 
     ipm_geometry = BevGeometry()
     for search in (100.0, 200.0) if quick else (100.0, 200.0, 400.0):

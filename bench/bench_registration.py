@@ -28,8 +28,9 @@ import scipy
 
 from bevrender_ros.geometry import SE2
 from bevrender_ros.maps import crop_heading_up, GeoMap
+from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.provenance import cpu_model, git_revision
-from bevrender_ros.registration import MapMatcher, MatcherConfig
+from bevrender_ros.registration import MapMatcher
 
 RES = 0.229
 BEV_PX = 224

@@ -208,7 +208,7 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
     """
     from bevrender_ros.gates import prior_reasons
     from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
-    from bevrender_ros.registration import MatcherConfig
+    from bevrender_ros.matcher_config import MatcherConfig
     matcher = MatcherConfig()
     kw = dict({'fusion_frames': rec['meta']['fusion_frames']}, **(supervisor_kw or {}))
     sup = FixSupervisor(filter_config, SupervisorConfig(**kw))

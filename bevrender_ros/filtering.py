@@ -34,12 +34,15 @@ from typing import Any
 import numpy as np
 from scipy.special import gammaincinv
 
+from bevrender_ros.config_fields import setting
 from bevrender_ros.geometry import SE2, wrap_angle
 
 #: Robust reweighting of accepted fixes.
 ROBUST_LOSSES = ('none', 'huber', 'cauchy')
 #: A fix heading variance above this (rad^2; a standard deviation beyond 180 deg), or an
-#: infinite one, means "heading not measured": the fix is used as position-only.
+#: infinite one, means "heading not measured" (a match reports
+#: :data:`~bevrender_ros.match_covariance.UNMEASURED_VARIANCE`): the fix is used as
+#: position-only.
 UNMEASURED_YAW_ABOVE = math.pi ** 2
 
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])  # d R(a) / d a = J R(a)
@@ -57,35 +60,39 @@ def chi2_quantile(probability: float, dof: int) -> float:
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Settings of :class:`CorrectionFilter`.
+    """Settings of :class:`CorrectionFilter`; each field's text is its
+    :func:`~bevrender_ros.config_fields.setting` description (node parameters ``filter.*``)."""
 
-    Attributes:
-        gate_probability: chi-square probability of the Mahalanobis gate (0..1); an innovation
-            outside it is an outlier (0.999: 13.8 for 2 dof, 16.3 for 3 dof).
-        robust: reweighting of accepted fixes: ``'none'``, ``'huber'`` or ``'cauchy'``.
-        robust_k: scale of the robust loss in Mahalanobis units (sigmas): fixes beyond it are
-            down-weighted (Huber: weight ``k / d``; Cauchy: ``1 / (1 + d^2 / k^2)``).
-        drift_xy_per_sqrt_m: VIO position random walk per metre travelled, along each axis
-            (m / sqrt(m)); 0.25 gives 2.5 m after 100 m. Calibrated on the validation worlds
-            offroad 107 and 130 (``bench/calibrate_covariance.py``): the simulated VIO's error
-            grows by 0.06-0.12 m / sqrt(m) between 5 and 100 m (a 1-3 % scale error and a
-            random walk), but a scale error is not a random walk: with 0.25 the filtered
-            pose's NEES stays at or below 2.6 (the IPM and network configurations).
-        drift_yaw_per_sqrt_m: VIO heading random walk per metre travelled (rad / sqrt(m)).
-        drift_xy_per_sqrt_s: VIO position random walk per second (m / sqrt(s)), also at rest.
-        drift_yaw_per_sqrt_s: VIO heading random walk per second (rad / sqrt(s)).
-        init_sigma_yaw_rad: heading standard deviation assumed when the filter is initialised
-            from a fix without heading covariance (rad).
-    """
-
-    gate_probability: float = 0.999
-    robust: str = 'huber'
-    robust_k: float = 2.0
-    drift_xy_per_sqrt_m: float = 0.25
-    drift_yaw_per_sqrt_m: float = 0.002
-    drift_xy_per_sqrt_s: float = 0.01
-    drift_yaw_per_sqrt_s: float = 0.0005
-    init_sigma_yaw_rad: float = 0.1
+    # 0.999: 13.8 for 2 dof, 16.3 for 3 dof.
+    gate_probability: float = setting(
+        0.999, 'Chi-square probability of the Mahalanobis gate: a fix whose innovation falls '
+        'outside it is an outlier.', min_value=0.5, max_value=0.999999)
+    robust: str = setting(
+        'huber', "Reweighting of accepted fixes: 'none', 'huber' or 'cauchy'.",
+        choices=ROBUST_LOSSES)
+    robust_k: float = setting(
+        2.0, 'Scale of the robust loss in Mahalanobis units (sigmas): fixes beyond it are '
+        'down-weighted (Huber: weight k / d; Cauchy: 1 / (1 + d^2 / k^2)).', min_value=0.1,
+        max_value=100.0)
+    # Calibrated on the validation worlds offroad 107 and 130 (bench/calibrate_covariance.py):
+    # the simulated VIO's error grows by 0.06-0.12 m / sqrt(m) between 5 and 100 m (a 1-3 %
+    # scale error and a random walk), but a scale error is not a random walk: with 0.25 the
+    # filtered pose's NEES stays at or below 2.6 (the IPM and network configurations).
+    drift_xy_per_sqrt_m: float = setting(
+        0.25, 'VIO position random walk per metre travelled, along each axis (m / sqrt(m)); '
+        '0.25 gives 2.5 m after 100 m.', min_value=0.0, max_value=10.0)
+    drift_yaw_per_sqrt_m: float = setting(
+        0.002, 'VIO heading random walk per metre travelled (rad / sqrt(m)).', min_value=0.0,
+        max_value=1.0)
+    drift_xy_per_sqrt_s: float = setting(
+        0.01, 'VIO position random walk per second, also at rest (m / sqrt(s)).',
+        min_value=0.0, max_value=10.0)
+    drift_yaw_per_sqrt_s: float = setting(
+        0.0005, 'VIO heading random walk per second (rad / sqrt(s)).', min_value=0.0,
+        max_value=1.0)
+    init_sigma_yaw_rad: float = setting(
+        0.1, 'Heading standard deviation assumed when the filter starts from a fix without '
+        'heading covariance (rad).', min_value=0.001, max_value=3.2)
 
     def __post_init__(self) -> None:
         if not (0.0 < float(self.gate_probability) < 1.0):

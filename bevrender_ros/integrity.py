@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from bevrender_ros.config_fields import setting
 from bevrender_ros.filtering import chi2_quantile, CorrectionFilter, FilterConfig
 from bevrender_ros.geometry import SE2
 
@@ -60,50 +61,62 @@ STATES = ('localizing', 'degraded', 'lost')
 
 @dataclass(frozen=True)
 class SupervisorConfig:
-    """Settings of :class:`FixSupervisor` (lengths in m). See the module docstring.
+    """Settings of :class:`FixSupervisor` (lengths in m; see the module docstring); each
+    field's text is its :func:`~bevrender_ros.config_fields.setting` description (node
+    parameters ``supervisor.*``)."""
 
-    Attributes:
-        fusion_frames: effective frames in each fused NCC surface (the matcher's; 1 = none).
-        correlation_m: travel over which fixes of the same terrain count as one (m).
-        max_inflation: cap of the covariance inflation factor.
-        window_m: travel covered by the sequence-consistency window (m).
-        window_fixes: fixes kept in the window at most.
-        consistency_probability: chi-square probability of the window's consistency test.
-        confirm_fixes: independent, mutually consistent fixes the window must hold before its
-            newest is fused (1: every fix that passes the tests alone).
-        degraded_after_m: travel without a fused fix after which the state is degraded (m).
-        degraded_sigma_m: filtered position standard deviation (largest axis) above which the
-            state is degraded (m).
-        lost_after: consecutive quality fixes rejected by the filter's gate before lost.
-        lost_min_distance_m: travel those rejections must span (m).
-        lost_sigma_m: filtered position standard deviation above which the state is lost (m).
-        lost_after_m: travel without a fused fix after which the state is lost (m): the
-            estimate may have left the search region, so the search widens.
-        lost_search_m: side of the search region while lost (m).
-        reacquire_fixes: mutually consistent fixes needed to re-acquire.
-        reacquire_min_distance_m: travel those fixes must span (m).
-        min_agree_share: share of the candidate fixes (rejected ones for lost, the window's
-            for re-acquisition) that the agreeing cluster must hold: random wrong fixes also
-            form small clusters by chance (a few of a hundred), a real place most of them.
-    """
-
-    fusion_frames: float = 1.0
-    correlation_m: float = 20.0
-    max_inflation: float = 100.0
-    window_m: float = 100.0
-    window_fixes: int = 400
-    consistency_probability: float = 0.999
-    confirm_fixes: int = 2
-    degraded_after_m: float = 60.0
-    degraded_sigma_m: float = 10.0
-    lost_after: int = 6
-    lost_min_distance_m: float = 15.0
-    lost_sigma_m: float = 40.0
-    lost_after_m: float = 200.0
-    lost_search_m: float = 400.0
-    reacquire_fixes: int = 4
-    reacquire_min_distance_m: float = 15.0
-    min_agree_share: float = 0.34
+    fusion_frames: float = setting(
+        1.0, "Effective frames in each fused NCC surface (the matcher's; 1 = none).",
+        node=False)
+    correlation_m: float = setting(
+        20.0, 'Travel over which fixes of the same terrain count as one (m).', min_value=0.1,
+        max_value=10_000.0)
+    max_inflation: float = setting(
+        100.0, 'Cap of the covariance inflation factor for correlated fixes.', min_value=1.0,
+        max_value=1e6)
+    window_m: float = setting(
+        100.0, 'Travel covered by the sequence-consistency window (m).', min_value=1.0,
+        max_value=10_000.0)
+    window_fixes: int = setting(
+        400, 'Fixes kept in the sequence-consistency window at most.', min_value=2,
+        max_value=100_000)
+    consistency_probability: float = setting(
+        0.999, "Chi-square probability of the window's consistency test.", min_value=0.5,
+        max_value=0.999999)
+    confirm_fixes: int = setting(
+        2, 'Independent, mutually consistent fixes the window must hold before its newest is '
+        'fused (1: every fix that passes the tests alone).', min_value=1, max_value=100)
+    degraded_after_m: float = setting(
+        60.0, 'Travel without a fused fix after which the state is degraded (m).',
+        min_value=1.0, max_value=100_000.0)
+    degraded_sigma_m: float = setting(
+        10.0, 'Filtered position standard deviation (largest axis) above which the state is '
+        'degraded (m).', min_value=0.1, max_value=10_000.0)
+    lost_after: int = setting(
+        6, "Consecutive quality fixes rejected by the filter's gate before the state is lost.",
+        min_value=1, max_value=10_000)
+    lost_min_distance_m: float = setting(
+        15.0, 'Travel those rejections must span (m).', min_value=0.1, max_value=10_000.0)
+    lost_sigma_m: float = setting(
+        40.0, 'Filtered position standard deviation above which the state is lost (m).',
+        min_value=0.1, max_value=100_000.0)
+    lost_after_m: float = setting(
+        200.0, 'Travel without a fused fix after which the state is lost (m): the estimate may '
+        'have left the search region, so the search widens.', min_value=1.0,
+        max_value=100_000.0)
+    lost_search_m: float = setting(
+        400.0, 'Side of the search region while lost (m).', min_value=10.0, max_value=5000.0)
+    reacquire_fixes: int = setting(
+        4, 'Mutually consistent fixes needed to re-acquire.', min_value=2, max_value=1000)
+    reacquire_min_distance_m: float = setting(
+        15.0, 'Travel the re-acquiring fixes must span (m).', min_value=0.1,
+        max_value=10_000.0)
+    # Random wrong fixes also form small clusters by chance (a few of a hundred), a real place
+    # most of them.
+    min_agree_share: float = setting(
+        0.34, "Share of the candidate fixes (rejected ones for lost, the window's for "
+        're-acquisition) that the agreeing cluster must hold.', min_value=0.01,
+        max_value=1.0)
 
     def __post_init__(self) -> None:
         for f in fields(self):

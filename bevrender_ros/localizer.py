@@ -31,7 +31,8 @@ from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
 from bevrender_ros.maps import GeoMap
-from bevrender_ros.registration import MapMatcher, MatcherConfig, MatchResult, PreparedSearch
+from bevrender_ros.matcher_config import MatcherConfig
+from bevrender_ros.registration import MapMatcher, MatchResult, PreparedSearch
 
 
 #: Matcher gates that judge the fix against the prior, not the peak's quality.

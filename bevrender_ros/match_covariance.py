@@ -14,6 +14,12 @@ import math
 
 import numpy as np
 
+#: Variance (m^2 or rad^2) reported for a variable a fix does not measure: large and finite,
+#: the convention state estimators such as robot_localization expect (the heading of a match
+#: without a heading search; z, roll, pitch of every published fix). Consumers should not fuse
+#: those axes (robot_localization: set their poseN_config entries false).
+UNMEASURED_VARIANCE = 1e6
+
 
 def softmax_covariance(surface: np.ndarray, peak_value: float, peak: tuple[float, float],
                        temperature: float) -> np.ndarray:

@@ -42,8 +42,8 @@ from bevrender_ros.input_guard import (check_image_header, checked_covariance6,
                                        checked_initialpose, checked_pose, checked_stamp,
                                        EntryGuard, finite_pose, InputLimits, SpeedGate)
 from bevrender_ros.runtime import configure_process
-from bevrender_ros.params import (apply_changes, ConfigError, default_for, NodeSettings, PARAMS,
-                                  ParamSpec, settings_from_values, SPECS)
+from bevrender_ros.params import (apply_changes, ConfigError, default_for, DRIVERS, NodeSettings,
+                                  PARAMS, ParamSpec, settings_from_values, SPECS)
 from bevrender_ros.pipeline import (build_localizer, Counters, covariance6, FrameMailbox,
                                     pose_msg_fields)
 from bevrender_ros.time_policy import (after_reset, anchor_odom, Decision, grown,
@@ -133,19 +133,21 @@ class LocalizerNode(Node):
         """Declare every parameter of :data:`PARAMS`; returns the validated settings.
 
         First untyped, so that a wrong type or value in the params file stops start-up with
-        the validator's one-line message (and 200 is taken for 200.0), ``renderer`` first: the
-        others default to its values (``params.default_for``); then again with the
-        validated value and the full descriptor: static type, range, choices and read-only
-        unless live, so that ``ros2 param set`` refuses what would not be applied.
+        the validator's one-line message (and 200 is taken for 200.0), the drivers (``renderer``,
+        ``ncc_method``) first: the others default to their values (``params.default_for``);
+        then again with the validated value and the full descriptor: static type, range,
+        choices and read-only unless live, so that ``ros2 param set`` refuses what would not
+        be applied.
         """
         untyped = ParameterDescriptor(dynamic_typing=True)
-        renderer = self.declare_parameter('renderer', SPECS['renderer'].default, untyped).value
-        # The renderer picks the defaults of the others (params.RENDERER_DEFAULTS).
-        keyed = renderer if renderer in SPECS['renderer'].choices else SPECS['renderer'].default
-        values = {spec.name: self.declare_parameter(
+        # The drivers pick the defaults of the others (params.DEPENDENT_DEFAULTS).
+        values = {name: self.declare_parameter(name, SPECS[name].default, untyped).value
+                  for name in DRIVERS}
+        keyed = {name: value if value in SPECS[name].choices else SPECS[name].default
+                 for name, value in values.items()}
+        values.update({spec.name: self.declare_parameter(
             spec.name, default_for(spec.name, keyed), untyped).value
-            for spec in PARAMS if spec.name != 'renderer'}
-        values['renderer'] = renderer
+            for spec in PARAMS if spec.name not in DRIVERS})
         settings = settings_from_values(values, self.get_fully_qualified_name())
         for spec in PARAMS:
             self.undeclare_parameter(spec.name)

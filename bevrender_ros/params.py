@@ -12,50 +12,21 @@ under ``namespace:=`` and ``-r __ns:=`` too.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 import math
 from typing import Any
 
+from bevrender_ros.config_fields import config_from_values, param_specs, ParamSpec
 from bevrender_ros.errors import ConfigError
 from bevrender_ros.filtering import FilterConfig
+from bevrender_ros.integrity import SupervisorConfig
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
-from bevrender_ros.registration import MatcherConfig
+from bevrender_ros.matcher_config import DEFAULT_MIN_SCORE, MatcherConfig
 from bevrender_ros.renderers import WINDOW_FRAMES, WINDOW_SECONDS
 
-_MATCHER = MatcherConfig()
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: name, default (its type is the parameter's type), description.
-
-    ``choices``, ``min_value`` and ``max_value`` (inclusive) constrain the value at start-up and
-    in the node's descriptors (``ros2 param describe``). ``live``: the node accepts and applies
-    a new value while it runs (the gates and search settings); every other parameter is
-    read-only once the node is up.
-    """
-
-    name: str
-    default: Any
-    description: str
-    choices: tuple[str, ...] = ()
-    min_value: float | None = None
-    max_value: float | None = None
-    live: bool = False
-
-    def constraints(self) -> str:
-        """The constraints in words (the descriptor's ``additional_constraints``)."""
-        parts = []
-        if self.choices:
-            parts.append('one of ' + ', '.join(repr(c) for c in self.choices))
-        if self.min_value is not None:
-            parts.append(f'>= {self.min_value:g}')
-        if self.max_value is not None:
-            parts.append(f'<= {self.max_value:g}')
-        if isinstance(self.default, list):
-            parts.append(f'{len(self.default)} numbers')
-        parts.append('can be set while running' if self.live else 'read-only after start-up')
-        return '; '.join(parts)
+#: The matcher's parameters: the common ones by their own names, the expert ones ``matcher.*``.
+_MATCHER_PARAMS = param_specs(MatcherConfig)
 
 
 #: How the path parameters may be written (:func:`bevrender_ros.paths.resolve_resource`).
@@ -101,33 +72,8 @@ PARAMS: tuple[ParamSpec, ...] = (
               min_value=1, max_value=50),
     ParamSpec('window_seconds', WINDOW_SECONDS, 'Longest time span of the rolling window (s).',
               min_value=0.1),
-    # --- registration --------------------------------------------------------------------------
-    # Defaults come from MatcherConfig, so the node and `bevrender evaluate` agree.
-    ParamSpec('search_m', _MATCHER.search_m, 'Side of the square search region around the '
-              'prior (m).', min_value=10.0, max_value=2000.0, live=True),
-    ParamSpec('ncc_method', _MATCHER.method, "NCC variant: 'ccoeff_normed' (zero-mean, "
-              "default) or 'ccorr_normed' (the paper's).",
-              choices=('ccoeff_normed', 'ccorr_normed')),
-    ParamSpec('yaw_search_deg', _MATCHER.yaw_search_deg, 'Half-range of a heading search '
-              'around the prior (deg); 0 disables it.', min_value=0.0, max_value=45.0),
-    ParamSpec('min_score', -1.0, 'Reject matches whose peak NCC is below this; a negative '
-              "value selects the method's default (0.3 for ccoeff_normed, 0.95 for "
-              'ccorr_normed).', min_value=-1.0, max_value=1.0, live=True),
-    ParamSpec('min_sharpness', _MATCHER.min_sharpness, 'Reject matches whose '
-              'peak-to-sidelobe ratio is below this.', min_value=0.0, live=True),
-    ParamSpec('max_jump_m', 1e9 if math.isinf(_MATCHER.max_jump_m) else _MATCHER.max_jump_m,
-              "Reject fixes farther than this from the prior (m); the filter's Mahalanobis "
-              'gate usually decides first.', min_value=0.0, live=True),
-    ParamSpec('gray_weights', list(_MATCHER.gray_weights), 'Weights of red, green, blue in '
-              'the single-channel image that is matched (map and BEV alike); default luma. '
-              'The shipped network matches best on red (config/localizer_bevrender.yaml).'),
-    ParamSpec('map_blur_m', _MATCHER.map_blur_m, 'Gaussian low-pass of the map before '
-              "matching, sigma (m): brings the map to a smooth render's level of detail; 0 = "
-              'none.', min_value=0.0, max_value=50.0),
-    ParamSpec('fusion_frames', _MATCHER.fusion_frames, 'Average the NCC surfaces over this '
-              'effective number of frames, each carried by the VIO motion, before the peak is '
-              'found and gated; 1 = every frame alone (the paper).', min_value=1.0,
-              max_value=1000.0, live=True),
+    # --- registration (MatcherConfig) -----------------------------------------------------------
+    *(spec for spec in _MATCHER_PARAMS if '.' not in spec.name),
     # --- temporal filter ------------------------------------------------------------------------
     ParamSpec('use_filter', True, 'Keep a filtered map <- odom correction and centre each '
               'search on it; false centres every search on VIO alone (the paper).'),
@@ -159,6 +105,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               'other are taken as a VIO re-initialisation.', min_value=0.1),
     ParamSpec('quaternion_norm_tolerance', 0.1, 'Refuse orientations whose quaternion norm is '
               'off 1 by more than this.', min_value=1e-6, max_value=0.9),
+    # --- expert settings: matcher.*, filter.*, supervisor.* -------------------------------------
+    *(spec for spec in _MATCHER_PARAMS if '.' in spec.name),
+    *param_specs(FilterConfig, 'filter.'),
+    *param_specs(SupervisorConfig, 'supervisor.'),
 )
 
 SPECS = {spec.name: spec for spec in PARAMS}
@@ -170,25 +120,38 @@ NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m
                                     'fusion_frames': 20.0}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
-#: Defaults that depend on the renderer: a parameter left unset takes its renderer's value
-#: here, else the :data:`PARAMS` default. ``renderer: bevrender`` alone thus runs the shipped
-#: network with the matching chosen for it, not the network with IPM's matching.
-RENDERER_DEFAULTS: dict[str, dict[str, Any]] = {
-    'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING}}
+#: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:
+#: default}}}``: a parameter left unset takes the value here for its drivers' values, else its
+#: :data:`PARAMS` default. ``renderer: bevrender`` alone thus runs the shipped network with the
+#: matching chosen for it, not the network with IPM's matching; ``ncc_method: ccorr_normed``
+#: alone gets that method's score threshold.
+DEPENDENT_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
+    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING}},
+    'ncc_method': {'ccorr_normed': {'min_score': DEFAULT_MIN_SCORE['ccorr_normed']}},
+}
+#: The parameters whose values pick other defaults; they are read (and declared) first.
+DRIVERS = tuple(DEPENDENT_DEFAULTS)
 
 
-def default_for(name: str, renderer: str) -> Any:
-    """The default of parameter ``name`` when the renderer is ``renderer``."""
-    return RENDERER_DEFAULTS.get(renderer, {}).get(name, SPECS[name].default)
+def default_for(name: str, chosen: Mapping[str, Any]) -> Any:
+    """The default of parameter ``name`` given the :data:`DRIVERS`' values in ``chosen``
+    (those missing take their own defaults)."""
+    for driver, by_value in DEPENDENT_DEFAULTS.items():
+        value = chosen.get(driver, SPECS[driver].default)
+        if name in by_value.get(value, {}):
+            return by_value[value][name]
+    return SPECS[name].default
 
 
 @dataclass(frozen=True)
 class NodeSettings:
-    """Validated node settings, grouped for the core."""
+    """Validated node settings, grouped for the core: the values by parameter name, and the
+    configurations built from them (``filter`` None when ``use_filter`` is false)."""
 
     values: dict[str, Any]
     matcher: MatcherConfig
     filter: FilterConfig | None
+    supervisor: SupervisorConfig
 
     def __getitem__(self, name: str) -> Any:
         return self.values[name]
@@ -231,7 +194,7 @@ def _check_type(spec: ParamSpec, value: Any) -> Any:
 
 def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSettings:
     """Validate parameter values (missing ones take their defaults, those of
-    :data:`RENDERER_DEFAULTS` for the renderer first) into :class:`NodeSettings`.
+    :data:`DEPENDENT_DEFAULTS` for the drivers' values first) into :class:`NodeSettings`.
 
     ``node_name``: the node's fully qualified name (``/ugv/localizer``), named in the error
     about a missing required parameter (usually a params file keyed for another node).
@@ -239,9 +202,10 @@ def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSet
     unknown = sorted(set(values) - set(SPECS))
     if unknown:
         raise ConfigError(f'unknown parameters {unknown}')
-    renderer = _check_type(SPECS['renderer'], values.get('renderer', SPECS['renderer'].default))
+    drivers = {name: _check_type(SPECS[name], values.get(name, SPECS[name].default))
+               for name in DRIVERS}
     checked = {spec.name: _check_type(spec, values.get(spec.name,
-                                                       default_for(spec.name, renderer)))
+                                                       default_for(spec.name, drivers)))
                for spec in PARAMS}
     for name in ('map_path', 'cameras_file'):
         if not checked[name]:
@@ -251,20 +215,12 @@ def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSet
     if min(checked['initial_pose_sigma']) <= 0:
         raise ConfigError('parameter initial_pose_sigma: standard deviations must be > 0, got '
                           f'{checked["initial_pose_sigma"]}')
-    try:
-        matcher = MatcherConfig(search_m=checked['search_m'], method=checked['ncc_method'],
-                                yaw_search_deg=checked['yaw_search_deg'],
-                                min_score=None if checked['min_score'] < 0
-                                else checked['min_score'],
-                                min_sharpness=checked['min_sharpness'],
-                                gray_weights=tuple(checked['gray_weights']),
-                                map_blur_m=checked['map_blur_m'],
-                                fusion_frames=checked['fusion_frames'],
-                                max_jump_m=math.inf if checked['max_jump_m'] >= 1e9
-                                else checked['max_jump_m'])
-    except ValueError as exc:
-        raise ConfigError(str(exc)) from None
-    return NodeSettings(checked, matcher, FilterConfig() if checked['use_filter'] else None)
+    matcher = config_from_values(MatcherConfig, checked)
+    supervisor = config_from_values(SupervisorConfig, checked, 'supervisor.',
+                                    fusion_frames=matcher.fusion_frames)
+    filter_config = config_from_values(FilterConfig, checked, 'filter.')
+    return NodeSettings(checked, matcher, filter_config if checked['use_filter'] else None,
+                        supervisor)
 
 
 def missing_parameter_message(name: str, node_name: str = '') -> str:
@@ -326,25 +282,37 @@ def markdown_table() -> str:
 
 
 def _default_text(p: ParamSpec) -> str:
-    """The default column: the value, and the renderers' own where they differ."""
+    """The default column: the value, and the values for other drivers' values
+    (:data:`DEPENDENT_DEFAULTS`) where they differ."""
     text = f'`{_yaml_value(p.default)}`'
-    for renderer, values in RENDERER_DEFAULTS.items():
-        if p.name in values:
-            text += f' (`{renderer}`: `{_yaml_value(values[p.name])}`)'
+    for driver, by_value in DEPENDENT_DEFAULTS.items():
+        for value, defaults in by_value.items():
+            if p.name in defaults:
+                text += f' (`{driver}: {value}`: `{_yaml_value(defaults[p.name])}`)'
     return text
 
 
 def yaml_template(overrides: dict[str, Any] | None = None) -> str:
     """A commented ``localizer.yaml`` with every parameter (defaults unless overridden, those
-    of the overrides' renderer first), keyed ``/**:`` so that it applies under any node name
-    and namespace."""
+    for the overrides' :data:`DRIVERS` first), keyed ``/**:`` so that it applies under any node
+    name and namespace. Dotted names are written nested (``filter:`` then ``robust_k: 2.0``),
+    as rcl reads them; the groups follow the plain parameters."""
     overrides = overrides or {}
-    renderer = str(overrides.get('renderer', SPECS['renderer'].default))
+    chosen = {name: overrides.get(name, SPECS[name].default) for name in DRIVERS}
     lines = [f'{PARAMS_FILE_KEY}:', '  ros__parameters:']
+    groups: dict[str, list[ParamSpec]] = {}
     for p in PARAMS:
-        lines.append(f'    # {p.description}')
-        lines.append(f'    {p.name}: '
-                     f'{_yaml_value(overrides.get(p.name, default_for(p.name, renderer)))}')
+        group, _, _ = p.name.rpartition('.')
+        groups.setdefault(group, []).append(p)
+    for group, specs in groups.items():
+        indent = '    '
+        if group:
+            lines.append(f'    {group}:')
+            indent = '      '
+        for p in specs:
+            value = overrides.get(p.name, default_for(p.name, chosen))
+            lines.append(f'{indent}# {p.description}')
+            lines.append(f'{indent}{p.name.rpartition(".")[2]}: {_yaml_value(value)}')
     return '\n'.join(lines) + '\n'
 
 

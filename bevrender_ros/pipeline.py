@@ -18,6 +18,7 @@ from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import PinholeCamera, quaternion_from_yaw, SE2
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import load_map
+from bevrender_ros.match_covariance import UNMEASURED_VARIANCE
 from bevrender_ros.params import NodeSettings
 from bevrender_ros.paths import resolve_resource
 from bevrender_ros.renderers import make_renderer
@@ -26,9 +27,6 @@ from bevrender_ros.time_policy import JUMP_NS
 #: A ROS-time step backwards larger than this, on every input together, resets everything (a
 #: looping bag); the rules are :mod:`bevrender_ros.time_policy`'s.
 BACKWARD_JUMP_NS = JUMP_NS
-#: Variance published for the axes the fix does not measure (z, roll, pitch); consumers should
-#: not fuse them (robot_localization: set those poseN_config entries false).
-UNMEASURED_VARIANCE = 1e6
 
 
 @dataclass
@@ -132,7 +130,8 @@ def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCame
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]),
                        resolution=renderer.geometry.map_resolution,
                        cache_tiles=settings['map_cache_tiles'])
-    return Localizer(geo_map, renderer, settings.matcher, settings.filter), cameras
+    return Localizer(geo_map, renderer, settings.matcher, settings.filter,
+                     supervisor_config=settings.supervisor), cameras
 
 
 def pose_msg_fields(pose: SE2) -> tuple[tuple[float, float, float], tuple[float, ...]]:

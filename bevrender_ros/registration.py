@@ -48,10 +48,9 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 import math
 import time
-from typing import Any
 
 import cv2
 import numpy as np
@@ -59,189 +58,14 @@ import numpy as np
 from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.gates import peak_reasons, prior_reasons, template_reasons
 from bevrender_ros.geometry import BevGeometry, SE2
-from bevrender_ros.images import LUMA_WEIGHTS, to_gray
+from bevrender_ros.images import to_gray
 from bevrender_ros.maps import crop_heading_up, decimated_map, GeoMap, MapError, matching_map
-from bevrender_ros.match_covariance import softmax_covariance, to_map_covariance
-from bevrender_ros.ncc import BACKENDS, MaskSpectra, masked_ncc, METHODS, SearchImage
+from bevrender_ros.match_covariance import (softmax_covariance, to_map_covariance,
+                                            UNMEASURED_VARIANCE)
+from bevrender_ros.matcher_config import MatcherConfig
+from bevrender_ros.ncc import MaskSpectra, SearchImage
 from bevrender_ros.peaks import (integer_peak, peak_ratio, sidelobes, subpixel_peak,
                                  yaw_refinement)
-
-#: Default ``min_score`` per method: ``ccorr_normed`` of non-negative images is rarely below 0.9.
-DEFAULT_MIN_SCORE = {'ccoeff_normed': 0.3, 'ccorr_normed': 0.95}
-#: Heading variance (rad^2) reported by :meth:`MatchResult.covariance3` when the heading was not
-#: searched (it is then the prior's): large and finite, the convention state estimators such as
-#: robot_localization expect for an unmeasured variable.
-UNMEASURED_YAW_VARIANCE = 1e6
-
-
-@dataclass(frozen=True)
-class MatcherConfig:
-    """Configuration of :class:`MapMatcher`. Lengths in metres, angles in degrees.
-
-    Attributes:
-        search_m: side of the square, heading-up search region around the prior (m); 200 m is
-            874 px at 0.229 m/px (the paper), 100 m its cross-sequence setting.
-        method: ``'ccoeff_normed'`` (zero-mean NCC) or ``'ccorr_normed'`` (the paper's); the
-            OpenCV names ``'TM_CCOEFF_NORMED'``/``'TM_CCORR_NORMED'`` are accepted too.
-        backend: ``'fft'`` (own masked NCC, default) or ``'opencv'`` (``cv2.matchTemplate``).
-        yaw_search_deg: half-range of the heading search around the prior's yaw (deg); 0 = off.
-        yaw_step_deg: step of the heading search (deg).
-        min_score: reject peaks below this NCC; ``None`` = :data:`DEFAULT_MIN_SCORE` of the method.
-        min_sharpness: reject when the peak-to-sidelobe ratio (peak - mean) / std of the surface
-            outside the exclusion radius is below this (dimensionless).
-        min_peak_ratio: reject when peak / best score outside the exclusion radius is below this
-            (>= 1; 1 disables the test). Catches repetitive terrain.
-        exclusion_radius_m: half-side of the square around the peak left out of the sidelobe
-            statistics and the second-peak search (m).
-        max_jump_m: reject fixes farther than this from the prior (m); ``inf`` disables.
-        max_mahalanobis_sq: reject when the squared Mahalanobis distance of the fix from the
-            prior, under prior covariance + fix covariance, exceeds this (chi-square, 2 dof;
-            13.8 = 99.9 %); used only when :meth:`MapMatcher.register` gets ``prior_cov``.
-        temperature: softmax temperature of the covariance, in NCC units (dimensionless).
-        min_sigma_m: floor of the standard deviation along each principal axis of the
-            position covariance (m).
-        min_valid_fraction: reject templates with a smaller share of valid pixels (0..1].
-        min_template_std: reject templates whose valid gray values have a smaller standard
-            deviation (gray levels, 0..255): nothing to match on.
-        gray_weights: weights of (R, G, B) in the single-channel image that is matched, for
-            the map and the BEV alike; non-negative, normalised to sum 1. Default: luma. A
-            renderer whose colours carry the terrain in one channel matches better on it (the
-            offroad network on red: ``models/bevrender_offroad.md``).
-        map_blur_m: standard deviation (m) of a Gaussian low-pass applied to the map (not the
-            BEV) before matching; 0 = none. Matches a smooth render against map content of its
-            own bandwidth: fine texture it cannot show otherwise raises the NCC's window
-            variance where it is and biases the peak towards featureless ground.
-        fusion_frames: average each frame's NCC surface with the earlier frames' (carried by
-            the VIO motion; :mod:`bevrender_ros.fusion`) over this effective number of frames
-            before the peak is found and gated; 1 = each frame alone (the paper). Applies when
-            the caller keeps the fusion state (the localizer does).
-        keep_surface: return the NCC surface of the best yaw candidate in the result (plots).
-        fft_workers: threads for the FFTs (``scipy.fft`` ``workers``; -1 = all cores). 1 by
-            default: the localizer already runs the map side in a thread of its own beside the
-            network, and more FFT threads only contend with it (network path 48.4 vs 50.3 ms,
-            IPM path unchanged; paired A/B, 2026-12-14).
-        cov_scale: factor on the standard deviations of the softmax covariance before the
-            ``min_sigma_m`` floor (dimensionless): the calibration that makes the fixes' NEES
-            consistent (``bench/calibrate_covariance.py``; 1.5: published IPM fixes on the
-            validation worlds offroad 107 and 130 have a pooled NEES mean of 1.8, 93 % inside
-            the 95 % bound).
-        cov_window_m: half-side of the square around the peak over which the softmax
-            covariance is taken (m); 0 = the whole surface. A window gives the precision of
-            the peak *if it is the right one*; competing peaks elsewhere are then the gates'
-            and the integrity supervisor's business, not a wide Gaussian's (5 m; over the
-            whole surface, the covariance of right IPM fixes on the validation world offroad
-            107 was about 30 times too large).
-        fused_cov_scale: a further factor on the standard deviations when the surface was
-            fused over frames (``fusion_frames`` > 1): the mean of the surfaces locates the
-            peak better than its width says (0.47, i.e. 0.7 in all with ``cov_scale`` 1.5:
-            the network's fixes fused over 20 frames on the validation worlds offroad 107 and
-            130 have a pooled NEES mean of 1.5, 97 % inside the 95 % bound;
-            ``bench/calibrate_covariance.py``).
-    """
-
-    search_m: float = 200.0
-    method: str = 'ccoeff_normed'
-    backend: str = 'fft'
-    yaw_search_deg: float = 0.0
-    yaw_step_deg: float = 1.0
-    min_score: float | None = None
-    min_sharpness: float = 3.0
-    min_peak_ratio: float = 1.0
-    exclusion_radius_m: float = 5.0
-    max_jump_m: float = 25.0
-    max_mahalanobis_sq: float = 13.8
-    temperature: float = 0.02
-    min_sigma_m: float = 0.5
-    min_valid_fraction: float = 0.2
-    min_template_std: float = 2.0
-    gray_weights: tuple[float, float, float] = LUMA_WEIGHTS
-    map_blur_m: float = 0.0
-    fusion_frames: float = 1.0
-    keep_surface: bool = False
-    fft_workers: int = 1
-    cov_scale: float = 1.5
-    cov_window_m: float = 5.0
-    fused_cov_scale: float = 0.47
-
-    def __post_init__(self) -> None:
-        method = str(self.method).lower().removeprefix('tm_')
-        if method not in METHODS:
-            raise ValueError(f'MatcherConfig.method: expected one of {list(METHODS)}, '
-                             f'got {self.method!r}')
-        object.__setattr__(self, 'method', method)  # normalised spelling of a frozen field
-        if self.backend not in BACKENDS:
-            raise ValueError(f'MatcherConfig.backend: expected one of {list(BACKENDS)}, '
-                             f'got {self.backend!r}')
-        _check(self, 'search_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
-        _check(self, 'yaw_search_deg', lambda v: 0 <= v <= 45, 'a number in [0, 45]')
-        _check(self, 'yaw_step_deg', lambda v: 0 < v <= 45, 'a number in (0, 45]')
-        if self.min_score is not None:
-            _check(self, 'min_score', lambda v: -1 <= v <= 1, 'None or a number in [-1, 1]')
-        _check(self, 'min_sharpness', lambda v: v >= 0 and math.isfinite(v),
-               'a non-negative number')
-        _check(self, 'min_peak_ratio', lambda v: v >= 1 and math.isfinite(v), 'a number >= 1')
-        _check(self, 'exclusion_radius_m', lambda v: v > 0 and math.isfinite(v),
-               'a positive number')
-        _check(self, 'max_jump_m', lambda v: v > 0, 'a positive number or inf')
-        _check(self, 'max_mahalanobis_sq', lambda v: v > 0, 'a positive number or inf')
-        _check(self, 'temperature', lambda v: v > 0 and math.isfinite(v), 'a positive number')
-        _check(self, 'min_sigma_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
-        _check(self, 'cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
-        _check(self, 'cov_window_m', lambda v: v >= 0 and math.isfinite(v),
-               'a non-negative number')
-        _check(self, 'fused_cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
-        _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
-        _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
-               'a non-negative number')
-        weights = tuple(self.gray_weights) if isinstance(self.gray_weights, (list, tuple)) else ()
-        try:
-            weights = tuple(float(w) for w in weights)
-        except (TypeError, ValueError):
-            weights = ()
-        if not (len(weights) == 3 and all(w >= 0 and math.isfinite(w) for w in weights)
-                and sum(weights) > 0):
-            raise ValueError(f'MatcherConfig.gray_weights: expected three non-negative numbers '
-                             f'(R, G, B) with a positive sum, got {self.gray_weights!r}')
-        total = sum(weights)
-        if abs(total - 1.0) > 1e-9:  # weights that already sum to 1 are kept as written
-            weights = tuple(w / total for w in weights)
-        object.__setattr__(self, 'gray_weights', weights)
-        _check(self, 'map_blur_m', lambda v: 0 <= v <= 50, 'a number in [0, 50]')
-        _check(self, 'fusion_frames', lambda v: 1 <= v <= 1000, 'a number in [1, 1000]')
-        if not isinstance(self.fft_workers, int) or not (self.fft_workers == -1
-                                                         or self.fft_workers >= 1):
-            raise ValueError(f'MatcherConfig.fft_workers: expected -1 or a positive integer, '
-                             f'got {self.fft_workers!r}')
-
-    @property
-    def score_threshold(self) -> float:
-        """The effective ``min_score``."""
-        return DEFAULT_MIN_SCORE[self.method] if self.min_score is None else float(self.min_score)
-
-    @property
-    def yaw_offsets_rad(self) -> np.ndarray:
-        """Candidate heading offsets from the prior's yaw (rad), ascending, 0 included."""
-        k = int(math.floor(self.yaw_search_deg / self.yaw_step_deg + 1e-9))
-        return np.radians(np.arange(-k, k + 1) * self.yaw_step_deg)
-
-    @staticmethod
-    def from_dict(values: dict[str, Any]) -> MatcherConfig:
-        """Build from a plain dict (YAML, ROS parameters); unknown keys raise ``ValueError``."""
-        known = {f.name for f in fields(MatcherConfig)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown matcher keys {unknown}; expected some of {sorted(known)}')
-        return MatcherConfig(**values)
-
-
-def _check(cfg: Any, name: str, ok: Any, expected: str) -> None:
-    value = getattr(cfg, name)
-    try:
-        good = bool(ok(float(value)))
-    except (TypeError, ValueError):
-        good = False
-    if not good:
-        raise ValueError(f'{type(cfg).__name__}.{name}: expected {expected}, got {value!r}')
 
 
 @dataclass(frozen=True, eq=False)
@@ -301,11 +125,12 @@ class MatchResult:
         """Return the ``(3, 3)`` covariance of (x, y, yaw) in ``map`` (m^2, rad^2).
 
         The heading variance is ``yaw_sigma^2`` after a yaw search, otherwise
-        :data:`UNMEASURED_YAW_VARIANCE` (position and heading are taken as uncorrelated).
+        :data:`~bevrender_ros.match_covariance.UNMEASURED_VARIANCE` (position and heading are
+        taken as uncorrelated).
         """
         cov = np.zeros((3, 3))
         cov[:2, :2] = self.covariance
-        cov[2, 2] = UNMEASURED_YAW_VARIANCE if self.yaw_sigma is None else self.yaw_sigma ** 2
+        cov[2, 2] = UNMEASURED_VARIANCE if self.yaw_sigma is None else self.yaw_sigma ** 2
         return cov
 
 
@@ -654,5 +479,4 @@ def _warp_template(gray: np.ndarray, mask: np.ndarray, res_bev: float, res_map: 
 #: Alias of :class:`MapMatcher` (an earlier name used by callers).
 Matcher = MapMatcher
 
-__all__ = ['BACKENDS', 'DEFAULT_MIN_SCORE', 'METHODS', 'MapMatcher', 'Matcher', 'MatchResult',
-           'MatcherConfig', 'PreparedSearch', 'UNMEASURED_YAW_VARIANCE', 'masked_ncc']
+__all__ = ['MapMatcher', 'Matcher', 'MatchResult', 'PreparedSearch']

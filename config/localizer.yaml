@@ -34,19 +34,19 @@
     window_frames: 10
     # Longest time span of the rolling window (s).
     window_seconds: 5.0
-    # Side of the square search region around the prior (m).
+    # Side of the square, heading-up search region around the prior (m).
     search_m: 200.0
-    # NCC variant: 'ccoeff_normed' (zero-mean, default) or 'ccorr_normed' (the paper's).
+    # NCC variant: 'ccoeff_normed' (zero-mean, default) or 'ccorr_normed' (the paper's); the OpenCV names TM_CCOEFF_NORMED / TM_CCORR_NORMED are accepted in code.
     ncc_method: 'ccoeff_normed'
     # Half-range of a heading search around the prior (deg); 0 disables it.
     yaw_search_deg: 0.0
-    # Reject matches whose peak NCC is below this; a negative value selects the method's default (0.3 for ccoeff_normed, 0.95 for ccorr_normed).
-    min_score: -1.0
-    # Reject matches whose peak-to-sidelobe ratio is below this.
+    # Reject matches whose peak NCC is below this (default 0.3 for ccoeff_normed, 0.95 for ccorr_normed).
+    min_score: 0.3
+    # Reject matches whose peak-to-sidelobe ratio, (peak - mean) / std of the NCC surface outside the exclusion radius, is below this.
     min_sharpness: 3.0
     # Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate usually decides first.
     max_jump_m: 25.0
-    # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike); default luma. The shipped network matches best on red (config/localizer_bevrender.yaml).
+    # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike; normalised to sum 1); default luma.
     gray_weights: [0.299, 0.587, 0.114]
     # Gaussian low-pass of the map before matching, sigma (m): brings the map to a smooth render's level of detail; 0 = none.
     map_blur_m: 0.0
@@ -76,3 +76,80 @@
     max_vio_speed_mps: 40.0
     # Refuse orientations whose quaternion norm is off 1 by more than this.
     quaternion_norm_tolerance: 0.1
+    matcher:
+      # NCC implementation: 'fft' (the package's masked NCC) or 'opencv' (cv2.matchTemplate, the reference; 2-4x slower with a mask).
+      backend: 'fft'
+      # Step of the heading search (deg).
+      yaw_step_deg: 1.0
+      # Reject matches whose peak / best score outside the exclusion radius is below this (catches repetitive terrain); 1 disables the test.
+      min_peak_ratio: 1.0
+      # Half-side of the square around the peak left out of the sidelobe statistics and the second-peak search (m).
+      exclusion_radius_m: 5.0
+      # Reject a fix whose squared Mahalanobis distance from the prior, under prior plus fix covariance, exceeds this (chi-square, 2 dof).
+      max_mahalanobis_sq: 13.8
+      # Softmax temperature of the fix covariance, in NCC units.
+      temperature: 0.02
+      # Floor of the standard deviation along each principal axis of the fix position covariance (m).
+      min_sigma_m: 0.5
+      # Reject BEV templates with a smaller share of valid pixels.
+      min_valid_fraction: 0.2
+      # Reject BEV templates whose valid gray values have a smaller standard deviation (gray levels, 0..255): nothing to match on.
+      min_template_std: 2.0
+      # Threads for the FFTs of the NCC (-1 = all cores).
+      fft_workers: 1
+      # Factor on the standard deviations of the softmax covariance, before the min_sigma_m floor (calibrated: bench/calibrate_covariance.py).
+      cov_scale: 1.5
+      # Half-side of the square around the peak over which the softmax covariance is taken (m); 0 = the whole surface.
+      cov_window_m: 5.0
+      # A further factor on the standard deviations when the surface was fused over frames (fusion_frames > 1): the mean of the surfaces locates the peak better than its width says.
+      fused_cov_scale: 0.47
+    filter:
+      # Chi-square probability of the Mahalanobis gate: a fix whose innovation falls outside it is an outlier.
+      gate_probability: 0.999
+      # Reweighting of accepted fixes: 'none', 'huber' or 'cauchy'.
+      robust: 'huber'
+      # Scale of the robust loss in Mahalanobis units (sigmas): fixes beyond it are down-weighted (Huber: weight k / d; Cauchy: 1 / (1 + d^2 / k^2)).
+      robust_k: 2.0
+      # VIO position random walk per metre travelled, along each axis (m / sqrt(m)); 0.25 gives 2.5 m after 100 m.
+      drift_xy_per_sqrt_m: 0.25
+      # VIO heading random walk per metre travelled (rad / sqrt(m)).
+      drift_yaw_per_sqrt_m: 0.002
+      # VIO position random walk per second, also at rest (m / sqrt(s)).
+      drift_xy_per_sqrt_s: 0.01
+      # VIO heading random walk per second (rad / sqrt(s)).
+      drift_yaw_per_sqrt_s: 0.0005
+      # Heading standard deviation assumed when the filter starts from a fix without heading covariance (rad).
+      init_sigma_yaw_rad: 0.1
+    supervisor:
+      # Travel over which fixes of the same terrain count as one (m).
+      correlation_m: 20.0
+      # Cap of the covariance inflation factor for correlated fixes.
+      max_inflation: 100.0
+      # Travel covered by the sequence-consistency window (m).
+      window_m: 100.0
+      # Fixes kept in the sequence-consistency window at most.
+      window_fixes: 400
+      # Chi-square probability of the window's consistency test.
+      consistency_probability: 0.999
+      # Independent, mutually consistent fixes the window must hold before its newest is fused (1: every fix that passes the tests alone).
+      confirm_fixes: 2
+      # Travel without a fused fix after which the state is degraded (m).
+      degraded_after_m: 60.0
+      # Filtered position standard deviation (largest axis) above which the state is degraded (m).
+      degraded_sigma_m: 10.0
+      # Consecutive quality fixes rejected by the filter's gate before the state is lost.
+      lost_after: 6
+      # Travel those rejections must span (m).
+      lost_min_distance_m: 15.0
+      # Filtered position standard deviation above which the state is lost (m).
+      lost_sigma_m: 40.0
+      # Travel without a fused fix after which the state is lost (m): the estimate may have left the search region, so the search widens.
+      lost_after_m: 200.0
+      # Side of the search region while lost (m).
+      lost_search_m: 400.0
+      # Mutually consistent fixes needed to re-acquire.
+      reacquire_fixes: 4
+      # Travel the re-acquiring fixes must span (m).
+      reacquire_min_distance_m: 15.0
+      # Share of the candidate fixes (rejected ones for lost, the window's for re-acquisition) that the agreeing cluster must hold.
+      min_agree_share: 0.34

@@ -24,7 +24,7 @@ HEADER = (
 
 DEMO_PATHS = {'map_path': '.cache/demo_world/map.tif',
               'cameras_file': '.cache/demo_world/cameras.yaml'}
-#: The shipped network; the template fills in its model and matching (params.RENDERER_DEFAULTS).
+#: The shipped network; the template fills in its model and matching (params.DEPENDENT_DEFAULTS).
 NETWORK = {'renderer': 'bevrender'}
 NETWORK_HEADER = HEADER.replace('localizer.yaml', 'localizer_bevrender.yaml').replace(
     '#   ros2 run',

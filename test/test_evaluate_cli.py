@@ -16,7 +16,7 @@ def _fixes(world: Path, tmp: Path, sharpness: float) -> dict:
                      '--min-sharpness', str(sharpness), '--frames', '12', '--quiet',
                      '--json', str(out)]) == 0
     record = json.loads(out.read_text())
-    assert record['matcher']['min_sharpness'] == sharpness and record['filter'] is False
+    assert record['matcher']['min_sharpness'] == sharpness and record['filter'] is None
     (seq,) = record['sequences'].values()
     assert set(seq) == {'ipm', 'vio'} and seq['vio']['fixes'] == 12
     return seq['ipm']

@@ -3,6 +3,7 @@ held-out benchmark on a short JPEG world."""
 
 from __future__ import annotations
 
+from dataclasses import asdict, fields
 import importlib.util
 import json
 from pathlib import Path
@@ -13,7 +14,7 @@ import yaml
 
 from bevrender_ros import cli
 from bevrender_ros.evaluation import runner
-from bevrender_ros.evaluation.params_file import node_values
+from bevrender_ros.evaluation.params_file import flatten, node_values
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,7 +22,7 @@ SHIPPED = (ROOT / 'config' / 'localizer.yaml', ROOT / 'config' / 'localizer_bevr
 
 
 def _file_values(path: Path) -> dict:
-    return yaml.safe_load(path.read_text())['/**']['ros__parameters']
+    return flatten(yaml.safe_load(path.read_text())['/**']['ros__parameters'])
 
 
 @pytest.mark.parametrize('config', SHIPPED, ids=lambda p: p.name)
@@ -53,8 +54,11 @@ def test_params_build_the_nodes_localizer(config: Path, tiny_world: Path, tmp_pa
     assert record['params_file'] == str(config)
     assert record['node_parameters'] == {k: v for k, v in expected.values.items()
                                          if k not in ('map_path', 'cameras_file')}
-    assert record['filter'] is True and record['matcher']['fusion_frames'] == \
-        values['fusion_frames']
+    assert record['matcher']['fusion_frames'] == values['fusion_frames']
+    # Every field of the configs the node built is on record.
+    assert record['filter'] == asdict(expected.filter)
+    assert record['supervisor']['confirm_fixes'] == values['supervisor.confirm_fixes']
+    assert len(record['matcher']) == len(fields(expected.matcher))
 
 
 def test_explicit_flags_override_the_params_file(tiny_world: Path, tmp_path: Path) -> None:
@@ -67,7 +71,21 @@ def test_explicit_flags_override_the_params_file(tiny_world: Path, tmp_path: Pat
     assert params['fusion_frames'] == 3.0 and params['use_filter'] is False
     assert params['min_sharpness'] == _file_values(SHIPPED[0])['min_sharpness']
     assert set(next(iter(record['sequences'].values()))) == {'ipm-accum'}
-    assert record['filter'] is False
+    assert record['filter'] is None
+
+
+def test_any_node_parameter_can_be_set_from_the_command_line(tiny_world: Path,
+                                                             tmp_path: Path) -> None:
+    out = tmp_path / 'eval.json'
+    assert cli.main(['evaluate', '--world', str(tiny_world), '--method', 'ipm',
+                     '--param', 'filter.robust=cauchy', '--param', 'supervisor.confirm_fixes=3',
+                     '--param', 'matcher.cov_scale=2', '--frames', '3', '--quiet',
+                     '--json', str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert record['filter']['robust'] == 'cauchy' and record['matcher']['cov_scale'] == 2.0
+    assert record['supervisor']['confirm_fixes'] == 3
+    with pytest.raises(SystemExit):  # argparse: not a node parameter
+        cli.main(['evaluate', '--world', str(tiny_world), '--param', 'filter.typo=1'])
 
 
 def test_params_file_sections_and_errors(tmp_path: Path, capsys) -> None:

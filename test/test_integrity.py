@@ -13,7 +13,7 @@ from bevrender_ros.integrity import (consistent_cluster, FixSupervisor, implied_
                                      SupervisorConfig, window_consistency)
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap
-from bevrender_ros.registration import MatcherConfig
+from bevrender_ros.matcher_config import MatcherConfig
 from test.conftest import textured_image
 
 FIX_COV = np.diag([1.0, 1.0])

@@ -8,7 +8,7 @@ import pytest
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap
-from bevrender_ros.registration import MatcherConfig
+from bevrender_ros.matcher_config import MatcherConfig
 
 
 class MapCropRenderer:

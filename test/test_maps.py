@@ -299,7 +299,8 @@ def write_rgba_geotiff(path: Path, m: GeoMap, alpha: np.ndarray) -> None:
 
 
 def test_nodata_holes_are_masked_not_matched(tmp_path: Path) -> None:
-    from bevrender_ros.registration import MapMatcher, MatcherConfig
+    from bevrender_ros.matcher_config import MatcherConfig
+    from bevrender_ros.registration import MapMatcher
     m = textured_map(800, 800)
     hole = np.zeros(m.image.shape[:2], bool)
     hole[300:500, 300:500] = True     # 100 x 100 m; its pixels keep their texture

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from bevrender_ros.evaluation.params_file import flatten
 from bevrender_ros.params import (ConfigError, markdown_table, PARAMS, settings_from_values,
                                   SPECS, yaml_template)
 
@@ -17,7 +18,7 @@ REQUIRED = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
 @pytest.mark.parametrize('name', ['localizer.yaml', 'localizer_bevrender.yaml'])
 def test_shipped_config_sets_exactly_the_declared_parameters(name: str) -> None:
     data = yaml.safe_load((ROOT / 'config' / name).read_text())
-    values = data['/**']['ros__parameters']
+    values = flatten(data['/**']['ros__parameters'])
     assert sorted(values) == sorted(SPECS)
     settings_from_values(values)  # and they validate
 
@@ -97,7 +98,59 @@ def test_defaults_follow_the_renderer_unless_given() -> None:
     assert ipm['gray_weights'] == SPECS['gray_weights'].default and ipm['model_path'] == ''
     given = settings_from_values({**paths, 'renderer': 'bevrender', 'fusion_frames': 3.0})
     assert given['fusion_frames'] == 3.0 and given['gray_weights'] == [1.0, 0.0, 0.0]
-    assert default_for('search_m', 'bevrender') == SPECS['search_m'].default
+    assert default_for('search_m', {'renderer': 'bevrender'}) == SPECS['search_m'].default
     # The template writes the renderer's defaults too (config/localizer_bevrender.yaml).
     assert "model_path: 'package://bevrender_ros/models/bevrender_offroad.pt'" in \
         yaml_template({'renderer': 'bevrender'})
+
+
+def test_config_dataclasses_are_the_parameters_source() -> None:
+    """Every MatcherConfig / FilterConfig / SupervisorConfig field that code does not set is a
+    node parameter with its field default, and the node values build the configs back."""
+    from dataclasses import fields, replace
+
+    from bevrender_ros.filtering import FilterConfig
+    from bevrender_ros.integrity import SupervisorConfig
+    from bevrender_ros.matcher_config import MatcherConfig
+    settings = settings_from_values(dict(REQUIRED))
+    assert settings.filter == FilterConfig()
+    assert settings.supervisor == SupervisorConfig()
+    assert settings.matcher == replace(MatcherConfig(), min_score=0.3)  # the method's default
+    for cls, prefix in ((FilterConfig, 'filter.'), (SupervisorConfig, 'supervisor.')):
+        names = {f.name for f in fields(cls)} - {'fusion_frames'}
+        assert {n for n in SPECS if n.startswith(prefix)} == {prefix + n for n in names}
+    matcher_fields = {f.name for f in fields(MatcherConfig)} - {'keep_surface', 'method'}
+    assert all(n in SPECS or f'matcher.{n}' in SPECS for n in matcher_fields)
+    tuned = settings_from_values({**REQUIRED, 'filter.robust': 'cauchy',
+                                  'supervisor.confirm_fixes': 3, 'matcher.temperature': 0.05,
+                                  'fusion_frames': 10.0})
+    assert tuned.filter is not None and tuned.filter.robust == 'cauchy'
+    assert tuned.supervisor.confirm_fixes == 3 and tuned.matcher.temperature == 0.05
+    assert tuned.supervisor.fusion_frames == 10.0  # the matcher's, not a parameter
+
+
+@pytest.mark.parametrize('values, message', [
+    ({'filter.robust': 'l1'}, "parameter filter.robust: expected one of"),
+    ({'supervisor.confirm_fixes': 0}, 'parameter supervisor.confirm_fixes: must be >= 1'),
+    ({'supervisor.window_fixes': 2.5}, 'parameter supervisor.window_fixes: expected an integer'),
+    ({'matcher.fft_workers': 0}, 'parameter matcher.fft_workers: expected -1 or a positive'),
+    ({'max_jump_m': 0.0}, 'parameter max_jump_m: expected a positive number'),
+])
+def test_bad_config_values_name_the_node_parameter(values: dict[str, object],
+                                                   message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        settings_from_values({**REQUIRED, **values})
+
+
+def test_score_threshold_default_follows_the_ncc_method() -> None:
+    assert settings_from_values(dict(REQUIRED)).matcher.score_threshold == 0.3
+    ccorr = settings_from_values({**REQUIRED, 'ncc_method': 'ccorr_normed'})
+    assert ccorr['min_score'] == 0.95 and ccorr.matcher.score_threshold == 0.95
+    given = settings_from_values({**REQUIRED, 'ncc_method': 'ccorr_normed', 'min_score': 0.9})
+    assert given.matcher.score_threshold == 0.9
+
+
+def test_grouped_parameters_are_written_nested_as_rcl_reads_them() -> None:
+    data = yaml.safe_load(yaml_template(REQUIRED))['/**']['ros__parameters']
+    assert data['filter']['robust_k'] == 2.0 and data['supervisor']['confirm_fixes'] == 2
+    assert data['matcher']['cov_scale'] == 1.5 and 'filter.robust_k' not in data

@@ -8,8 +8,10 @@ import pytest
 
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.maps import crop_heading_up, GeoMap
-from bevrender_ros.registration import MapMatcher, masked_ncc, MatcherConfig
-from bevrender_ros.registration import UNMEASURED_YAW_VARIANCE
+from bevrender_ros.match_covariance import UNMEASURED_VARIANCE
+from bevrender_ros.matcher_config import MatcherConfig
+from bevrender_ros.ncc import masked_ncc
+from bevrender_ros.registration import MapMatcher
 
 RES = 0.229
 BEV_PX = 224
@@ -61,7 +63,7 @@ def test_recovers_offset_for_several_headings(geo_map, matcher, yaw, offset):
     assert r.score > 0.95
     assert r.yaw_sigma is None
     cov3 = r.covariance3()
-    assert cov3[2, 2] == UNMEASURED_YAW_VARIANCE
+    assert cov3[2, 2] == UNMEASURED_VARIANCE
     np.testing.assert_allclose(cov3[:2, :2], r.covariance)
 
 

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
 import json
+import math
 from pathlib import Path
 import sys
 from typing import Any
+
+import yaml
 
 from bevrender_ros.errors import BevrenderError
 from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
@@ -46,6 +50,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f'comma-separated methods from {",".join(METHODS)} (default: '
                         f'{DEFAULT_METHODS}; with --params: its renderer,vio)')
     add_parameter_flags(p)
+    p.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                   type=_param_assignment,
+                   help='set any node parameter (repeatable; YAML value, as ros2 run -p: '
+                        '--param filter.robust_k=3.0 --param supervisor.confirm_fixes=3); '
+                        'see the README parameter table')
     p.add_argument('--network-matching', action='store_true',
                    help='use the matcher settings chosen for the shipped network ('
                         + ', '.join(f'{k} {v}' for k, v in NETWORK_MATCHING.items())
@@ -84,6 +93,19 @@ def add_parameter_flags(parser: argparse.ArgumentParser) -> None:
         else:
             kwargs.update(type=type(spec.default))
         parser.add_argument('--' + name.replace('_', '-'), *FLAG_ALIASES.get(name, ()), **kwargs)
+
+
+def _param_assignment(text: str) -> tuple[str, Any]:
+    """``'NAME=VALUE'`` -> (name, YAML-parsed value) of a node parameter (argparse type)."""
+    name, sep, value = text.partition('=')
+    if not sep or name.strip() not in SPECS:
+        raise argparse.ArgumentTypeError(
+            f'expected NAME=VALUE with NAME a node parameter, got {text!r}')
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise argparse.ArgumentTypeError(f'{name}: cannot read the value {value!r}') from None
+    return name.strip(), parsed
 
 
 def _sequences(args: argparse.Namespace) -> list[EvalSequence]:
@@ -159,6 +181,7 @@ def _flag_overrides(args: argparse.Namespace) -> dict[str, object]:
     values: dict[str, object] = {}
     if args.network_matching:
         values.update(NETWORK_MATCHING)
+    values.update(dict(args.param))
     for name in PARAMETER_FLAGS:
         value = getattr(args, name)
         if value is not None:
@@ -233,13 +256,11 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(results))
     if args.json and settings is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        matcher = settings.matcher
         record = {
-            'provenance': provenance(), 'search_m': matcher.search_m, 'ncc': matcher.method,
-            'matcher': {'min_sharpness': matcher.min_sharpness,
-                        'gray_weights': list(matcher.gray_weights),
-                        'map_blur_m': matcher.map_blur_m, 'fusion_frames': matcher.fusion_frames},
-            'filter': settings.filter is not None,
+            'provenance': provenance(), 'search_m': settings.matcher.search_m,
+            'ncc': settings.matcher.method, 'matcher': _config_record(settings.matcher),
+            'filter': None if settings.filter is None else _config_record(settings.filter),
+            'supervisor': _config_record(settings.supervisor),
             'params_file': None if args.params is None else str(args.params),
             'node_parameters': {k: v for k, v in settings.values.items()
                                 if k not in ('map_path', 'cameras_file')},
@@ -248,6 +269,15 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(record, indent=2))
         print(f'wrote {args.json}')
     return 0
+
+
+def _config_record(config: Any) -> dict[str, Any]:
+    """A config dataclass as JSON values (tuples as lists; ``inf`` as null)."""
+    def plain(value: Any) -> Any:
+        if isinstance(value, tuple):
+            return list(value)
+        return None if isinstance(value, float) and not math.isfinite(value) else value
+    return {f.name: plain(getattr(config, f.name)) for f in fields(config)}
 
 
 def _write_plots(folder: Path, name: str, runs: dict[str, MethodRun], geo_map) -> None:

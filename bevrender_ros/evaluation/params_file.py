@@ -48,5 +48,18 @@ def node_values(path: str | Path, node: str = NODE_NAME) -> dict[str, Any]:
         params = section.get('ros__parameters') if isinstance(section, dict) else None
         if not isinstance(params, dict):
             raise ConfigError(f'{path}: section {key!r} has no ros__parameters mapping')
-        values.update(params)
+        values.update(flatten(params))
     return values
+
+
+def flatten(params: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested mappings -> dotted names, as rcl reads a params file (``filter: {robust_k: 2}``
+    is the parameter ``filter.robust_k``)."""
+    flat: dict[str, Any] = {}
+    for key, value in params.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat

@@ -22,12 +22,12 @@ from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, FrameResult, Localizer
 from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.params import NodeSettings, settings_from_values
 from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
-from bevrender_ros.sync import PoseBuffer
-from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.renderers import make_renderer, RENDERERS
+from bevrender_ros.sync import PoseBuffer
 from bevrender_ros.world_folder import WorldFolder
 
 #: Evaluation methods: the renderers, and VIO alone (no correction).

@@ -25,8 +25,9 @@ from torch import nn
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.model.renderer import ModelRenderer
-from bevrender_ros.registration import MapMatcher, MatcherConfig
+from bevrender_ros.registration import MapMatcher
 from bevrender_ros.training.augment import normalize_uint8
 from bevrender_ros.training.cache import SequenceCache
 from bevrender_ros.training.dataset import WindowDataset

@@ -1,0 +1,215 @@
+"""Settings of the map matcher (:class:`bevrender_ros.registration.MapMatcher`): the NCC
+search, its gates and the fixes' covariance. Lengths in metres, angles in degrees.
+
+Every field describes itself (:func:`bevrender_ros.config_fields.setting`): the node parameter
+of the same name (``ncc_method`` for ``method``; the expert settings under ``matcher.``), its
+range and description, from which the parameter table, the YAML files, the README and
+``bevrender evaluate``'s flags are generated. The reasons behind the calibrated values are in
+the comments above their fields.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+import math
+from typing import Any
+
+import numpy as np
+
+from bevrender_ros.config_fields import setting
+from bevrender_ros.images import LUMA_WEIGHTS
+from bevrender_ros.ncc import BACKENDS, METHODS
+
+#: Default ``min_score`` per method: ``ccorr_normed`` of non-negative images is rarely below 0.9.
+DEFAULT_MIN_SCORE = {'ccoeff_normed': 0.3, 'ccorr_normed': 0.95}
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Configuration of :class:`~bevrender_ros.registration.MapMatcher`; each field's text is
+    its :func:`~bevrender_ros.config_fields.setting` description. ``min_score`` ``None``: the
+    method's :data:`DEFAULT_MIN_SCORE`; ``max_jump_m`` and ``max_mahalanobis_sq`` may be
+    ``inf`` from code (off)."""
+
+    # 200 m is 874 px at 0.229 m/px (the paper), 100 m its cross-sequence setting.
+    search_m: float = setting(
+        200.0, 'Side of the square, heading-up search region around the prior (m).',
+        min_value=10.0, max_value=2000.0, live=True)
+    method: str = setting(
+        'ccoeff_normed', "NCC variant: 'ccoeff_normed' (zero-mean, default) or 'ccorr_normed' "
+        "(the paper's); the OpenCV names TM_CCOEFF_NORMED / TM_CCORR_NORMED are accepted in "
+        'code.', choices=('ccoeff_normed', 'ccorr_normed'), param='ncc_method')
+    backend: str = setting(
+        'fft', "NCC implementation: 'fft' (the package's masked NCC) or 'opencv' "
+        '(cv2.matchTemplate, the reference; 2-4x slower with a mask).',
+        choices=BACKENDS, param='matcher.backend')
+    yaw_search_deg: float = setting(
+        0.0, 'Half-range of a heading search around the prior (deg); 0 disables it.',
+        min_value=0.0, max_value=45.0)
+    yaw_step_deg: float = setting(
+        1.0, 'Step of the heading search (deg).', min_value=0.1, max_value=45.0,
+        param='matcher.yaw_step_deg')
+    min_score: float | None = setting(
+        None, "Reject matches whose peak NCC is below this (default 0.3 for ccoeff_normed, "
+        '0.95 for ccorr_normed).', min_value=-1.0, max_value=1.0, live=True,
+        node_default=DEFAULT_MIN_SCORE['ccoeff_normed'])
+    min_sharpness: float = setting(
+        3.0, 'Reject matches whose peak-to-sidelobe ratio, (peak - mean) / std of the NCC '
+        'surface outside the exclusion radius, is below this.', min_value=0.0, live=True)
+    min_peak_ratio: float = setting(
+        1.0, 'Reject matches whose peak / best score outside the exclusion radius is below '
+        'this (catches repetitive terrain); 1 disables the test.', min_value=1.0,
+        max_value=10.0, param='matcher.min_peak_ratio')
+    exclusion_radius_m: float = setting(
+        5.0, 'Half-side of the square around the peak left out of the sidelobe statistics and '
+        'the second-peak search (m).', min_value=0.5, max_value=100.0,
+        param='matcher.exclusion_radius_m')
+    max_jump_m: float = setting(
+        25.0, "Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate "
+        'usually decides first.', min_value=0.0, max_value=10_000.0, live=True)
+    # 13.8 = chi-square 99.9 % for 2 dof.
+    max_mahalanobis_sq: float = setting(
+        13.8, 'Reject a fix whose squared Mahalanobis distance from the prior, under prior '
+        'plus fix covariance, exceeds this (chi-square, 2 dof).', min_value=1.0,
+        max_value=1000.0, param='matcher.max_mahalanobis_sq')
+    temperature: float = setting(
+        0.02, 'Softmax temperature of the fix covariance, in NCC units.', min_value=0.001,
+        max_value=1.0, param='matcher.temperature')
+    min_sigma_m: float = setting(
+        0.5, 'Floor of the standard deviation along each principal axis of the fix position '
+        'covariance (m).', min_value=0.01, max_value=100.0, param='matcher.min_sigma_m')
+    min_valid_fraction: float = setting(
+        0.2, 'Reject BEV templates with a smaller share of valid pixels.', min_value=0.01,
+        max_value=1.0, param='matcher.min_valid_fraction')
+    min_template_std: float = setting(
+        2.0, 'Reject BEV templates whose valid gray values have a smaller standard deviation '
+        '(gray levels, 0..255): nothing to match on.', min_value=0.0, max_value=255.0,
+        param='matcher.min_template_std')
+    # A renderer whose colours carry the terrain in one channel matches better on it (the
+    # offroad network on red: models/bevrender_offroad.md).
+    gray_weights: tuple[float, float, float] = setting(
+        LUMA_WEIGHTS, 'Weights of red, green, blue in the single-channel image that is matched '
+        '(map and BEV alike; normalised to sum 1); default luma.')
+    # A smooth render against map content of its own bandwidth: fine texture the render cannot
+    # show otherwise raises the NCC's window variance where it is and biases the peak towards
+    # featureless ground.
+    map_blur_m: float = setting(
+        0.0, "Gaussian low-pass of the map before matching, sigma (m): brings the map to a "
+        "smooth render's level of detail; 0 = none.", min_value=0.0, max_value=50.0)
+    # The surfaces are carried by the VIO motion (bevrender_ros.fusion); applies when the caller
+    # keeps the fusion state (the localizer does).
+    fusion_frames: float = setting(
+        1.0, 'Average the NCC surfaces over this effective number of frames, each carried by '
+        'the VIO motion, before the peak is found and gated; 1 = every frame alone (the '
+        'paper).', min_value=1.0, max_value=1000.0, live=True)
+    keep_surface: bool = setting(
+        False, 'Return the NCC surface of the best yaw candidate in the result (plots).',
+        node=False)
+    # 1 by default: the localizer already runs the map side in a thread of its own beside the
+    # network, and more FFT threads only contend with it (network path 48.4 vs 50.3 ms, IPM
+    # path unchanged; paired A/B, 2026-12-14).
+    fft_workers: int = setting(
+        1, 'Threads for the FFTs of the NCC (-1 = all cores).', min_value=-1, max_value=64,
+        param='matcher.fft_workers')
+    # The calibration that makes the fixes' NEES consistent (bench/calibrate_covariance.py):
+    # with 1.5, published IPM fixes on the validation worlds offroad 107 and 130 have a pooled
+    # NEES mean of 1.8, 93 % inside the 95 % bound.
+    cov_scale: float = setting(
+        1.5, 'Factor on the standard deviations of the softmax covariance, before the '
+        'min_sigma_m floor (calibrated: bench/calibrate_covariance.py).', min_value=0.01,
+        max_value=100.0, param='matcher.cov_scale')
+    # A window gives the precision of the peak *if it is the right one*; competing peaks
+    # elsewhere are the gates' and the integrity supervisor's business, not a wide Gaussian's
+    # (over the whole surface, the covariance of right IPM fixes on the validation world
+    # offroad 107 was about 30 times too large).
+    cov_window_m: float = setting(
+        5.0, 'Half-side of the square around the peak over which the softmax covariance is '
+        'taken (m); 0 = the whole surface.', min_value=0.0, max_value=100.0,
+        param='matcher.cov_window_m')
+    # 0.47, i.e. 0.7 in all with cov_scale 1.5: the network's fixes fused over 20 frames on
+    # the validation worlds offroad 107 and 130 have a pooled NEES mean of 1.5, 97 % inside the
+    # 95 % bound (bench/calibrate_covariance.py).
+    fused_cov_scale: float = setting(
+        0.47, 'A further factor on the standard deviations when the surface was fused over '
+        'frames (fusion_frames > 1): the mean of the surfaces locates the peak better than its '
+        'width says.', min_value=0.01, max_value=100.0, param='matcher.fused_cov_scale')
+
+    def __post_init__(self) -> None:
+        method = str(self.method).lower().removeprefix('tm_')
+        if method not in METHODS:
+            raise ValueError(f'MatcherConfig.method: expected one of {list(METHODS)}, '
+                             f'got {self.method!r}')
+        object.__setattr__(self, 'method', method)  # normalised spelling of a frozen field
+        if self.backend not in BACKENDS:
+            raise ValueError(f'MatcherConfig.backend: expected one of {list(BACKENDS)}, '
+                             f'got {self.backend!r}')
+        _check(self, 'search_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'yaw_search_deg', lambda v: 0 <= v <= 45, 'a number in [0, 45]')
+        _check(self, 'yaw_step_deg', lambda v: 0 < v <= 45, 'a number in (0, 45]')
+        if self.min_score is not None:
+            _check(self, 'min_score', lambda v: -1 <= v <= 1, 'None or a number in [-1, 1]')
+        _check(self, 'min_sharpness', lambda v: v >= 0 and math.isfinite(v),
+               'a non-negative number')
+        _check(self, 'min_peak_ratio', lambda v: v >= 1 and math.isfinite(v), 'a number >= 1')
+        _check(self, 'exclusion_radius_m', lambda v: v > 0 and math.isfinite(v),
+               'a positive number')
+        _check(self, 'max_jump_m', lambda v: v > 0, 'a positive number or inf')
+        _check(self, 'max_mahalanobis_sq', lambda v: v > 0, 'a positive number or inf')
+        _check(self, 'temperature', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'min_sigma_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'cov_window_m', lambda v: v >= 0 and math.isfinite(v),
+               'a non-negative number')
+        _check(self, 'fused_cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
+        _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
+               'a non-negative number')
+        weights = tuple(self.gray_weights) if isinstance(self.gray_weights, (list, tuple)) else ()
+        try:
+            weights = tuple(float(w) for w in weights)
+        except (TypeError, ValueError):
+            weights = ()
+        if not (len(weights) == 3 and all(w >= 0 and math.isfinite(w) for w in weights)
+                and sum(weights) > 0):
+            raise ValueError(f'MatcherConfig.gray_weights: expected three non-negative numbers '
+                             f'(R, G, B) with a positive sum, got {self.gray_weights!r}')
+        total = sum(weights)
+        if abs(total - 1.0) > 1e-9:  # weights that already sum to 1 are kept as written
+            weights = tuple(w / total for w in weights)
+        object.__setattr__(self, 'gray_weights', weights)
+        _check(self, 'map_blur_m', lambda v: 0 <= v <= 50, 'a number in [0, 50]')
+        _check(self, 'fusion_frames', lambda v: 1 <= v <= 1000, 'a number in [1, 1000]')
+        if not isinstance(self.fft_workers, int) or not (self.fft_workers == -1
+                                                         or self.fft_workers >= 1):
+            raise ValueError(f'MatcherConfig.fft_workers: expected -1 or a positive integer, '
+                             f'got {self.fft_workers!r}')
+
+    @property
+    def score_threshold(self) -> float:
+        """The effective ``min_score``."""
+        return DEFAULT_MIN_SCORE[self.method] if self.min_score is None else float(self.min_score)
+
+    @property
+    def yaw_offsets_rad(self) -> np.ndarray:
+        """Candidate heading offsets from the prior's yaw (rad), ascending, 0 included."""
+        k = int(math.floor(self.yaw_search_deg / self.yaw_step_deg + 1e-9))
+        return np.radians(np.arange(-k, k + 1) * self.yaw_step_deg)
+
+    @staticmethod
+    def from_dict(values: dict[str, Any]) -> MatcherConfig:
+        """Build from a plain dict (YAML, ROS parameters); unknown keys raise ``ValueError``."""
+        known = {f.name for f in fields(MatcherConfig)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f'unknown matcher keys {unknown}; expected some of {sorted(known)}')
+        return MatcherConfig(**values)
+
+
+def _check(cfg: Any, name: str, ok: Any, expected: str) -> None:
+    value = getattr(cfg, name)
+    try:
+        good = bool(ok(float(value)))
+    except (TypeError, ValueError):
+        good = False
+    if not good:
+        raise ValueError(f'{type(cfg).__name__}.{name}: expected {expected}, got {value!r}')
