@@ -121,6 +121,37 @@ def test_params_file_keyed_for_another_node_names_the_node(world: dict[str, Any]
     assert 'Traceback' not in log and len(log.strip().splitlines()) == 1, log
 
 
+def test_grouped_parameters_read_nested_from_a_params_file_reach_the_core(
+        world: dict[str, Any], tmp_path: Path) -> None:
+    """``filter:`` / ``supervisor:`` / ``matcher:`` sections, as rcl parses them, are the
+    dotted parameters (``ros2 param get /localizer filter.robust``); a bad one stops start-up
+    with one line naming it."""
+    params = tmp_path / 'grouped.yaml'
+    paths = ''.join(f"    {k}: '{v}'\n" for k, v in _paths(world).items())
+    params.write_text('/**:\n  ros__parameters:\n' + paths + "    filter:\n      robust: cauchy\n"
+                      '    supervisor:\n      confirm_fixes: 3\n'
+                      '    matcher:\n      cov_scale: 2.0\n')
+    node = start_node(tmp_path, params_file=params)
+    peer = Peer()
+    try:
+        names = ['filter.robust', 'supervisor.confirm_fixes', 'matcher.cov_scale']
+        got = _call(peer, GetParameters, '/localizer/get_parameters',
+                    GetParameters.Request(names=names)).values
+        assert (got[0].string_value, got[1].integer_value, got[2].double_value) == \
+            ('cauchy', 3, 2.0), _log(tmp_path)
+    finally:
+        peer.close()
+        stop_node(node)
+    params.write_text(params.read_text().replace('confirm_fixes: 3', 'confirm_fixes: 0'))
+    bad = tmp_path / 'bad'
+    bad.mkdir()
+    node = start_node(bad, params_file=params)
+    assert node.wait(timeout=60) == 2
+    log = _log(bad)
+    assert 'parameter supervisor.confirm_fixes: must be >= 1' in log, log
+    assert len(log.strip().splitlines()) == 1, log
+
+
 def test_set_parameters_refuses_bad_and_read_only_values_and_applies_a_live_gate(
         world: dict[str, Any], tmp_path: Path) -> None:
     node = start_node(tmp_path, **_paths(world))
