@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-from pathlib import Path
 import sys
 import threading
 import time
@@ -32,6 +31,7 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float32
 
+from bevrender_ros.diagnostics import status_report
 from bevrender_ros.errors import BevrenderError
 from bevrender_ros.frames import Frame, FrameAssembler
 from bevrender_ros.geometry import SE2
@@ -41,7 +41,8 @@ from bevrender_ros.maps import MapError
 from bevrender_ros.input_guard import (check_image_header, checked_covariance6,
                                        checked_initialpose, checked_pose, checked_stamp,
                                        EntryGuard, finite_pose, InputLimits, SpeedGate)
-from bevrender_ros.runtime import configure_process
+from bevrender_ros.runtime import (configure_process, one_line, params_file_problem,
+                                   shut_down_quietly)
 from bevrender_ros.params import (apply_changes, ConfigError, default_for, DRIVERS, NodeSettings,
                                   PARAMS, ParamSpec, settings_from_values, SPECS)
 from bevrender_ros.pipeline import (build_localizer, Counters, covariance6, FrameMailbox,
@@ -484,65 +485,15 @@ class LocalizerNode(Node):
                                     f'{result.stamp_ns * 1e-9:.3f} s [outputs_non_finite]')
 
     def _publish_diagnostics(self) -> None:
-        c = self.counters
+        odom_topic = self.resolve_topic_name(self.settings['odom_topic'])
+        report = status_report(self.counters, self.assembler, self.input_clock,
+                               self.localizer, odom_topic)
         status = DiagnosticStatus()
         status.name = f'{self.get_fully_qualified_name()}: localization'
         status.hardware_id = 'bevrender_ros'
-        lat = sorted(c.latency_ms)
-        if self.assembler.odom.newest_stamp_ns is None:
-            odom = self.resolve_topic_name(self.settings['odom_topic'])
-            status.level, status.message = status.WARN, f'waiting for VIO on {odom}'
-        elif not self.localizer.initialized:
-            status.level, status.message = status.WARN, 'waiting for an initial pose'
-        elif c.dropped_vio_stale and c.frames_processed == 0:
-            status.level, status.message = status.WARN, 'VIO stale'
-        else:
-            # The integrity state (bevrender_ros.integrity): localizing / degraded / lost.
-            state = self.localizer.state
-            status.level = {'localizing': status.OK, 'degraded': status.WARN}.get(
-                state, status.ERROR)
-            status.message = (state if state == 'localizing'
-                              else f'{state}: {self.localizer.state_reason}')
-        sync = self.assembler.sync
-        values = {
-            # Inputs: images_received = 3 * frames_synchronised + dropped_unsynchronised +
-            # images_queued; frames_synchronised = frames_received + dropped_no_odom +
-            # frames_waiting_for_vio; frames_received = frames_processed + dropped_*.
-            'images_received': sync.stats.received,
-            'frames_synchronised': sync.stats.matched_sets,
-            'images_queued': sync.queued,
-            'frames_waiting_for_vio': self.assembler.pending,
-            'frames_received': c.frames_received, 'frames_processed': c.frames_processed,
-            'dropped_busy': c.dropped_busy, 'dropped_decode': c.dropped_decode,
-            'dropped_not_initialized': c.dropped_not_initialized,
-            'dropped_vio_stale': c.dropped_vio_stale, 'dropped_error': c.dropped_error,
-            'dropped_reset': c.dropped_reset, 'dropped_stale': c.dropped_stale,
-            'dropped_unsynchronised': self.assembler.sync.stats.dropped_unmatched,
-            'dropped_no_odom': self.assembler.stats.dropped_no_odom,
-            'bad_odometry': c.bad_odom, 'fixes_published': c.fixes,
-            'fixes_rejected': c.rejected, 'resets': c.resets,
-            'bev_images_published': c.bev_images,
-            'last_score': f'{c.last_score:.3f}',
-            'latency_ms_median': f'{lat[len(lat) // 2]:.1f}' if lat else 'n/a',
-            'rejection_reasons': ', '.join(f'{k}: {v}' for k, v in c.reasons.items()),
-            # Hostile input and stray stamps (input_guard, time_policy).
-            'messages_held_off_clock': self.input_clock.held,
-            'clock_jumps_forward': c.clock_jumps_forward,
-            'images_rejected': c.images_rejected,
-            'odometry_out_of_order': self.assembler.stats.odom_rejected,
-            'odometry_out_of_bounds': c.odometry_out_of_bounds,
-            'odometry_too_fast': c.odometry_too_fast,
-            'odometry_bad_covariance': c.odometry_bad_covariance,
-            'vio_jumps': c.vio_jumps, 'initialpose_rejected': c.initialpose_rejected,
-            'outputs_non_finite': c.outputs_non_finite,
-            'callback_errors': c.callback_errors,
-            'callback_error_sources': ', '.join(
-                f'{k}: {v}' for k, v in c.callback_error_sources.items()),
-            'last_reset': c.last_reset,
-            # Integrity: state, reason, fixes fused / gated / inconsistent, re-acquisitions.
-            **self.localizer.diagnostics(),
-        }
-        status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        status.level = {'OK': status.OK, 'WARN': status.WARN}.get(report.level, status.ERROR)
+        status.message = report.message
+        status.values = [KeyValue(key=k, value=v) for k, v in report.values.items()]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]
@@ -605,52 +556,6 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         shut_down_quietly([node.shutdown, node.destroy_node, rclpy.try_shutdown])
     return 0
-
-
-def params_file_problem(argv: list[str]) -> str | None:
-    """What is wrong with a ``--params-file`` of ``argv`` (missing, unreadable, not YAML), or
-    None: said in one line before rcl parses it (rcl would log its own error first)."""
-    import yaml
-    for i, arg in enumerate(argv[:-1]):
-        if arg != '--params-file':
-            continue
-        path = Path(argv[i + 1])
-        if not path.is_file():
-            return f'params file {path} does not exist'
-        try:
-            yaml.safe_load(path.read_text())
-        except OSError as exc:
-            return f'params file {path} cannot be read ({exc.strerror})'
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, 'problem_mark', None)
-            where = f' at line {mark.line + 1}' if mark is not None else ''
-            return f'params file {path} is not valid YAML{where}: {getattr(exc, "problem", exc)}'
-    return None
-
-
-def one_line(exc: BaseException) -> str:
-    """An exception as one line: its type and the first line of its message."""
-    text = str(exc).strip().splitlines()
-    return f'{type(exc).__name__}: {text[0] if text else ""}'.rstrip(': ')
-
-
-def shut_down_quietly(steps: list[Any]) -> None:
-    """Run the shutdown steps to the end, whatever signals come in.
-
-    ``ros2 launch`` forwards Ctrl-C to the node, and the terminal sends it too: the second
-    SIGINT lands here. It is ignored from now on (each step is short: the worker joins within
-    5 s), so no KeyboardInterrupt traceback is printed from the cleanup.
-    """
-    import signal
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for step in steps:
-        try:
-            step()
-        except KeyboardInterrupt:
-            pass
-        except Exception as exc:  # noqa: BLE001 - shutting down anyway: one line, go on
-            print(f'localizer: during shutdown: {one_line(exc)}', file=sys.stderr)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # rclpy may have restored its handler
 
 
 if __name__ == '__main__':

@@ -1,4 +1,5 @@
-"""Process-wide settings of the node and the ``bevrender`` command, made once at start-up.
+"""The process around the node and the ``bevrender`` command: settings made once at start-up,
+the checks before rcl starts, and a shutdown that survives a second Ctrl-C.
 
 :func:`configure_process` must run before ``torch`` is imported.
 
@@ -22,6 +23,12 @@ from __future__ import annotations
 
 import ctypes
 import os
+from pathlib import Path
+import signal
+import sys
+from typing import Any
+
+import yaml
 
 #: ``mallopt`` parameters (glibc ``malloc.h``).
 _M_TRIM_THRESHOLD = -1
@@ -46,3 +53,47 @@ def keep_freed_memory() -> bool:
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
                 and mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+
+
+def params_file_problem(argv: list[str]) -> str | None:
+    """What is wrong with a ``--params-file`` of ``argv`` (missing, unreadable, not YAML), or
+    None: said in one line before rcl parses it (rcl would log its own error first)."""
+    for i, arg in enumerate(argv[:-1]):
+        if arg != '--params-file':
+            continue
+        path = Path(argv[i + 1])
+        if not path.is_file():
+            return f'params file {path} does not exist'
+        try:
+            yaml.safe_load(path.read_text())
+        except OSError as exc:
+            return f'params file {path} cannot be read ({exc.strerror})'
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, 'problem_mark', None)
+            where = f' at line {mark.line + 1}' if mark is not None else ''
+            return f'params file {path} is not valid YAML{where}: {getattr(exc, "problem", exc)}'
+    return None
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line: its type and the first line of its message."""
+    text = str(exc).strip().splitlines()
+    return f'{type(exc).__name__}: {text[0] if text else ""}'.rstrip(': ')
+
+
+def shut_down_quietly(steps: list[Any]) -> None:
+    """Run the shutdown steps to the end, whatever signals come in.
+
+    ``ros2 launch`` forwards Ctrl-C to the node, and the terminal sends it too: the second
+    SIGINT lands here. It is ignored from now on (each step is short: the worker joins within
+    5 s), so no KeyboardInterrupt traceback is printed from the cleanup.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for step in steps:
+        try:
+            step()
+        except KeyboardInterrupt:
+            pass
+        except Exception as exc:  # noqa: BLE001 - shutting down anyway: one line, go on
+            print(f'localizer: during shutdown: {one_line(exc)}', file=sys.stderr)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # rclpy may have restored its handler
