@@ -56,6 +56,19 @@ def _diag(peer: Peer) -> dict[str, str]:
     return localizer_status(peer.received.get('/diagnostics', []))
 
 
+#: The frame-level outcomes besides frames_processed (pipeline.Counters).
+FRAME_DROPS = ('dropped_busy', 'dropped_decode', 'dropped_not_initialized', 'dropped_vio_stale',
+               'dropped_error', 'dropped_reset')
+
+
+def _worked_off(diag: dict[str, str]) -> bool:
+    """Every frame received so far was processed or dropped (none waits in the queue)."""
+    if not diag:
+        return False
+    handled = int(diag['frames_processed']) + sum(int(diag[k]) for k in FRAME_DROPS)
+    return handled >= int(diag['frames_received'])
+
+
 def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev: bool = False,
          transform: Any = None, passes: int = 1, initialpose: bool = True,
          executable: Path | None = None, params_file: Path | None = None,
@@ -82,7 +95,11 @@ def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev
                 pub.publish(initialpose_msg(world['truth'].lookup(first), first))
                 peer.spin(0.3)
             play(peer, world['messages'], rate, transform)
-        peer.spin(2.5)  # let the last frame be processed and diagnostics arrive
+        # Let the worker work off queued frames (slow on a loaded machine), then one more
+        # diagnostics period so that the last outputs and counts have arrived.
+        peer.spin(1.5)
+        peer.spin_until(lambda: _worked_off(_diag(peer)), 60.0)
+        peer.spin(1.5)
         diag = _diag(peer)
         alive = node.poll()
     except BaseException:
