@@ -1,10 +1,10 @@
 """Map size: node memory, start-up and per-frame cost with 1, 4 and 10 km maps (issue 17).
 
-Builds, tile by tile (bounded memory, :func:`bevrender_ros.maps.write_geotiff_tiles`), square
-maps of ``--sizes-km`` around the 700 m map of a simulated world: the world's own map pixels
-at the centre (so the node localizes on them exactly as on the world's map) inside a
-*synthetic* texture (per 256 px tile, 6 x 6 flat blocks of random colour: cheap to make and
-to compress; it only has to exist, the drive never leaves the world's part). The largest size is
+Builds, tile by tile (bounded memory, :func:`bevrender_ros.map_writers.write_geotiff_tiles`),
+square maps of ``--sizes-km`` around the 700 m map of a simulated world: the world's own map
+pixels at the centre (so the node localizes on them exactly as on the world's map) inside a
+*synthetic* texture (per 256 px tile, 6 x 6 flat blocks of random colour: cheap to make and to
+compress; it only has to exist, the drive never leaves the world's part). The largest size is
 also written as a folder of GeoTIFF tiles (``--folder-tile-m``) with identical pixels.
 
 Then it starts the real node (the ``localizer`` console script, its own process, IPM renderer
@@ -43,7 +43,8 @@ if str(ROOT) not in sys.path:
 
 from bench.bench_node import (proc_memory_mb, run_rate, select_messages,  # noqa: E402
                               write_record)
-from bevrender_ros.maps import GeoMap, load_map, write_geotiff_tiles  # noqa: E402
+from bevrender_ros.map_writers import write_geotiff_tiles  # noqa: E402
+from bevrender_ros.maps import GeoMap, load_map  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
 from bevrender_ros.world_folder import WorldFolder  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""Georeferenced aerial maps: loading, saving, pixel <-> map transforms and THE crop function.
+"""Georeferenced aerial maps: loading, pixel <-> map transforms and THE crop function.
 
 A :class:`GeoMap` is a north-up RGB orthophoto in a projected, metric CRS (e.g. UTM). The
 ``map`` frame of the package is a local ENU frame whose origin is ``origin_utm`` (easting,
@@ -29,7 +29,8 @@ Supported sources (:func:`load_map`):
       origin_utm: [589000.0, 4476300.0]   # optional; default: south-west corner
 
 ``load_map(..., resolution=r)`` resamples a file source to ``r`` m/px on read (the node asks
-for the BEV's resolution, so the matcher always works at it).
+for the BEV's resolution, so the matcher always works at it). Writing maps (GeoTIFF, tile
+folders, PNG/JPG + YAML) is :mod:`bevrender_ros.map_writers`.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import cv2
 import numpy as np
@@ -50,24 +51,13 @@ from bevrender_ros.map_sources import (block_all, block_mean, check_projected_cr
                                        DecimatedRaster, DEFAULT_CACHE_TILES,
                                        DEFAULT_MAX_PIXELS, DerivedRaster, erode_valid,
                                        FileMosaic, MapReadError, read_header,
-                                       TILE_PX, WindowedRaster)
+                                       WindowedRaster)
 
 #: Suffixes of the files of a tile folder.
 TILE_SUFFIXES = ('.tif', '.tiff')
 
-# GeoTIFF tag and key numbers (GeoTIFF 1.1 specification), for writing.
-_TAG_PIXEL_SCALE = 33550
-_TAG_TIEPOINT = 33922
-_TAG_GEOKEYS = 34735
-_KEY_MODEL_TYPE = 1024
-_KEY_RASTER_TYPE = 1025
-_KEY_PROJECTED_CRS = 3072
-_MODEL_TYPE_PROJECTED = 1
-_RASTER_PIXEL_IS_AREA = 1
-
 __all__ = ['crop_heading_up', 'DEFAULT_MAX_PIXELS', 'GeoMap', 'load_map', 'MapError',
-           'MapReadError', 'matching_map', 'save_geotiff', 'save_image_yaml', 'split_into_tiles',
-           'write_geotiff_tiles']
+           'MapReadError', 'matching_map']
 
 
 @dataclass(frozen=True, eq=False)
@@ -418,110 +408,3 @@ def _load_image_yaml(path: Path, origin_utm: tuple[float, float] | None,
         raise MapError(f'{path}: bad resolution/corner_utm/origin_utm ({exc})') from None
     return GeoMap.create(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), resolution, corner,
                          str(meta['crs']), origin, str(path))
-
-
-# --- saving ------------------------------------------------------------------------------------
-#: ``tile_fn(v0, v1, u0, u1)`` -> ``(v1 - v0, u1 - u0, 3)`` uint8 RGB of those pixels.
-TileFn = Callable[[int, int, int, int], np.ndarray]
-
-
-def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: TileFn,
-                        resolution: float, corner_utm: tuple[float, float], crs: str,
-                        tile_px: int = TILE_PX, nodata: int | None = None,
-                        predictor: bool = False, level: int = 6) -> None:
-    """Write a tiled, deflate-compressed GeoTIFF one tile at a time (bounded memory).
-
-    ``tile_fn`` is called once per ``tile_px`` tile, row by row (edge tiles are smaller).
-    BigTIFF is used when the pixels exceed 4 GB. ``crs`` must have an EPSG code. ``nodata``: a
-    value GDAL reads as invalid (GDAL_NODATA tag). ``predictor``: horizontal differencing
-    (TIFF predictor 2; smaller files of smooth images); ``level``: deflate level 1-9.
-    """
-    import tifffile
-    if tile_px % 16:
-        raise ValueError(f'GeoTIFF tiles must be a multiple of 16 px, got {tile_px}')
-    epsg = _epsg_code(crs)
-    scale = (float(resolution), float(resolution), 0.0)
-    tie = (0.0, 0.0, 0.0, float(corner_utm[0]), float(corner_utm[1]), 0.0)
-    geokeys = (1, 1, 0, 3,
-               _KEY_MODEL_TYPE, 0, 1, _MODEL_TYPE_PROJECTED,
-               _KEY_RASTER_TYPE, 0, 1, _RASTER_PIXEL_IS_AREA,
-               _KEY_PROJECTED_CRS, 0, 1, epsg)
-    extratags: list[tuple[int, str, int, Any, bool]] = [
-        (_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
-        (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
-    if nodata is not None:
-        extratags.append((42113, 's', 0, str(int(nodata)), True))  # GDAL_NODATA
-
-    def tiles() -> Iterator[np.ndarray]:
-        for v0 in range(0, height, tile_px):
-            for u0 in range(0, width, tile_px):
-                v1, u1 = min(height, v0 + tile_px), min(width, u0 + tile_px)
-                part = np.asarray(tile_fn(v0, v1, u0, u1))
-                if part.shape != (v1 - v0, u1 - u0, 3) or part.dtype != np.uint8:
-                    raise ValueError(f'tile_fn returned {part.dtype} {part.shape} for rows '
-                                     f'{v0}:{v1}, columns {u0}:{u1}')
-                full = np.zeros((tile_px, tile_px, 3), np.uint8)
-                full[:v1 - v0, :u1 - u0] = part
-                yield full
-
-    big = height * width * 3 > 2 ** 32 - 2 ** 25
-    tifffile.imwrite(path, tiles(), shape=(height, width, 3), dtype=np.uint8, photometric='rgb',
-                     tile=(tile_px, tile_px), compression='zlib', bigtiff=big,
-                     compressionargs={'level': int(level)}, predictor=bool(predictor),
-                     extratags=extratags)
-
-
-def _epsg_code(crs: str) -> int:
-    """The EPSG code of ``crs`` (``'EPSG:n'`` or WKT that names one); MapError otherwise."""
-    import pyproj
-    code = pyproj.CRS.from_user_input(crs).to_epsg()
-    if code is None:
-        raise MapError(f'writing a GeoTIFF needs a CRS with an EPSG code, got {crs[:80]!r}')
-    return int(code)
-
-
-def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
-    """Write the map as a tiled, deflate-compressed GeoTIFF (GDAL and :func:`load_map` read it),
-    tile by tile from its pixels (BigTIFF beyond 4 GB)."""
-    image = geo_map.image
-
-    def part(v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
-        return np.asarray(image[v0:v1, u0:u1])
-
-    write_geotiff_tiles(path, geo_map.height_px, geo_map.width_px, part, geo_map.resolution,
-                        geo_map.corner_utm, geo_map.crs)
-
-
-def split_into_tiles(geo_map: GeoMap, folder: str | Path, tile_m: float) -> list[Path]:
-    """Write the map as a folder of GeoTIFF tiles of ``tile_m`` metres (a mosaic
-    :func:`load_map` reads as one map; edge tiles are smaller). Returns the files."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    n = max(1, int(round(tile_m / geo_map.resolution)))
-    files = []
-    for v0 in range(0, geo_map.height_px, n):
-        for u0 in range(0, geo_map.width_px, n):
-            v1, u1 = min(geo_map.height_px, v0 + n), min(geo_map.width_px, u0 + n)
-            corner = (geo_map.corner_utm[0] + u0 * geo_map.resolution,
-                      geo_map.corner_utm[1] - v0 * geo_map.resolution)
-            out = folder / f'tile_r{v0 // n:03d}_c{u0 // n:03d}.tif'
-
-            def part(a0: int, a1: int, b0: int, b1: int, v0: int = v0, u0: int = u0
-                     ) -> np.ndarray:
-                return np.asarray(geo_map.image[v0 + a0:v0 + a1, u0 + b0:u0 + b1])
-
-            write_geotiff_tiles(out, v1 - v0, u1 - u0, part, geo_map.resolution, corner,
-                                geo_map.crs)
-            files.append(out)
-    return files
-
-
-def save_image_yaml(yaml_path: str | Path, geo_map: GeoMap, image_name: str = 'map.png') -> None:
-    """Write the map as PNG (or JPG by extension) + YAML sidecar."""
-    yaml_path = Path(yaml_path)
-    cv2.imwrite(str(yaml_path.parent / image_name),
-                cv2.cvtColor(np.asarray(geo_map.image), cv2.COLOR_RGB2BGR))
-    yaml_path.write_text(yaml.safe_dump({
-        'image': image_name, 'resolution': geo_map.resolution,
-        'corner_utm': list(geo_map.corner_utm), 'crs': geo_map.crs,
-        'origin_utm': list(geo_map.origin_utm)}, sort_keys=False))

@@ -20,7 +20,8 @@ import cv2
 import numpy as np
 import pytest
 
-from bevrender_ros.maps import GeoMap, load_map, MapError, save_geotiff, save_image_yaml
+from bevrender_ros.map_writers import save_geotiff, save_image_yaml
+from bevrender_ros.maps import GeoMap, load_map, MapError
 
 torch = pytest.importorskip('torch')
 

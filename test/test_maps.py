@@ -11,9 +11,10 @@ import pytest
 import tifffile
 
 from bevrender_ros.geometry import SE2
+from bevrender_ros.map_writers import (save_geotiff, save_image_yaml, split_into_tiles,
+                                       write_geotiff_tiles)
 from bevrender_ros.maps import (crop_heading_up, decimated_map, GeoMap, load_map, MapError,
-                                matching_map, save_geotiff, save_image_yaml, split_into_tiles,
-                                write_geotiff_tiles)
+                                matching_map)
 from test.conftest import textured_image
 
 

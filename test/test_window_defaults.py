@@ -14,7 +14,7 @@ import pytest
 
 from bevrender_ros import cli
 from bevrender_ros.calibration import save_cameras
-from bevrender_ros.maps import save_geotiff
+from bevrender_ros.map_writers import save_geotiff
 from bevrender_ros.params import settings_from_values, SPECS
 from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.renderers import make_renderer

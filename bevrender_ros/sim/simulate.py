@@ -32,7 +32,8 @@ import yaml
 from bevrender_ros.calibration import save_cameras
 from bevrender_ros.errors import SimError
 from bevrender_ros.geometry import camera_mount, PinholeCamera, rotation_from_rpy, se3
-from bevrender_ros.maps import GeoMap, load_map, MapError, save_geotiff
+from bevrender_ros.map_writers import save_geotiff
+from bevrender_ros.maps import GeoMap, load_map, MapError
 from bevrender_ros.sim import bagwriter as bw
 from bevrender_ros.sim import world as sim_world
 from bevrender_ros.sim.appearance import draw_appearance, ground_texture

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-from bevrender_ros.maps import GeoMap, load_map, save_image_yaml
+from bevrender_ros.map_writers import save_image_yaml
+from bevrender_ros.maps import GeoMap, load_map
 from bevrender_ros.sim import cli as sim_cli
 
 

@@ -86,7 +86,8 @@ def test_a_changed_package_is_refused(tmp_path):
 
 
 def test_a_folder_of_orthophotos_becomes_worlds_with_3d_trees(tmp_path, capsys):
-    from bevrender_ros.maps import GeoMap, save_geotiff
+    from bevrender_ros.map_writers import save_geotiff
+    from bevrender_ros.maps import GeoMap
     image, _, _, _ = synthetic_orthophoto(seed=1, size_m=110.0)
     folder = tmp_path / 'orthos'
     folder.mkdir()
