@@ -43,8 +43,9 @@ if str(ROOT) not in sys.path:
 
 from bench.bench_node import (proc_memory_mb, run_rate, select_messages,  # noqa: E402
                               write_record)
+from bevrender_ros.map_loading import load_map  # noqa: E402
 from bevrender_ros.map_writers import write_geotiff_tiles  # noqa: E402
-from bevrender_ros.maps import GeoMap, load_map  # noqa: E402
+from bevrender_ros.maps import GeoMap  # noqa: E402
 from bevrender_ros.provenance import provenance  # noqa: E402
 from bevrender_ros.world_folder import WorldFolder  # noqa: E402
 

@@ -74,7 +74,8 @@ from bevrender_ros.errors import BevrenderError  # noqa: E402
 from bevrender_ros.frames import Frame  # noqa: E402
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2  # noqa: E402
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer  # noqa: E402
-from bevrender_ros.maps import crop_heading_up, GeoMap, load_map  # noqa: E402
+from bevrender_ros.map_loading import load_map  # noqa: E402
+from bevrender_ros.maps import crop_heading_up, GeoMap  # noqa: E402
 from bevrender_ros.params import (NETWORK_MATCHING, NodeSettings,  # noqa: E402
                                   settings_from_values)
 from bevrender_ros.provenance import provenance  # noqa: E402

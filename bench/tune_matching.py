@@ -32,7 +32,7 @@ import time
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.images import LUMA_WEIGHTS
-from bevrender_ros.maps import load_map
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.provenance import provenance
 from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.runtime import configure_process

@@ -21,7 +21,8 @@ import numpy as np
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
-from bevrender_ros.maps import crop_heading_up, load_map
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import crop_heading_up
 from bevrender_ros.world_folder import WorldFolder
 
 NS = 1_000_000_000

@@ -1,6 +1,6 @@
 """Writing maps: tiled GeoTIFFs (bounded memory), folders of GeoTIFF tiles, PNG/JPG + YAML.
 
-Everything written here is read back by :func:`bevrender_ros.maps.load_map` with the
+Everything written here is read back by :func:`bevrender_ros.map_loading.load_map` with the
 same georeference. Conventions are :class:`~bevrender_ros.maps.GeoMap`'s: pixels ``(H, W, 3)``
 uint8 RGB, row 0 = north, square pixels of ``resolution`` metres; ``corner_utm`` = (easting,
 northing) of the raster's north-west corner in a projected, metric CRS. GeoTIFFs carry it as
@@ -19,8 +19,8 @@ import numpy as np
 import yaml
 
 from bevrender_ros.errors import MapError
-from bevrender_ros.maps import GeoMap
 from bevrender_ros.map_sources import TILE_PX
+from bevrender_ros.maps import GeoMap
 
 # GeoTIFF tag and key numbers (GeoTIFF 1.1 specification).
 _TAG_PIXEL_SCALE = 33550
@@ -95,7 +95,7 @@ def _epsg_code(crs: str) -> int:
 
 def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
     """Write the map as a tiled, deflate-compressed GeoTIFF (GDAL and
-    :func:`~bevrender_ros.maps.load_map` read it), tile by tile from its pixels (BigTIFF
+    :func:`~bevrender_ros.map_loading.load_map` read it), tile by tile from its pixels (BigTIFF
     beyond 4 GB)."""
     image = geo_map.image
 
@@ -108,7 +108,7 @@ def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
 
 def split_into_tiles(geo_map: GeoMap, folder: str | Path, tile_m: float) -> list[Path]:
     """Write the map as a folder of GeoTIFF tiles of ``tile_m`` metres (a mosaic
-    :func:`~bevrender_ros.maps.load_map` reads as one map; edge tiles are smaller). Returns
+    :func:`~bevrender_ros.map_loading.load_map` reads as one map; edge tiles are smaller). Returns
     the files."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

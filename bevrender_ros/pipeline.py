@@ -17,7 +17,7 @@ from bevrender_ros.calibration import load_cameras
 from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import PinholeCamera, quaternion_from_yaw, SE2
 from bevrender_ros.localizer import Localizer
-from bevrender_ros.maps import load_map
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.params import NodeSettings
 from bevrender_ros.paths import resolve_resource
 from bevrender_ros.renderers import make_renderer

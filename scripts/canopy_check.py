@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bevrender_ros.maps import load_map
+    from bevrender_ros.map_loading import load_map
     from bevrender_ros.sim.canopy import detect_vegetation
     from bevrender_ros.sim.orthophotos import DEFAULT_DIR, image_entry, load_sources
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])

@@ -26,8 +26,9 @@ from bevrender_ros.images import (decode_any, decode_compressed, decode_image, I
                                   jpeg_bytes, MAX_PIXELS)
 from bevrender_ros.ipm import IpmRenderer
 from bevrender_ros.localizer import Localizer
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.map_writers import save_geotiff, save_image_yaml
-from bevrender_ros.maps import GeoMap, load_map, MapError
+from bevrender_ros.maps import GeoMap, MapError
 from bevrender_ros.messages import MessageError, pose_to_se2
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
 from bevrender_ros.sync import ApproximateSync, PoseBuffer

@@ -11,7 +11,7 @@ from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, Localizer
-from bevrender_ros.maps import load_map
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.recording import read_truth
 from bevrender_ros.registration import MatcherConfig
 from bevrender_ros.renderers import make_renderer

@@ -20,8 +20,9 @@ import cv2
 import numpy as np
 import pytest
 
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.map_writers import save_geotiff, save_image_yaml
-from bevrender_ros.maps import GeoMap, load_map, MapError
+from bevrender_ros.maps import GeoMap, MapError
 
 torch = pytest.importorskip('torch')
 

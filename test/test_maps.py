@@ -11,10 +11,10 @@ import pytest
 import tifffile
 
 from bevrender_ros.geometry import SE2
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.map_writers import (save_geotiff, save_image_yaml, split_into_tiles,
                                        write_geotiff_tiles)
-from bevrender_ros.maps import (crop_heading_up, decimated_map, GeoMap, load_map, MapError,
-                                matching_map)
+from bevrender_ros.maps import crop_heading_up, decimated_map, GeoMap, MapError, matching_map
 from test.conftest import textured_image
 
 
@@ -406,7 +406,7 @@ def test_tiled_writer_asks_for_one_tile_at_a_time(tmp_path: Path) -> None:
 
 
 def test_a_damaged_tile_is_a_read_error_not_outside_the_map(tmp_path: Path) -> None:
-    from bevrender_ros.maps import MapReadError
+    from bevrender_ros.errors import MapReadError
     m = textured_map(600, 600)
     save_geotiff(tmp_path / 'm.tif', m)
     with tifffile.TiffFile(tmp_path / 'm.tif') as tif:

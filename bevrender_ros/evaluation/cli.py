@@ -11,7 +11,7 @@ from typing import Any
 from bevrender_ros.errors import BevrenderError
 from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
                                              node_settings_for)
-from bevrender_ros.maps import load_map
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.params import NETWORK_MATCHING, SPECS
 from bevrender_ros.paths import resource_arg
 from bevrender_ros.provenance import provenance

@@ -21,7 +21,8 @@ from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, FrameResult, Localizer
-from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import GeoMap
 from bevrender_ros.params import NodeSettings, settings_from_values
 from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics

@@ -32,15 +32,16 @@ import yaml
 from bevrender_ros.calibration import save_cameras
 from bevrender_ros.errors import SimError
 from bevrender_ros.geometry import camera_mount, PinholeCamera, rotation_from_rpy, se3
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.map_writers import save_geotiff
-from bevrender_ros.maps import GeoMap, load_map, MapError
+from bevrender_ros.maps import GeoMap, MapError
 from bevrender_ros.sim import bagwriter as bw
 from bevrender_ros.sim import world as sim_world
+from bevrender_ros.sim import styles
 from bevrender_ros.sim.appearance import draw_appearance, ground_texture
 from bevrender_ros.sim.canopy import detect_vegetation
 from bevrender_ros.sim.noise import noise_1d
 from bevrender_ros.sim.presets import get_preset, Preset, RigParams, STYLED_PRESETS
-from bevrender_ros.sim import styles
 from bevrender_ros.sim.render import Renderer
 from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
 from bevrender_ros.sim.vio import simulate_vio

@@ -34,7 +34,8 @@ import numpy as np
 from bevrender_ros.calibration import cameras_to_dict, load_cameras
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import decode_any
-from bevrender_ros.maps import crop_heading_up, load_map, MapError
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import crop_heading_up, MapError
 from bevrender_ros.model.preprocess import resize_view
 from bevrender_ros.recording import read_frames, RecordingError, RecordingTopics
 from bevrender_ros.training.truth import read_truth_any

@@ -20,7 +20,8 @@ import numpy as np
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.geometry import SE2
-from bevrender_ros.maps import crop_heading_up, load_map
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import crop_heading_up
 from bevrender_ros.model.renderer import ModelRenderer
 from bevrender_ros.training.cache import build_cache, SequenceSource
 from bevrender_ros.world_folder import WorldFolder

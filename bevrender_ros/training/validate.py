@@ -24,7 +24,8 @@ from torch import nn
 
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import LUMA_WEIGHTS
-from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import GeoMap
 from bevrender_ros.model.renderer import ModelRenderer
 from bevrender_ros.registration import MapMatcher, MatcherConfig
 from bevrender_ros.training.augment import normalize_uint8

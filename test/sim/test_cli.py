@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.map_writers import save_image_yaml
-from bevrender_ros.maps import GeoMap, load_map
+from bevrender_ros.maps import GeoMap
 from bevrender_ros.sim import cli as sim_cli
 
 

@@ -16,7 +16,8 @@ from simtest_utils import image_array, read_bag, stamp_ns
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.geometry import BevGeometry, interpolate_se2, SE2, yaw_from_quaternion
 from bevrender_ros.ipm import IpmRenderer
-from bevrender_ros.maps import crop_heading_up, load_map
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import crop_heading_up
 
 
 def _ncc(a: np.ndarray, b: np.ndarray, valid: np.ndarray) -> float:

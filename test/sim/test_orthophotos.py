@@ -14,7 +14,7 @@ import yaml
 
 from test_canopy import RES, synthetic_orthophoto
 
-from bevrender_ros.maps import load_map
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.sim import orthophotos as op
 from bevrender_ros.training.config import ConfigError
 

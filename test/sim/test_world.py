@@ -10,7 +10,7 @@ import pyproj
 from simtest_utils import stamp_ns
 import yaml
 
-from bevrender_ros.maps import load_map
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.sim.presets import get_preset, PRESETS
 
 

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from bevrender_ros.geometry import SE2
-from bevrender_ros.maps import crop_heading_up, load_map
+from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import crop_heading_up
 from bevrender_ros.recording import read_truth, RecordingError
 from bevrender_ros.training.cache import build_cache, SequenceSource
 from bevrender_ros.training.dataset import (GUARD, SampleConfig, split_frames, TRAIN, VAL,
