@@ -32,9 +32,10 @@ import cv2
 import yaml
 
 from bevrender_ros.errors import MapError
-from bevrender_ros.map_sources import (DEFAULT_CACHE_TILES, DEFAULT_MAX_PIXELS, FileMosaic,
-                                       read_header)
+from bevrender_ros.map_mosaic import FileMosaic
 from bevrender_ros.maps import GeoMap
+from bevrender_ros.raster_headers import read_header
+from bevrender_ros.windowed_raster import DEFAULT_CACHE_TILES, DEFAULT_MAX_PIXELS
 
 #: Suffixes of the files of a tile folder.
 TILE_SUFFIXES = ('.tif', '.tiff')
@@ -49,7 +50,7 @@ def load_map(path: str | Path, *, origin_utm: tuple[float, float] | None = None,
 
     GeoTIFF, VRT and tile folders are read window by window: only their headers are read
     here, pixels when a crop needs them (through an LRU cache of ``cache_tiles`` tiles of
-    :data:`~bevrender_ros.map_sources.TILE_PX` px). A PNG/JPG is decoded into memory.
+    :data:`~bevrender_ros.windowed_raster.TILE_PX` px). A PNG/JPG is decoded into memory.
 
     Args:
         path: ``*.tif``/``*.tiff``/``*.vrt``, a folder of ``*.tif`` tiles (one CRS; a mosaic

@@ -19,8 +19,8 @@ import numpy as np
 import yaml
 
 from bevrender_ros.errors import MapError
-from bevrender_ros.map_sources import TILE_PX
 from bevrender_ros.maps import GeoMap
+from bevrender_ros.windowed_raster import TILE_PX
 
 # GeoTIFF tag and key numbers (GeoTIFF 1.1 specification).
 _TAG_PIXEL_SCALE = 33550

@@ -9,7 +9,7 @@ Map pixel convention: ``(u, v)`` = (column, row), pixel centres at integers, row
 The centre of pixel (0, 0) lies at ``(corner_e + res/2, corner_n - res/2)`` where
 ``(corner_e, corner_n)`` is the north-west corner of the raster (GeoTIFF "PixelIsArea").
 
-Pixels are either an array in memory or a :class:`~bevrender_ros.map_sources.WindowedRaster`
+Pixels are either an array in memory or a :class:`~bevrender_ros.windowed_raster.WindowedRaster`
 that reads only the tiles a crop needs, through a small LRU cache (memory independent of the
 map's size, nothing decoded at start-up). Both go through :func:`crop_heading_up`, the one crop
 function of the package (training labels and the registration search region alike).
@@ -29,12 +29,13 @@ from typing import Any
 import cv2
 import numpy as np
 
+from bevrender_ros.derived_rasters import (block_all, block_mean, DecimatedRaster, DerivedRaster,
+                                           erode_valid)
 from bevrender_ros.errors import MapError
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import to_gray
-from bevrender_ros.map_sources import (block_all, block_mean, check_projected_crs,
-                                       DecimatedRaster, DerivedRaster, erode_valid,
-                                       WindowedRaster)
+from bevrender_ros.raster_headers import check_projected_crs
+from bevrender_ros.windowed_raster import WindowedRaster
 
 # MapError is re-exported: the documented import path of the error maps raise (errors.py).
 __all__ = ['crop_heading_up', 'decimated_map', 'gaussian_radius_px', 'GeoMap', 'MapError',
@@ -47,7 +48,7 @@ class GeoMap:
 
     Attributes:
         image: ``(H, W, 3)`` uint8 RGB, row 0 = north: an array (never copied by this class)
-            or a :class:`~bevrender_ros.map_sources.WindowedRaster` (array-like, read window
+            or a :class:`~bevrender_ros.windowed_raster.WindowedRaster` (array-like, read window
             by window).
         resolution: metres per pixel (square pixels).
         corner_utm: (easting, northing) of the raster's north-west corner, in ``crs``.
@@ -284,7 +285,7 @@ def decimated_map(geo_map: GeoMap, factor: int) -> GeoMap:
     """``geo_map`` at ``factor`` times coarser pixels (block means; a block is valid only when
     all of it is), same north-west corner, frame and source: what a wide search matches on
     (:meth:`bevrender_ros.registration.MapMatcher.widened`). A windowed map stays windowed
-    (:class:`~bevrender_ros.map_sources.DecimatedRaster`); ``factor`` 1 returns ``geo_map``."""
+    (:class:`~bevrender_ros.derived_rasters.DecimatedRaster`); ``factor`` 1 returns ``geo_map``."""
     if factor == 1:
         return geo_map
     source = f'{geo_map.source} (1/{factor})'
