@@ -6,10 +6,10 @@
 * :class:`DecimatedRaster`: the raster at ``factor`` times coarser pixels (block means), what a
   wide search matches on.
 
-Both keep the base's working grid (row 0 = north, same north-west corner); a decimated one has
-``factor`` times the base's metres per pixel. :func:`block_mean`, :func:`block_all` and
-:func:`erode_valid` do the same to in-memory arrays, so an in-memory map and a windowed one give
-identical pixels.
+Both share the base's north-west corner and orientation (row 0 = north); a derived raster has
+the base's pixel grid, a decimated one ``factor`` times its metres per pixel.
+:func:`block_mean`, :func:`block_all` and :func:`erode_valid` do the same to in-memory arrays,
+so an in-memory map and a windowed one give identical pixels.
 """
 
 from __future__ import annotations
