@@ -1,4 +1,4 @@
-"""Georeferenced aerial maps: loading, saving, pixel <-> map transforms and THE crop function.
+"""Georeferenced aerial maps in memory: pixel <-> map transforms and THE crop function.
 
 A :class:`GeoMap` is a north-up RGB orthophoto in a projected, metric CRS (e.g. UTM). The
 ``map`` frame of the package is a local ENU frame whose origin is ``origin_utm`` (easting,
@@ -9,65 +9,37 @@ Map pixel convention: ``(u, v)`` = (column, row), pixel centres at integers, row
 The centre of pixel (0, 0) lies at ``(corner_e + res/2, corner_n - res/2)`` where
 ``(corner_e, corner_n)`` is the north-west corner of the raster (GeoTIFF "PixelIsArea").
 
-Pixels are either an array in memory or a :class:`~bevrender_ros.map_sources.WindowedRaster`
+Pixels are either an array in memory or a :class:`~bevrender_ros.windowed_raster.WindowedRaster`
 that reads only the tiles a crop needs, through a small LRU cache (memory independent of the
 map's size, nothing decoded at start-up). Both go through :func:`crop_heading_up`, the one crop
 function of the package (training labels and the registration search region alike).
+:func:`matching_map` and :func:`decimated_map` derive the matcher's single-channel and coarse
+copies with the same georeference.
 
-Supported sources (:func:`load_map`):
-
-* a GeoTIFF (``.tif``/``.tiff``: tiled or striped, BigTIFF, Cloud-Optimized with overviews),
-  a GDAL VRT (``.vrt``), or a folder of GeoTIFF tiles read as one mosaic; read window by window
-  with GDAL (``rasterio``). Any projected CRS in metres; nodata values, alpha bands and
-  internal masks become the validity mask; rotated rasters are refused.
-* PNG/JPG + YAML sidecar (``map.yaml``), decoded into memory::
-
-      image: ortho.png          # relative to the YAML file
-      resolution: 0.229         # m/px
-      corner_utm: [589000.0, 4477000.0]   # easting, northing of the NORTH-WEST corner
-      crs: EPSG:32617
-      origin_utm: [589000.0, 4476300.0]   # optional; default: south-west corner
-
-``load_map(..., resolution=r)`` resamples a file source to ``r`` m/px on read (the node asks
-for the BEV's resolution, so the matcher always works at it).
+Opening map files is :mod:`bevrender_ros.map_loading`
+(:func:`~bevrender_ros.map_loading.load_map`), writing them :mod:`bevrender_ros.map_writers`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import cv2
 import numpy as np
-import yaml
 
+from bevrender_ros.derived_rasters import (block_all, block_mean, DecimatedRaster, DerivedRaster,
+                                           erode_valid)
 from bevrender_ros.errors import MapError
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import to_gray
-from bevrender_ros.map_sources import (block_all, block_mean, check_projected_crs,
-                                       DecimatedRaster, DEFAULT_CACHE_TILES,
-                                       DEFAULT_MAX_PIXELS, DerivedRaster, erode_valid,
-                                       FileMosaic, MapReadError, read_header,
-                                       TILE_PX, WindowedRaster)
+from bevrender_ros.raster_headers import check_projected_crs
+from bevrender_ros.windowed_raster import WindowedRaster
 
-#: Suffixes of the files of a tile folder.
-TILE_SUFFIXES = ('.tif', '.tiff')
-
-# GeoTIFF tag and key numbers (GeoTIFF 1.1 specification), for writing.
-_TAG_PIXEL_SCALE = 33550
-_TAG_TIEPOINT = 33922
-_TAG_GEOKEYS = 34735
-_KEY_MODEL_TYPE = 1024
-_KEY_RASTER_TYPE = 1025
-_KEY_PROJECTED_CRS = 3072
-_MODEL_TYPE_PROJECTED = 1
-_RASTER_PIXEL_IS_AREA = 1
-
-__all__ = ['crop_heading_up', 'DEFAULT_MAX_PIXELS', 'GeoMap', 'load_map', 'MapError',
-           'MapReadError', 'matching_map', 'save_geotiff', 'save_image_yaml', 'split_into_tiles',
-           'write_geotiff_tiles']
+# MapError is re-exported: the documented import path of the error maps raise (errors.py).
+__all__ = ['crop_heading_up', 'decimated_map', 'gaussian_radius_px', 'GeoMap', 'MapError',
+           'matching_map']
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,7 +48,7 @@ class GeoMap:
 
     Attributes:
         image: ``(H, W, 3)`` uint8 RGB, row 0 = north: an array (never copied by this class)
-            or a :class:`~bevrender_ros.map_sources.WindowedRaster` (array-like, read window
+            or a :class:`~bevrender_ros.windowed_raster.WindowedRaster` (array-like, read window
             by window).
         resolution: metres per pixel (square pixels).
         corner_utm: (easting, northing) of the raster's north-west corner, in ``crs``.
@@ -313,7 +285,7 @@ def decimated_map(geo_map: GeoMap, factor: int) -> GeoMap:
     """``geo_map`` at ``factor`` times coarser pixels (block means; a block is valid only when
     all of it is), same north-west corner, frame and source: what a wide search matches on
     (:meth:`bevrender_ros.registration.MapMatcher.widened`). A windowed map stays windowed
-    (:class:`~bevrender_ros.map_sources.DecimatedRaster`); ``factor`` 1 returns ``geo_map``."""
+    (:class:`~bevrender_ros.derived_rasters.DecimatedRaster`); ``factor`` 1 returns ``geo_map``."""
     if factor == 1:
         return geo_map
     source = f'{geo_map.source} (1/{factor})'
@@ -328,200 +300,3 @@ def decimated_map(geo_map: GeoMap, factor: int) -> GeoMap:
         valid = None if geo_map.valid is None else block_all(geo_map.valid, factor)
     return GeoMap(image, geo_map.resolution * factor, geo_map.corner_utm, geo_map.crs,
                   geo_map.origin_utm, source, valid)
-
-
-# --- loading -----------------------------------------------------------------------------------
-def load_map(path: str | Path, *, origin_utm: tuple[float, float] | None = None,
-             max_pixels: int = DEFAULT_MAX_PIXELS, resolution: float | None = None,
-             cache_tiles: int = DEFAULT_CACHE_TILES) -> GeoMap:
-    """Open a map: a GeoTIFF, a VRT, a folder of GeoTIFF tiles, or a PNG/JPG + YAML.
-
-    GeoTIFF, VRT and tile folders are read window by window: only their headers are read
-    here, pixels when a crop needs them (through an LRU cache of ``cache_tiles`` tiles of
-    :data:`~bevrender_ros.map_sources.TILE_PX` px). A PNG/JPG is decoded into memory.
-
-    Args:
-        path: ``*.tif``/``*.tiff``/``*.vrt``, a folder of ``*.tif`` tiles (one CRS; a mosaic
-            of their union, gaps invalid), or the ``*.yaml`` sidecar of a PNG/JPG.
-        origin_utm: override the ``map`` frame origin (easting, northing).
-        max_pixels: refuse in-memory maps (PNG/JPG) with more pixels than this before
-            decoding them, and turning a windowed map into one array beyond it.
-        resolution: working resolution (m/px) of a windowed map: files at another resolution
-            are resampled on read; None = the file's own (the finest tile's).
-        cache_tiles: tiles kept decoded per raster layer (RGB; the matcher's gray has as many).
-
-    Raises:
-        MapError: naming the file and the problem.
-    """
-    path = Path(path)
-    if path.is_dir():
-        files = sorted(p for p in path.iterdir() if p.is_file()
-                       and p.suffix.lower() in TILE_SUFFIXES)
-        if not files:
-            raise MapError(f'{path}: folder holds no GeoTIFF tiles (*.tif)')
-        return _windowed([read_header(f) for f in files], path, origin_utm, max_pixels,
-                         resolution, cache_tiles)
-    if not path.is_file():
-        raise MapError(f'{path}: map file does not exist')
-    suffix = path.suffix.lower()
-    if suffix in ('.tif', '.tiff', '.vrt'):
-        header = read_header(path, 'VRT' if suffix == '.vrt' else 'TIFF')
-        return _windowed([header], path, origin_utm, max_pixels, resolution, cache_tiles)
-    if suffix in ('.yaml', '.yml'):
-        return _load_image_yaml(path, origin_utm, max_pixels)
-    raise MapError(f'{path}: unsupported map format {suffix!r}; expected a GeoTIFF (.tif), a '
-                   'VRT (.vrt), a folder of GeoTIFF tiles, or the .yaml sidecar of a PNG/JPG')
-
-
-def _windowed(headers: list, path: Path, origin_utm: tuple[float, float] | None,
-              max_pixels: int, resolution: float | None, cache_tiles: int) -> GeoMap:
-    raster = FileMosaic(headers, resolution, name=str(path), cache_tiles=cache_tiles,
-                        max_pixels=max_pixels)
-    return GeoMap.create(raster, raster.resolution, raster.corner, raster.crs, origin_utm,
-                         str(path))
-
-
-def _load_image_yaml(path: Path, origin_utm: tuple[float, float] | None,
-                     max_pixels: int) -> GeoMap:
-    try:
-        meta = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise MapError(f'{path}: invalid YAML ({exc})') from None
-    if not isinstance(meta, dict):
-        raise MapError(f'{path}: expected a mapping with image, resolution, corner_utm, crs')
-    missing = [k for k in ('image', 'resolution', 'corner_utm', 'crs') if k not in meta]
-    if missing:
-        raise MapError(f'{path}: missing keys {missing}')
-    image_path = (path.parent / str(meta['image'])).resolve()
-    if not image_path.is_file():
-        raise MapError(f'{path}: image {image_path} does not exist')
-    from PIL import Image
-    try:
-        with Image.open(image_path) as probe:  # reads the header only
-            width, height = probe.size
-    except Exception as exc:
-        raise MapError(f'{image_path}: not a readable image ({exc})') from None
-    if width * height > max_pixels:
-        raise MapError(f'{image_path}: {width} x {height} px exceeds the limit of {max_pixels} '
-                       'pixels (raise max_pixels if intended, or convert it to a tiled '
-                       'GeoTIFF, which is read window by window)')
-    bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise MapError(f'{image_path}: image could not be decoded (truncated or corrupt?)')
-    try:
-        resolution = float(meta['resolution'])
-        corner = (float(meta['corner_utm'][0]), float(meta['corner_utm'][1]))
-        origin = origin_utm
-        if origin is None and meta.get('origin_utm') is not None:
-            origin = (float(meta['origin_utm'][0]), float(meta['origin_utm'][1]))
-    except (TypeError, ValueError, IndexError) as exc:
-        raise MapError(f'{path}: bad resolution/corner_utm/origin_utm ({exc})') from None
-    return GeoMap.create(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), resolution, corner,
-                         str(meta['crs']), origin, str(path))
-
-
-# --- saving ------------------------------------------------------------------------------------
-#: ``tile_fn(v0, v1, u0, u1)`` -> ``(v1 - v0, u1 - u0, 3)`` uint8 RGB of those pixels.
-TileFn = Callable[[int, int, int, int], np.ndarray]
-
-
-def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: TileFn,
-                        resolution: float, corner_utm: tuple[float, float], crs: str,
-                        tile_px: int = TILE_PX, nodata: int | None = None,
-                        predictor: bool = False, level: int = 6) -> None:
-    """Write a tiled, deflate-compressed GeoTIFF one tile at a time (bounded memory).
-
-    ``tile_fn`` is called once per ``tile_px`` tile, row by row (edge tiles are smaller).
-    BigTIFF is used when the pixels exceed 4 GB. ``crs`` must have an EPSG code. ``nodata``: a
-    value GDAL reads as invalid (GDAL_NODATA tag). ``predictor``: horizontal differencing
-    (TIFF predictor 2; smaller files of smooth images); ``level``: deflate level 1-9.
-    """
-    import tifffile
-    if tile_px % 16:
-        raise ValueError(f'GeoTIFF tiles must be a multiple of 16 px, got {tile_px}')
-    epsg = _epsg_code(crs)
-    scale = (float(resolution), float(resolution), 0.0)
-    tie = (0.0, 0.0, 0.0, float(corner_utm[0]), float(corner_utm[1]), 0.0)
-    geokeys = (1, 1, 0, 3,
-               _KEY_MODEL_TYPE, 0, 1, _MODEL_TYPE_PROJECTED,
-               _KEY_RASTER_TYPE, 0, 1, _RASTER_PIXEL_IS_AREA,
-               _KEY_PROJECTED_CRS, 0, 1, epsg)
-    extratags: list[tuple[int, str, int, Any, bool]] = [
-        (_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
-        (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
-    if nodata is not None:
-        extratags.append((42113, 's', 0, str(int(nodata)), True))  # GDAL_NODATA
-
-    def tiles() -> Iterator[np.ndarray]:
-        for v0 in range(0, height, tile_px):
-            for u0 in range(0, width, tile_px):
-                v1, u1 = min(height, v0 + tile_px), min(width, u0 + tile_px)
-                part = np.asarray(tile_fn(v0, v1, u0, u1))
-                if part.shape != (v1 - v0, u1 - u0, 3) or part.dtype != np.uint8:
-                    raise ValueError(f'tile_fn returned {part.dtype} {part.shape} for rows '
-                                     f'{v0}:{v1}, columns {u0}:{u1}')
-                full = np.zeros((tile_px, tile_px, 3), np.uint8)
-                full[:v1 - v0, :u1 - u0] = part
-                yield full
-
-    big = height * width * 3 > 2 ** 32 - 2 ** 25
-    tifffile.imwrite(path, tiles(), shape=(height, width, 3), dtype=np.uint8, photometric='rgb',
-                     tile=(tile_px, tile_px), compression='zlib', bigtiff=big,
-                     compressionargs={'level': int(level)}, predictor=bool(predictor),
-                     extratags=extratags)
-
-
-def _epsg_code(crs: str) -> int:
-    """The EPSG code of ``crs`` (``'EPSG:n'`` or WKT that names one); MapError otherwise."""
-    import pyproj
-    code = pyproj.CRS.from_user_input(crs).to_epsg()
-    if code is None:
-        raise MapError(f'writing a GeoTIFF needs a CRS with an EPSG code, got {crs[:80]!r}')
-    return int(code)
-
-
-def save_geotiff(path: str | Path, geo_map: GeoMap) -> None:
-    """Write the map as a tiled, deflate-compressed GeoTIFF (GDAL and :func:`load_map` read it),
-    tile by tile from its pixels (BigTIFF beyond 4 GB)."""
-    image = geo_map.image
-
-    def part(v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
-        return np.asarray(image[v0:v1, u0:u1])
-
-    write_geotiff_tiles(path, geo_map.height_px, geo_map.width_px, part, geo_map.resolution,
-                        geo_map.corner_utm, geo_map.crs)
-
-
-def split_into_tiles(geo_map: GeoMap, folder: str | Path, tile_m: float) -> list[Path]:
-    """Write the map as a folder of GeoTIFF tiles of ``tile_m`` metres (a mosaic
-    :func:`load_map` reads as one map; edge tiles are smaller). Returns the files."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    n = max(1, int(round(tile_m / geo_map.resolution)))
-    files = []
-    for v0 in range(0, geo_map.height_px, n):
-        for u0 in range(0, geo_map.width_px, n):
-            v1, u1 = min(geo_map.height_px, v0 + n), min(geo_map.width_px, u0 + n)
-            corner = (geo_map.corner_utm[0] + u0 * geo_map.resolution,
-                      geo_map.corner_utm[1] - v0 * geo_map.resolution)
-            out = folder / f'tile_r{v0 // n:03d}_c{u0 // n:03d}.tif'
-
-            def part(a0: int, a1: int, b0: int, b1: int, v0: int = v0, u0: int = u0
-                     ) -> np.ndarray:
-                return np.asarray(geo_map.image[v0 + a0:v0 + a1, u0 + b0:u0 + b1])
-
-            write_geotiff_tiles(out, v1 - v0, u1 - u0, part, geo_map.resolution, corner,
-                                geo_map.crs)
-            files.append(out)
-    return files
-
-
-def save_image_yaml(yaml_path: str | Path, geo_map: GeoMap, image_name: str = 'map.png') -> None:
-    """Write the map as PNG (or JPG by extension) + YAML sidecar."""
-    yaml_path = Path(yaml_path)
-    cv2.imwrite(str(yaml_path.parent / image_name),
-                cv2.cvtColor(np.asarray(geo_map.image), cv2.COLOR_RGB2BGR))
-    yaml_path.write_text(yaml.safe_dump({
-        'image': image_name, 'resolution': geo_map.resolution,
-        'corner_utm': list(geo_map.corner_utm), 'crs': geo_map.crs,
-        'origin_utm': list(geo_map.origin_utm)}, sort_keys=False))
