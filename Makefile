@@ -99,7 +99,7 @@ evaluate: eval-worlds
 BENCH_WORLDS ?= .cache/benchmark
 BENCH_ORTHO ?=
 BENCH_SUITES ?= short hard long ortho
-BENCH_CONFIGS ?= config/localizer.yaml config/localizer_bevrender.yaml
+BENCH_CONFIGS ?= config/localizer_ipm.yaml config/localizer.yaml
 BENCH_ARGS ?=
 benchmark: venv
 	$(PY) bench/benchmark.py --worlds $(BENCH_WORLDS) $(foreach s,$(BENCH_SUITES),--suite $(s)) \

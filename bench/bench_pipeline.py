@@ -24,7 +24,7 @@ hits them alike and ratios between cases hold on a loaded machine:
   2.3 s per window, not with a re-run of this network);
 * ``bevrender 3cam 200m fused``: the network with its matcher settings
   (:data:`~bevrender_ros.params.NETWORK_MATCHING`: red channel, NCC surfaces fused over 20
-  frames), what ``config/localizer_bevrender.yaml`` runs;
+  frames), what ``config/localizer.yaml`` runs;
 * ``... serial``: the 200 m cases with the map side of the search run in line after the
   render instead of in a second thread during it (``Localizer(overlap_search=False)``), the
   before/after of that optimisation; ``search_prep`` is the overlapped part's own time;

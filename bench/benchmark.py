@@ -22,7 +22,7 @@ ortho      one world on a real orthophoto (``simulate --map-image``), seed 19, 6
 ::
 
     python bench/benchmark.py --suite short --suite long          # or: make benchmark
-    python bench/benchmark.py --suite short --config config/localizer.yaml --frames 30
+    python bench/benchmark.py --suite short --config config/localizer_ipm.yaml --frames 30
     python bench/benchmark.py --table bench/results/benchmark-localizer.json  # README table
 
 Worlds go to ``--worlds`` (default ``$BENCH_WORLDS`` or ``.cache/benchmark``) and are made when
@@ -51,11 +51,12 @@ from typing import Any
 from bevrender_ros.errors import WorldError
 from bevrender_ros.evaluation.cli import evaluation_values
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
+from bevrender_ros.params import SPECS
 from bevrender_ros.provenance import provenance
 from bevrender_ros.world_folder import WorldFolder
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_CONFIGS = ('config/localizer.yaml', 'config/localizer_bevrender.yaml')
+DEFAULT_CONFIGS = ('config/localizer_ipm.yaml', 'config/localizer.yaml')
 RESULTS = ROOT / 'bench' / 'results'
 
 
@@ -140,13 +141,17 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
                resume: bool, out: Path, notes: list[str]) -> None:
     """Evaluate every world with one params file; the JSON is rewritten after each world."""
     values = evaluation_values(Path(config))
-    renderer = str(values.get('renderer', 'ipm'))
+    renderer = str(values.get('renderer', SPECS['renderer'].default))
+    node_parameters = {k: v for k, v in values.items() if k not in ('map_path', 'cameras_file')}
     record: dict[str, Any] = {}
     if resume and out.is_file():
         record = json.loads(out.read_text())
+        if record.get('node_parameters') != node_parameters:
+            # e.g. a params file renamed or edited since: its worlds ran another localizer.
+            raise SystemExit(f'benchmark: {out} was made with other node parameters than '
+                             f'{config} sets now; --resume would mix them (use --out)')
     record.update({'provenance': provenance(), 'config': config,
-                   'node_parameters': {k: v for k, v in values.items()
-                                       if k not in ('map_path', 'cameras_file')},
+                   'node_parameters': node_parameters,
                    'methods': [renderer, 'vio'], 'frames_limit': frames,
                    'notes': notes})
     record.setdefault('worlds', {})

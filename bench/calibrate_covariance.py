@@ -21,7 +21,7 @@ published fixes and of the filtered pose, and the integrity states.
 Usage (validation worlds only: offroad seeds 107 and 130-139)::
 
     python bench/calibrate_covariance.py record --world /work/cache/trust/offroad-107 \
-        --params config/localizer.yaml --out /work/cache/trust/rec/ipm-107.npz
+        --params config/localizer_ipm.yaml --out /work/cache/trust/rec/ipm-107.npz
     python bench/calibrate_covariance.py report /work/cache/trust/rec/ipm-*.npz
 
 NEES is computed here with :func:`nees` (pure numpy); ``bevrender evaluate`` reports the same

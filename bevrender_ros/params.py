@@ -1,10 +1,14 @@
 """The localizer node's parameters: one table with types, defaults and descriptions, ROS-free.
 
-The node declares exactly these (with descriptors: type, range, choices, read-only unless
-``live``), ``config/localizer.yaml`` sets them, and the README table is checked against them by a
-test. :func:`settings_from_values` validates a full set of values and raises
-:class:`ConfigError` naming the parameter, expected vs got; :func:`apply_changes` validates a
-change made while the node runs (``ros2 param set``, rqt), which only ``live`` parameters allow.
+The node's own parameters are :class:`ParamSpec` rows here; those of the matcher, the filter
+and the supervisor come from their config dataclasses' fields
+(:mod:`bevrender_ros.config_fields`). The node declares exactly these (with descriptors: type,
+range, choices, read-only unless ``live``), ``config/localizer.yaml`` (the network, the
+default) and ``config/localizer_ipm.yaml`` (the IPM baseline) set them, and the README table is
+checked against them by a test. :func:`settings_from_values` validates a full set of values
+and raises :class:`ConfigError` naming the parameter, expected vs got; :func:`apply_changes`
+validates a change made while the node runs (``ros2 param set``, rqt), which only ``live``
+parameters allow.
 
 Parameter files are keyed ``/**:`` (every node name and namespace), so the shipped files work
 under ``namespace:=`` and ``-r __ns:=`` too.
@@ -60,10 +64,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec('vio_timeout_s', 1.0, 'Stop publishing fixes when the newest VIO pose is older '
               'than this relative to the image stamp (s).', min_value=0.01),
     # --- renderer ------------------------------------------------------------------------------
-    ParamSpec('renderer', 'ipm', "BEV renderer: 'bevrender' (the network: the shipped model "
-              'and the matching chosen for it unless model_path, gray_weights, map_blur_m or '
-              "fusion_frames say otherwise), 'ipm' (ground-plane projection) or 'ipm-accum' "
-              '(IPM fused over recent frames).',
+    ParamSpec('renderer', 'bevrender', "BEV renderer: 'bevrender' (the network, default: the "
+              'shipped model and the matching chosen for it unless model_path, gray_weights, '
+              "map_blur_m or fusion_frames say otherwise), 'ipm' (ground-plane projection, the "
+              "classical baseline) or 'ipm-accum' (IPM fused over recent frames).",
               choices=('bevrender', 'ipm', 'ipm-accum')),
     ParamSpec('model_path', '', 'Exported TorchScript model (bevrender export); its BEV '
               'geometry and camera calibration must match cameras_file. ' + PATH_FORMS),
@@ -115,7 +119,7 @@ SPECS = {spec.name: spec for spec in PARAMS}
 
 #: Matcher settings chosen for the shipped network on the validation world (offroad seed 107;
 #: ``bench/tune_matching.py``, ``models/bevrender_offroad.md``): its renders carry the terrain
-#: in red and are smooth. ``config/localizer_bevrender.yaml`` is generated with them.
+#: in red and are smooth. ``config/localizer.yaml`` is generated with them.
 NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0,
                                     'fusion_frames': 20.0}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).

@@ -3,6 +3,8 @@
 # under any node name and namespace. The map and calibration paths point at the demo
 # world that `make demo` creates, relative to the repository; set your own map and
 # calibration (absolute, package://PKG/PATH, or relative; see README "Parameters").
+# The network renderer (the default: the shipped model, found in the package share) with
+# the matcher settings chosen for it (models/bevrender_offroad.md).
 #   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer.yaml
 /**:
   ros__parameters:
@@ -26,10 +28,10 @@
     frame_queue_size: 1
     # Stop publishing fixes when the newest VIO pose is older than this relative to the image stamp (s).
     vio_timeout_s: 1.0
-    # BEV renderer: 'bevrender' (the network: the shipped model and the matching chosen for it unless model_path, gray_weights, map_blur_m or fusion_frames say otherwise), 'ipm' (ground-plane projection) or 'ipm-accum' (IPM fused over recent frames).
-    renderer: 'ipm'
+    # BEV renderer: 'bevrender' (the network, default: the shipped model and the matching chosen for it unless model_path, gray_weights, map_blur_m or fusion_frames say otherwise), 'ipm' (ground-plane projection, the classical baseline) or 'ipm-accum' (IPM fused over recent frames).
+    renderer: 'bevrender'
     # Exported TorchScript model (bevrender export); its BEV geometry and camera calibration must match cameras_file. Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the working directory, else to the bevrender_ros share directory).
-    model_path: ''
+    model_path: 'package://bevrender_ros/models/bevrender_offroad.pt'
     # Frames in the rolling window (bevrender, ipm-accum).
     window_frames: 10
     # Longest time span of the rolling window (s).
@@ -47,11 +49,11 @@
     # Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate usually decides first.
     max_jump_m: 25.0
     # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike; normalised to sum 1); default luma.
-    gray_weights: [0.299, 0.587, 0.114]
+    gray_weights: [1.0, 0.0, 0.0]
     # Gaussian low-pass of the map before matching, sigma (m): brings the map to a smooth render's level of detail; 0 = none.
     map_blur_m: 0.0
     # Average the NCC surfaces over this effective number of frames, each carried by the VIO motion, before the peak is found and gated; 1 = every frame alone (the paper).
-    fusion_frames: 1.0
+    fusion_frames: 20.0
     # Keep a filtered map <- odom correction and centre each search on it; false centres every search on VIO alone (the paper).
     use_filter: true
     # x, y (m) and yaw (rad, ROS) of base_link in map to start from; used when set_initial_pose is true. Otherwise the node waits for the initialpose topic.

@@ -1,4 +1,4 @@
-"""Regenerate the parts of the docs that come from code: config/localizer.yaml, README table.
+"""Regenerate the parts of the docs that come from code: config/localizer*.yaml, README table.
 
     .venv/bin/python scripts/update_generated_docs.py
 
@@ -24,19 +24,24 @@ HEADER = (
 
 DEMO_PATHS = {'map_path': '.cache/demo_world/map.tif',
               'cameras_file': '.cache/demo_world/cameras.yaml'}
-#: The shipped network; the template fills in its model and matching (params.DEPENDENT_DEFAULTS).
-NETWORK = {'renderer': 'bevrender'}
-NETWORK_HEADER = HEADER.replace('localizer.yaml', 'localizer_bevrender.yaml').replace(
+#: The IPM baseline; the default renderer is the shipped network, with the model and matching
+#: the template fills in for it (params.DEPENDENT_DEFAULTS).
+IPM = {'renderer': 'ipm'}
+NETWORK_HEADER = HEADER.replace(
     '#   ros2 run',
-    '# The network renderer (the shipped model, found in the package share) with the\n'
-    '# matcher settings chosen for it (models/bevrender_offroad.md).\n#   ros2 run')
+    '# The network renderer (the default: the shipped model, found in the package share) with\n'
+    '# the matcher settings chosen for it (models/bevrender_offroad.md).\n#   ros2 run')
+IPM_HEADER = HEADER.replace('localizer.yaml', 'localizer_ipm.yaml').replace(
+    '#   ros2 run',
+    '# The classical baseline: inverse perspective mapping, per-frame luma matching.\n'
+    '#   ros2 run')
 
 
 def main() -> None:
     """Rewrite the generated files in place."""
-    (ROOT / 'config' / 'localizer.yaml').write_text(HEADER + yaml_template(DEMO_PATHS))
-    (ROOT / 'config' / 'localizer_bevrender.yaml').write_text(
-        NETWORK_HEADER + yaml_template({**DEMO_PATHS, **NETWORK}))
+    (ROOT / 'config' / 'localizer.yaml').write_text(NETWORK_HEADER + yaml_template(DEMO_PATHS))
+    (ROOT / 'config' / 'localizer_ipm.yaml').write_text(
+        IPM_HEADER + yaml_template({**DEMO_PATHS, **IPM}))
     readme = ROOT / 'README.md'
     text = readme.read_text()
     # The generated table (also an older one with fewer columns): its header row and rows.

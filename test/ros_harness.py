@@ -62,14 +62,16 @@ def start_node(params_dir: Path, executable: Path | None = None, params_file: Pa
                **overrides: Any) -> subprocess.Popen[str]:
     """Start the localizer; output goes to ``params_dir/node.log``.
 
-    Without ``params_file`` a params file holding ``overrides`` is written; with one, the
-    overrides go on the command line (``-p name:=value``) on top of it, as a user would.
+    Without ``params_file`` a params file holding ``overrides`` is written, with the IPM
+    renderer unless they name one (the tests of the node's ROS behaviour need a fast renderer;
+    the default network runs in the tests that use the shipped file); with one, the overrides
+    go on the command line (``-p name:=value``) on top of it, as a user would.
     ``ros_args`` go after ``--ros-args`` first (e.g. ``-r __ns:=/ugv``).
     """
     args = list(ros_args)
     if params_file is None:
         params_file = params_dir / 'localizer.yaml'
-        params_file.write_text(yaml_template(overrides))
+        params_file.write_text(yaml_template({'renderer': 'ipm', **overrides}))
     else:
         for name, value in overrides.items():
             args += ['-p', f'{name}:={_ros_arg(value)}']

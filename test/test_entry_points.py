@@ -38,7 +38,7 @@ class Harness:
 
     def __init__(self, world: Path, tmp_path: Path) -> None:
         params = tmp_path / 'localizer.yaml'
-        params.write_text(yaml_template({'map_path': str(world / 'map.tif'),
+        params.write_text(yaml_template({'renderer': 'ipm', 'map_path': str(world / 'map.tif'),
                                          'cameras_file': str(world / 'cameras.yaml')}))
         os.environ['ROS_DOMAIN_ID'] = DOMAIN_ID
         self.context = rclpy.context.Context()

@@ -18,7 +18,7 @@ from bevrender_ros.evaluation.params_file import flatten, node_values
 from bevrender_ros.params import ConfigError, PARAMS, settings_from_values
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = (ROOT / 'config' / 'localizer.yaml', ROOT / 'config' / 'localizer_bevrender.yaml')
+SHIPPED = (ROOT / 'config' / 'localizer_ipm.yaml', ROOT / 'config' / 'localizer.yaml')
 
 
 def _file_values(path: Path) -> dict:

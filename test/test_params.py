@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REQUIRED = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
 
 
-@pytest.mark.parametrize('name', ['localizer.yaml', 'localizer_bevrender.yaml'])
+@pytest.mark.parametrize('name', ['localizer.yaml', 'localizer_ipm.yaml'])
 def test_shipped_config_sets_exactly_the_declared_parameters(name: str) -> None:
     data = yaml.safe_load((ROOT / 'config' / name).read_text())
     values = flatten(data['/**']['ros__parameters'])
@@ -92,6 +92,7 @@ def test_defaults_follow_the_renderer_unless_given() -> None:
     paths = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
     net = settings_from_values({**paths, 'renderer': 'bevrender'})
     assert net['model_path'] == SHIPPED_MODEL
+    assert settings_from_values(paths).values == net.values  # the network is the default
     assert {k: net[k] for k in NETWORK_MATCHING} == NETWORK_MATCHING
     assert net.matcher.fusion_frames == NETWORK_MATCHING['fusion_frames']
     ipm = settings_from_values({**paths, 'renderer': 'ipm'})
@@ -99,7 +100,7 @@ def test_defaults_follow_the_renderer_unless_given() -> None:
     given = settings_from_values({**paths, 'renderer': 'bevrender', 'fusion_frames': 3.0})
     assert given['fusion_frames'] == 3.0 and given['gray_weights'] == [1.0, 0.0, 0.0]
     assert default_for('search_m', {'renderer': 'bevrender'}) == SPECS['search_m'].default
-    # The template writes the renderer's defaults too (config/localizer_bevrender.yaml).
+    # The template writes the renderer's defaults too (config/localizer.yaml).
     assert "model_path: 'package://bevrender_ros/models/bevrender_offroad.pt'" in \
         yaml_template({'renderer': 'bevrender'})
 
@@ -112,7 +113,7 @@ def test_config_dataclasses_are_the_parameters_source() -> None:
     from bevrender_ros.filtering import FilterConfig
     from bevrender_ros.integrity import SupervisorConfig
     from bevrender_ros.matcher_config import MatcherConfig
-    settings = settings_from_values(dict(REQUIRED))
+    settings = settings_from_values({**REQUIRED, 'renderer': 'ipm'})
     assert settings.filter == FilterConfig()
     assert settings.supervisor == SupervisorConfig()
     assert settings.matcher == replace(MatcherConfig(), min_score=0.3)  # the method's default

@@ -128,7 +128,8 @@ def test_grouped_parameters_read_nested_from_a_params_file_reach_the_core(
     with one line naming it."""
     params = tmp_path / 'grouped.yaml'
     paths = ''.join(f"    {k}: '{v}'\n" for k, v in _paths(world).items())
-    params.write_text('/**:\n  ros__parameters:\n' + paths + "    filter:\n      robust: cauchy\n"
+    params.write_text('/**:\n  ros__parameters:\n' + paths + "    renderer: ipm\n"
+                      "    filter:\n      robust: cauchy\n"
                       '    supervisor:\n      confirm_fixes: 3\n'
                       '    matcher:\n      cov_scale: 2.0\n')
     node = start_node(tmp_path, params_file=params)

@@ -58,7 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--network-matching', action='store_true',
                    help='use the matcher settings chosen for the shipped network ('
                         + ', '.join(f'{k} {v}' for k, v in NETWORK_MATCHING.items())
-                        + '; config/localizer_bevrender.yaml); explicit flags still override them')
+                        + '; what config/localizer.yaml sets); explicit flags still override them')
     p.add_argument('--no-filter', action='store_true',
                    help='centre every search on VIO alone, as the paper does (no temporal '
                         'filter)')
