@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from bench import bench_pipeline
-from bench.bench_pipeline import NAIVE_WINDOW, NaiveWindowRenderer, TimedModelRenderer
+from bench.pipeline_cases import NAIVE_WINDOW, NaiveWindowRenderer, TimedModelRenderer
 from bevrender_ros.geometry import BevGeometry, SE2
 
 ROOT = Path(__file__).resolve().parents[1]
