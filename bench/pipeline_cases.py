@@ -17,6 +17,7 @@ from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.params import (NETWORK_MATCHING, NodeSettings,
                                   settings_from_values)
+from bevrender_ros.pipeline import localizer_from_parts
 from bevrender_ros.registration import MapMatcher
 from bevrender_ros.renderers import make_renderer
 from bevrender_ros.world_folder import WorldFolder
@@ -180,9 +181,8 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
 
     def localizer(renderer: Any, search_m: float, overlap: bool = True,
                   **overrides: Any) -> Localizer:
-        s = node_settings(world, search_m, **overrides)
-        return Localizer(geo_map, renderer, s.matcher, s.filter, overlap_search=overlap,
-                         supervisor_config=s.supervisor)
+        return localizer_from_parts(node_settings(world, search_m, **overrides), geo_map,
+                                    renderer, overlap_search=overlap)
 
     ipm_geometry = BevGeometry()
     for search in (100.0, 200.0) if quick else (100.0, 200.0, 400.0):

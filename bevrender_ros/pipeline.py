@@ -16,8 +16,9 @@ import numpy as np
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.frames import Frame
 from bevrender_ros.geometry import PinholeCamera, quaternion_from_yaw, SE2
-from bevrender_ros.localizer import Localizer
+from bevrender_ros.localizer import BevRenderer, Localizer
 from bevrender_ros.map_loading import load_map
+from bevrender_ros.maps import GeoMap
 from bevrender_ros.match_covariance import UNMEASURED_VARIANCE
 from bevrender_ros.params import NodeSettings
 from bevrender_ros.paths import resolve_resource
@@ -117,7 +118,8 @@ class FrameMailbox:
 
 
 def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCamera]]:
-    """Load map, calibration and renderer; raises MapError/CalibrationError/ValueError."""
+    """Load map, calibration and renderer, the node's way (``evaluate`` builds each method
+    with this too); raises MapError/CalibrationError/ValueError."""
     origin = settings['map_origin_utm']
     cameras = load_cameras(resolve_resource(settings['cameras_file']))
     model = resolve_resource(settings['model_path']) if settings['model_path'] else None
@@ -130,8 +132,16 @@ def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCame
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]),
                        resolution=renderer.geometry.map_resolution,
                        cache_tiles=settings['map_cache_tiles'])
+    return localizer_from_parts(settings, geo_map, renderer), cameras
+
+
+def localizer_from_parts(settings: NodeSettings, geo_map: GeoMap, renderer: BevRenderer,
+                         overlap_search: bool = True) -> Localizer:
+    """The localizer of ``settings`` (matcher, filter, supervisor) on a loaded map and
+    renderer: :func:`build_localizer`'s last step, and the benchmarks' way to time their own
+    renderers in the node's localizer."""
     return Localizer(geo_map, renderer, settings.matcher, settings.filter,
-                     supervisor_config=settings.supervisor), cameras
+                     overlap_search=overlap_search, supervisor_config=settings.supervisor)
 
 
 def pose_msg_fields(pose: SE2) -> tuple[tuple[float, float, float], tuple[float, ...]]:
