@@ -15,8 +15,10 @@ import cv2
 import numpy as np
 
 from bevrender_ros.images import LUMA_WEIGHTS
+from bevrender_ros.sim.aerial import hillshade, shadow_mask, sun_vector
+from bevrender_ros.sim.objects import Objects
 from bevrender_ros.sim.presets import AppearanceParams
-from bevrender_ros.sim.world import Ground, hillshade, Objects, shadow_mask, sun_vector
+from bevrender_ros.sim.world import Ground
 
 
 @dataclass(frozen=True)

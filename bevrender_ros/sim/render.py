@@ -20,7 +20,8 @@ from bevrender_ros.geometry import PinholeCamera
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.sim.appearance import season_shift, SequenceAppearance, vignetting_mask
 from bevrender_ros.sim.noise import remap_points, tileable_noise
-from bevrender_ros.sim.world import BUSH, CROWN, Objects, Terrain, TRUNK
+from bevrender_ros.sim.objects import BUSH, CROWN, Objects, TRUNK
+from bevrender_ros.sim.world import Terrain
 
 MAX_RANGE_M = 2000.0
 #: Objects farther than this (per kind: trunk, crown, bush, rock) are not drawn (m).

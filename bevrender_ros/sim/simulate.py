@@ -34,15 +34,18 @@ from bevrender_ros.errors import SimError
 from bevrender_ros.geometry import camera_mount, PinholeCamera, rotation_from_rpy, se3
 from bevrender_ros.maps import GeoMap, load_map, MapError, save_geotiff
 from bevrender_ros.sim import bagwriter as bw
-from bevrender_ros.sim import world as sim_world
+from bevrender_ros.sim.aerial import render_aerial, sun_vector
 from bevrender_ros.sim.appearance import draw_appearance, ground_texture
 from bevrender_ros.sim.canopy import detect_vegetation
+from bevrender_ros.sim.image_world import ground_from_image, objects_from_vegetation
 from bevrender_ros.sim.noise import noise_1d
+from bevrender_ros.sim.objects import Objects, place_objects
 from bevrender_ros.sim.presets import get_preset, Preset, RigParams, STYLED_PRESETS
 from bevrender_ros.sim import styles
 from bevrender_ros.sim.render import Renderer
 from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
 from bevrender_ros.sim.vio import simulate_vio
+from bevrender_ros.sim.world import generate_ground
 from bevrender_ros.world_folder import (BAG_DIR, CAMERAS_FILE, GENERATOR, MAP_FILE, WORLD_FILES,
                                         WorldFolder)
 
@@ -285,15 +288,15 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     say('generating the world')
     vegetation = None
     if user_map is None:
-        ground = sim_world.generate_ground(params.world, rng_world)
+        ground = generate_ground(params.world, rng_world)
         if style is not None:
             styles.apply_ground_style(ground, style, styles.style_rng(seed, 1))
     else:
         if map_objects and params.world.objects_3d:
             say('finding trees and bushes in the orthophoto')
             vegetation = detect_vegetation(np.asarray(user_map.image), user_map.resolution)
-        ground = sim_world.ground_from_image(user_map, params.world, rng_world,
-                                             None if vegetation is None else vegetation[1])
+        ground = ground_from_image(user_map, params.world, rng_world,
+                                   None if vegetation is None else vegetation[1])
     stamps = make_stamps(params, frames, seed, rng_time)
     bounds = ground.geo_map.bounds_map
     try:
@@ -301,21 +304,21 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
                                 rng_traj)
     except TrajectoryError as exc:
         raise SimError(str(exc)) from None
-    objects = sim_world.Objects.empty()
+    objects = Objects.empty()
     dropped = 0
     if user_map is None and params.world.objects_3d:
         path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
-        objects = sim_world.place_objects(ground, params.world, rng_obj, path_xy)
+        objects = place_objects(ground, params.world, rng_obj, path_xy)
         if style is not None:
             styles.apply_object_style(objects, style, styles.style_rng(seed, 2))
     elif vegetation is not None:
         path_xy = np.stack([truth.x, truth.y], axis=1)[::5]
-        objects, dropped = sim_world.objects_from_vegetation(
+        objects, dropped = objects_from_vegetation(
             vegetation[0], ground, rng_obj, path_xy, params.world.path_clearance_m)
-    map_sun = sim_world.sun_vector(params.world.map_sun_yaw_deg,
-                                   params.world.map_sun_elevation_deg)
+    map_sun = sun_vector(params.world.map_sun_yaw_deg,
+                         params.world.map_sun_elevation_deg)
     if user_map is None:
-        aerial = sim_world.render_aerial(ground, objects, map_sun, rng_aerial)
+        aerial = render_aerial(ground, objects, map_sun, rng_aerial)
     else:
         aerial = np.asarray(ground.geo_map.image)
     geo_map = GeoMap.create(aerial, ground.geo_map.resolution, ground.geo_map.corner_utm,
@@ -464,7 +467,7 @@ def _r(v: float, nd: int = 4) -> float:
 
 
 def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, truth: Trajectory,
-                      vio: Any, stamps: Stamps, app: Any, objects: sim_world.Objects,
+                      vio: Any, stamps: Stamps, app: Any, objects: Objects,
                       cameras: list[PinholeCamera], map_image: str | Path | None,
                       storage: str, vio_drift: float | None = None,
                       image_format: str = 'raw') -> None:

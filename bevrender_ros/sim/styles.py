@@ -177,13 +177,13 @@ def apply_ground_style(ground: Any, style: MapStyle, rng: np.random.Generator) -
 
 
 def apply_object_style(objects: Any, style: MapStyle, rng: np.random.Generator) -> None:
-    """Resize and recolour placed :class:`~bevrender_ros.sim.world.Objects` in place.
+    """Resize and recolour placed :class:`~bevrender_ros.sim.objects.Objects` in place.
 
     Trees only shrink (``tree_scale``, conifers narrower than broadleaf crowns), so the path
     clearance kept by the placement still holds. Autumn turns broadleaf crowns orange, red or
     yellow; dry seasons fade bushes.
     """
-    from bevrender_ros.sim.world import BUSH, CROWN, TRUNK
+    from bevrender_ros.sim.objects import BUSH, CROWN, TRUNK
     kind = objects.kind
     crowns = np.flatnonzero(kind == CROWN)
     trunks = np.flatnonzero(kind == TRUNK)

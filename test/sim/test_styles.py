@@ -10,7 +10,7 @@ import yaml
 
 from simtest_utils import read_bag
 
-from bevrender_ros.sim import styles, world
+from bevrender_ros.sim import objects as sim_objects, styles, world
 from bevrender_ros.sim.presets import PRESETS, STYLED_PRESETS, WorldParams
 from bevrender_ros.sim.simulate import simulate
 
@@ -41,7 +41,7 @@ def _small_world(seed: int, style: styles.MapStyle | None):
     ground = world.generate_ground(params, rng)
     if style is not None:
         styles.apply_ground_style(ground, style, styles.style_rng(seed, 1))
-    objects = world.place_objects(ground, params, rng)
+    objects = sim_objects.place_objects(ground, params, rng)
     if style is not None:
         styles.apply_object_style(objects, style, styles.style_rng(seed, 2))
     return ground, objects
@@ -54,8 +54,8 @@ def test_a_style_changes_the_look_and_keeps_objects_off_the_ground():
         ground, objects = _small_world(5, styles.draw_style(seed))
         assert np.all((ground.albedo >= 0) & (ground.albedo <= 1))
         looks.append(ground.albedo.reshape(-1, 3).mean(axis=0))
-        crowns = objects.kind == world.CROWN
-        trunks = objects.kind == world.TRUNK
+        crowns = objects.kind == sim_objects.CROWN
+        trunks = objects.kind == sim_objects.TRUNK
         # Crowns sit above the ground, trunks reach their crowns.
         assert np.all(objects.centre[crowns, 2] - objects.axes[crowns, 2]
                       >= objects.ground_z[crowns] - 1e-3)
