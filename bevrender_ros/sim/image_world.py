@@ -16,7 +16,7 @@ import numpy as np
 
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.sim.canopy import CanopyMasks, Vegetation
-from bevrender_ros.sim.objects import _far_from_path, BUSH, CROWN, Objects, TRUNK
+from bevrender_ros.sim.objects import BUSH, CROWN, far_from_path, Objects, TRUNK
 from bevrender_ros.sim.presets import WorldParams
 from bevrender_ros.sim.world import Ground, make_terrain
 
@@ -99,7 +99,7 @@ def objects_from_vegetation(veg: Vegetation, ground: Ground, rng: np.random.Gene
     if len(veg) == 0:
         return Objects.empty(), 0
     xy = ground.geo_map.pixel_to_map(veg.uv)
-    keep = _far_from_path(xy, path_xy, clearance_m + veg.radius_m)
+    keep = far_from_path(xy, path_xy, clearance_m + veg.radius_m)
     dropped = int(np.count_nonzero(~keep))
     xy, r, h = xy[keep], veg.radius_m[keep], veg.height_m[keep]
     tree, colour = veg.is_tree[keep], veg.colour[keep]

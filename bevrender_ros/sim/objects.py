@@ -68,9 +68,11 @@ def _sample_points(rng: np.random.Generator, ground: Ground, density: np.ndarray
     return xy[keep]
 
 
-def _far_from_path(xy: np.ndarray, path_xy: np.ndarray | None, clearance: np.ndarray
-                   ) -> np.ndarray:
-    """Bool mask: points whose distance to every path point exceeds their ``clearance``."""
+def far_from_path(xy: np.ndarray, path_xy: np.ndarray | None, clearance: np.ndarray
+                  ) -> np.ndarray:
+    """Bool ``(N,)`` mask: which ``map`` points ``xy`` ``(N, 2)`` are farther than their
+    ``clearance`` (m, ``(N,)`` or a scalar) from every point of the path ``path_xy`` ``(M, 2)``
+    (all of them without a path)."""
     if path_xy is None or len(path_xy) == 0 or len(xy) == 0:
         return np.ones(len(xy), bool)
     from scipy.spatial import cKDTree
@@ -101,7 +103,7 @@ def place_objects(ground: Ground, params: WorldParams, rng: np.random.Generator,
     crown_r = np.clip(crown_r, 1.0, 5.0)
     crown_half_h = np.where(conifer, rng.uniform(0.3, 0.4, nt), rng.uniform(0.22, 0.32, nt)) \
         * height
-    keep = _far_from_path(tree_xy, path_xy, params.path_clearance_m + crown_r)
+    keep = far_from_path(tree_xy, path_xy, params.path_clearance_m + crown_r)
     tree_xy, height, conifer = tree_xy[keep], height[keep], conifer[keep]
     crown_r, crown_half_h = crown_r[keep], crown_half_h[keep]
     nt = len(tree_xy)
@@ -125,7 +127,7 @@ def place_objects(ground: Ground, params: WorldParams, rng: np.random.Generator,
     nb = len(bush_xy)
     bh = rng.uniform(0.5, 2.0, nb)
     br = bh * rng.uniform(0.5, 0.9, nb)
-    keep = _far_from_path(bush_xy, path_xy, params.path_clearance_m + br)
+    keep = far_from_path(bush_xy, path_xy, params.path_clearance_m + br)
     bush_xy, bh, br = bush_xy[keep], bh[keep], br[keep]
     nb = len(bush_xy)
     bgz = ground.terrain.sample(bush_xy[:, 0], bush_xy[:, 1]) if nb else np.zeros(0)
@@ -142,7 +144,7 @@ def place_objects(ground: Ground, params: WorldParams, rng: np.random.Generator,
     rock_xy = _sample_points(rng, ground, rock_density, params.rock_spacing_m)
     nr = len(rock_xy)
     rs = rng.uniform(0.3, 1.5, nr)
-    keep = _far_from_path(rock_xy, path_xy, params.path_clearance_m + rs)
+    keep = far_from_path(rock_xy, path_xy, params.path_clearance_m + rs)
     rock_xy, rs = rock_xy[keep], rs[keep]
     nr = len(rock_xy)
     rgz = ground.terrain.sample(rock_xy[:, 0], rock_xy[:, 1]) if nr else np.zeros(0)
