@@ -10,6 +10,7 @@ found in an orthophoto), ``image_world`` (a world on a user orthophoto), ``traje
 ``simulate`` (orchestration), ``preview``, ``orthophotos`` (the real-orthophoto corpus), ``cli``.
 """
 
-from bevrender_ros.sim.simulate import SimError, simulate, SimSummary
+from bevrender_ros.sim.simulate import SimError, simulate
+from bevrender_ros.sim.summary import SimSummary
 
 __all__ = ['SimError', 'SimSummary', 'simulate']

@@ -16,7 +16,7 @@ whatever the number of render workers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 import math
 import multiprocessing
 import os
@@ -43,52 +43,13 @@ from bevrender_ros.sim.objects import Objects, place_objects
 from bevrender_ros.sim.presets import get_preset, Preset, RigParams, STYLED_PRESETS
 from bevrender_ros.sim import styles
 from bevrender_ros.sim.render import Renderer
+from bevrender_ros.sim.stamps import LATENCY_NS, make_stamps, Stamps
+from bevrender_ros.sim.summary import (add_map_objects_yaml, add_style_yaml, SimSummary,
+                                       write_world_yaml)
 from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
 from bevrender_ros.sim.vio import simulate_vio
-from bevrender_ros.sim.world import generate_ground
-from bevrender_ros.world_folder import (BAG_DIR, CAMERAS_FILE, GENERATOR, MAP_FILE, WORLD_FILES,
-                                        WorldFolder)
-
-#: Recording start of every sequence (2024-06-15 16:00:00 UTC), plus the seed in hours.
-BASE_TIME_NS = 1_718_467_200 * 1_000_000_000
-#: Ground height of the map's z = 0 above the WGS84 ellipsoid (m); Pittsburgh is ~300 m.
-BASE_ALTITUDE_M = 300.0
-_LATENCY_NS = {'image': 15_000_000, 'odom': 3_000_000, 'gt': 1_000_000}
-
-
-@dataclass
-class SimSummary:
-    """What :func:`simulate` produced."""
-
-    out_dir: Path
-    preset: str
-    seed: int
-    frames: int
-    map_path: Path
-    bag_path: Path
-    cameras_path: Path
-    world_path: Path
-    map_size_m: tuple[float, float]
-    trajectory_length_m: float
-    duration_s: float
-    world_s: float
-    render_s: float
-    total_s: float
-    workers: int
-    message_counts: dict[str, int] = field(default_factory=dict)
-    bag_bytes: int = 0
-
-    def describe(self) -> str:
-        """Human-readable lines for the CLI."""
-        return '\n'.join([
-            f'world: {self.out_dir} (preset {self.preset}, seed {self.seed})',
-            f'  map     {self.map_path.name}: {self.map_size_m[0]:.0f} x '
-            f'{self.map_size_m[1]:.0f} m',
-            f'  bag     {self.bag_path.name}/: {self.frames} frames, {self.duration_s:.1f} s, '
-            f'{sum(self.message_counts.values())} messages, {self.bag_bytes / 1e6:.0f} MB',
-            f'  path    {self.trajectory_length_m:.0f} m',
-            f'  time    world {self.world_s:.1f} s, render {self.render_s:.1f} s '
-            f'({self.workers} workers), total {self.total_s:.1f} s'])
+from bevrender_ros.sim.world import BASE_ALTITUDE_M, generate_ground
+from bevrender_ros.world_folder import GENERATOR, WORLD_FILES, WorldFolder
 
 
 # --- the rig -----------------------------------------------------------------------------------
@@ -127,38 +88,6 @@ def prepare_output(out_dir: Path) -> None:
     # Mark the directory at once, so that a rerun may replace an interrupted world.
     WorldFolder(out_dir).meta_path.write_text(yaml.safe_dump({'generator': GENERATOR,
                                                               'status': 'incomplete'}))
-
-
-# --- timing ------------------------------------------------------------------------------------
-@dataclass
-class Stamps:
-    """Sequence times in seconds since the start (``t = 0`` is ``start_ns``)."""
-
-    start_ns: int
-    camera: np.ndarray       # (frames, n_cams)
-    odom: np.ndarray         # (K,)
-    camera_offsets_ms: np.ndarray  # (n_cams,) fixed per-camera offsets
-    duration: float
-
-    def ns(self, t: np.ndarray | float) -> np.ndarray:
-        """Absolute nanoseconds of sequence times."""
-        return self.start_ns + np.round(np.asarray(t, float) * 1e9).astype(np.int64)
-
-
-def make_stamps(preset: Preset, frames: int, seed: int, rng: np.random.Generator) -> Stamps:
-    """Camera stamps at the rig rate with per-camera offset + jitter; odometry at the VIO rate."""
-    rig, lead = preset.rig, preset.trajectory.lead_in_s
-    n_cams = len(rig.mounts)
-    offsets = rng.uniform(-rig.stamp_offset_ms, rig.stamp_offset_ms, n_cams)
-    jitter = np.clip(rng.normal(0.0, rig.stamp_jitter_ms, (frames, n_cams)), -2.5, 2.5)
-    nominal = lead + np.arange(frames) / rig.rate_hz
-    camera = nominal[:, None] + 1e-3 * (offsets[None, :] + jitter)
-    duration = lead + (frames - 1) / rig.rate_hz + 1.0
-    k = int(math.floor(duration * preset.vio.rate_hz)) + 1
-    odom = np.arange(k) / preset.vio.rate_hz + np.clip(rng.normal(0.0, 2e-4, k), -5e-4, 5e-4)
-    odom[0] = 0.0
-    start_ns = BASE_TIME_NS + int(seed) % 100_000 * 3_600_000_000_000
-    return Stamps(start_ns, camera, odom, offsets, duration)
 
 
 # --- rendering, possibly in worker processes ---------------------------------------------------
@@ -355,7 +284,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
             image_msgs = []
             for c, (cam, image) in enumerate(zip(cameras, images)):
                 stamp = int(stamps.ns(stamps.camera[k, c]))
-                log_ns = stamp + _LATENCY_NS['image']
+                log_ns = stamp + LATENCY_NS['image']
                 image_msgs.append((log_ns, bw.recorded_image_topic(cam, image_format),
                                    bw.serialize(*bw.camera_msg(stamp, cam.frame_id, image,
                                                                image_format))))
@@ -383,14 +312,12 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
                          truth.length_m, stamps.duration, world_s, render_s, total_s,
                          n_workers, counts,
                          sum(f.stat().st_size for f in bag_path.rglob('*') if f.is_file()))
-    _write_world_yaml(summary, params, geo_map, truth, vio, stamps, app, objects, cameras,
-                      map_image, storage, vio_drift, image_format)
+    write_world_yaml(summary, params, geo_map, truth, vio, stamps, app, objects, cameras,
+                     map_image, storage, vio_drift, image_format)
     if vegetation is not None:
-        _add_map_objects_yaml(summary.world_path, vegetation, dropped)
+        add_map_objects_yaml(summary.world_path, vegetation, dropped)
     if style is not None:
-        data = yaml.safe_load(summary.world_path.read_text())
-        data['style'] = style.to_dict()
-        summary.world_path.write_text(yaml.safe_dump(data, sort_keys=False))
+        add_style_yaml(summary.world_path, style)
     return summary
 
 
@@ -406,25 +333,6 @@ def fit_margin(params: Preset, user_map: GeoMap) -> Preset:
     if fit >= params.trajectory.margin_m:
         return params
     return replace(params, trajectory=replace(params.trajectory, margin_m=round(fit, 1)))
-
-
-def _add_map_objects_yaml(path: Path, vegetation: Any, dropped: int) -> None:
-    """Record what the orthophoto's vegetation detection found (world.yaml ``map_objects``)."""
-    veg, masks = vegetation
-    data = yaml.safe_load(path.read_text())
-    data['map_objects'] = {
-        'detected_trees': int(np.count_nonzero(veg.is_tree)),
-        'detected_bushes': int(np.count_nonzero(~veg.is_tree)),
-        'dropped_near_path': dropped,
-        'canopy_share': _r(float(masks.canopy.mean()), 4),
-        'shadow_share': _r(float(masks.shadow.mean()), 4),
-        'anti_sun_direction_en': None if masks.anti_sun is None
-        else [_r(v, 4) for v in masks.anti_sun],
-        'sun_elevation_deg': None if masks.tan_elevation is None
-        else _r(math.degrees(math.atan(masks.tan_elevation)), 2),
-        'heights_from_shadow': _r(float(veg.from_shadow.mean()) if len(veg) else 0.0, 3),
-    }
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -448,91 +356,15 @@ def _small_messages(truth: Trajectory, vio: Any, stamps: Stamps, geo_map: GeoMap
     lon, lat = to_wgs84.transform(utm[:, 0], utm[:, 1])
     for i, stamp in enumerate(odom_ns):
         stamp = int(stamp)
-        msgs.append((stamp + _LATENCY_NS['odom'], bw.TOPIC_ODOM, bw.serialize(bw.odometry_msg(
+        msgs.append((stamp + LATENCY_NS['odom'], bw.TOPIC_ODOM, bw.serialize(bw.odometry_msg(
             stamp, vio.position[i], vio.rpy[i], vio.linear[i], vio.angular[i], vio.pose_cov[i],
             vio.twist_cov[i]), bw.ODOMETRY)))
         xyz = (gt['x'][i], gt['y'][i], gt['z'][i])
         rpy = (gt['roll'][i], gt['pitch'][i], gt['yaw'][i])
-        msgs.append((stamp + _LATENCY_NS['gt'], bw.TOPIC_GT_POSE,
+        msgs.append((stamp + LATENCY_NS['gt'], bw.TOPIC_GT_POSE,
                      bw.serialize(bw.pose_stamped_msg(stamp, xyz, rpy), bw.POSE_STAMPED)))
-        msgs.append((stamp + _LATENCY_NS['gt'], bw.TOPIC_GT_FIX, bw.serialize(
+        msgs.append((stamp + LATENCY_NS['gt'], bw.TOPIC_GT_FIX, bw.serialize(
             bw.nav_sat_fix_msg(stamp, lat[i], lon[i], BASE_ALTITUDE_M + gt['z'][i]),
             bw.NAV_SAT_FIX)))
     msgs.sort(key=lambda m: m[0])
     return msgs
-
-
-def _r(v: float, nd: int = 4) -> float:
-    return round(float(v), nd)
-
-
-def _write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, truth: Trajectory,
-                      vio: Any, stamps: Stamps, app: Any, objects: Objects,
-                      cameras: list[PinholeCamera], map_image: str | Path | None,
-                      storage: str, vio_drift: float | None = None,
-                      image_format: str = 'raw') -> None:
-    x0, y0, x1, y1 = geo_map.bounds_map
-    edge = np.minimum.reduce([truth.x - x0, x1 - truth.x, truth.y - y0, y1 - truth.y])
-    data = {
-        'generator': GENERATOR,
-        'status': 'complete',
-        'format_version': 1,
-        'preset': summary.preset,
-        'seed': summary.seed,
-        'frames': summary.frames,
-        'storage': storage,
-        'image_format': image_format,
-        'map_image': None if map_image is None else str(map_image),
-        'files': {'map': MAP_FILE, 'bag': BAG_DIR, 'cameras': CAMERAS_FILE},
-        'map': {
-            'crs': geo_map.crs, 'resolution': geo_map.resolution,
-            'corner_utm': [float(v) for v in geo_map.corner_utm],
-            'origin_utm': [float(v) for v in geo_map.origin_utm],
-            'size_px': [geo_map.width_px, geo_map.height_px],
-            'size_m': [_r(x1 - x0, 3), _r(y1 - y0, 3)],
-            'bounds_map': [_r(v, 3) for v in (x0, y0, x1, y1)],
-            'sun_yaw_deg': params.world.map_sun_yaw_deg,
-            'sun_elevation_deg': params.world.map_sun_elevation_deg,
-            'base_altitude_m': BASE_ALTITUDE_M,
-        },
-        'objects': objects.counts(),
-        'trajectory': {
-            'length_m': _r(truth.length_m, 2),
-            'duration_s': _r(stamps.duration, 3),
-            'speed_min': _r(truth.speed.min(), 3), 'speed_max': _r(truth.speed.max(), 3),
-            'speed_mean': _r(truth.speed.mean(), 3),
-            'speed_range': list(params.trajectory.speed_range),
-            'margin_m': params.trajectory.margin_m,
-            'min_distance_to_edge_m': _r(edge.min(), 2),
-            'start_pose_map': [_r(truth.x[0], 3), _r(truth.y[0], 3),
-                               _r(float(np.mod(truth.yaw[0] + math.pi, 2 * math.pi) - math.pi),
-                                  6)],
-        },
-        'vio': {
-            'T_map_odom': {'x': _r(vio.origin_map[0], 4), 'y': _r(vio.origin_map[1], 4),
-                           'z': _r(vio.origin_map[2], 4), 'yaw': 0.0},
-            'drift_percent': vio_drift,
-            'scale_error': _r(vio.scale_error, 6),
-            'final_position_error_m': _r(vio.position_error(truth)[-1], 3),
-            'final_yaw_error_deg': _r(math.degrees(vio.yaw_error[-1]), 5),
-            'params': params.to_dict()['vio'],
-        },
-        'timing': {
-            'start_time_ns': int(stamps.start_ns),
-            'camera_rate_hz': params.rig.rate_hz,
-            'odom_rate_hz': params.vio.rate_hz,
-            'camera_offsets_ms': [_r(v, 4) for v in stamps.camera_offsets_ms],
-            'max_camera_spread_ms': _r(1e3 * float(np.ptp(stamps.camera, axis=1).max()), 4),
-            'latency_ns': dict(_LATENCY_NS),
-        },
-        'appearance': app.to_dict(),
-        'rig': [{'name': c.name, 'topic': bw.recorded_image_topic(c, image_format),
-                 'info_topic': bw.info_topic(c),
-                 'frame_id': c.frame_id} for c in cameras],
-        'params': params.to_dict(),
-        'topics': summary.message_counts,
-        'bag_bytes': summary.bag_bytes,
-        'render': {'world_s': _r(summary.world_s, 2), 'render_s': _r(summary.render_s, 2),
-                   'total_s': _r(summary.total_s, 2), 'workers': summary.workers},
-    }
-    summary.world_path.write_text(yaml.safe_dump(data, sort_keys=False))

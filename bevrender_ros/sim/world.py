@@ -25,6 +25,9 @@ from bevrender_ros.maps import GeoMap
 from bevrender_ros.sim.noise import fbm, remap_points
 from bevrender_ros.sim.presets import WorldParams
 
+#: Ground height of the map's z = 0 above the WGS84 ellipsoid (m); Pittsburgh is ~300 m.
+BASE_ALTITUDE_M = 300.0
+
 
 @dataclass
 class Terrain:
