@@ -110,9 +110,10 @@ def decode_image(msg: Any) -> np.ndarray:
     if buffer.size < needed:
         raise ImageDecodeError(f'data has {buffer.size} bytes, expected step*height = '
                                f'{step * height} ({width}x{height} {encoding})')
-    if buffer.size < step * height:
-        buffer = np.concatenate([buffer, np.zeros(step * height - buffer.size, np.uint8)])
-    rows = buffer[:step * height].reshape(height, step)[:, :row_bytes]
+    # A strided view of the rows' pixel bytes: no padding copied, whatever ``step`` says (a
+    # hostile header with a huge step and one row must not allocate step * height bytes).
+    rows = np.lib.stride_tricks.as_strided(buffer, shape=(height, row_bytes), strides=(step, 1),
+                                           writeable=False)
     big_endian_data = bool(msg.is_bigendian)
     dtype = np.dtype(('>' if big_endian_data else '<') + kind) if kind == 'u2' else np.uint8
     pixels = np.ascontiguousarray(rows).view(dtype).reshape(height, width, channels)

@@ -85,6 +85,14 @@ def test_huge_headers_are_refused_without_allocating(height: int, width: int, st
             decode_image(msg)
 
 
+@pytest.mark.parametrize('step', [28_991_029_247, 2**40])
+def test_one_row_with_a_huge_step_decodes_without_allocating_the_padding(step: int) -> None:
+    # Found by Hypothesis above: height 1, width 1 and a step of 27 GiB; the decoder once padded
+    # the buffer to step * height bytes (MemoryError, or the OOM killer).
+    msg = image_msg(height=1, width=1, step=step, data=bytes([10, 20, 30]))
+    assert decode_image(msg).tolist() == [[[10, 20, 30]]]
+
+
 def test_huge_image_is_refused_before_the_data_is_touched() -> None:
     class Untouchable:
         def __getattr__(self, name: str) -> Any:
