@@ -3,8 +3,7 @@
 Batch 1, three 224 x 224 views (the example trinocular rig), paper settings, eval mode,
 ``torch.inference_mode``, 2 threads by default. Measures both attention variants and both BEV
 extents (cell size 0.916 m: the paper's 25.6 m grid; 1.832 m: a grid covering the 51.3 m
-render), eager, as the exported TorchScript file, and that file frozen as the node runs it
-(:func:`~bevrender_ros.model.export.freeze_for_inference`). The configurations are timed
+render), eager and as the exported TorchScript file the node loads. The configurations are timed
 round-robin, one call each per round, so that noise from other processes on shared cores hits
 them alike; the median and the 90th percentile are reported.
 
@@ -26,9 +25,8 @@ import torch
 
 from bevrender_ros.geometry import BevGeometry
 from bevrender_ros.model import BevRenderConfig, BevRenderNet, count_parameters
-from bevrender_ros.model.export import export_torchscript, freeze_for_inference, load_exported
+from bevrender_ros.model.export import export_torchscript, load_exported
 from bevrender_ros.model.rig import trinocular_rig
-from bevrender_ros.provenance import provenance
 
 EXTENTS = {'25.6m': 0.916, '51.3m': 1.832}
 
@@ -59,9 +57,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--variants', nargs='+', default=['global', 'local'])
     parser.add_argument('--extents', nargs='+', default=list(EXTENTS), choices=list(EXTENTS))
     parser.add_argument('--no-script', action='store_true', help='eager only')
-    parser.add_argument('--model', type=Path, action='append', default=[],
-                        help='also time this exported model file, as loaded and frozen '
-                             '(repeatable; e.g. models/bevrender_offroad.pt)')
     parser.add_argument('--json', type=Path, help='write the results here')
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -81,19 +76,10 @@ def main(argv: list[str] | None = None) -> int:
                 path = Path(tmp.name) / f'{variant}_{extent}.ts'
                 export_torchscript(net, path, {'git_revision': 'bench'})
                 modules['torchscript'] = load_exported(path, geom, rig)[0]
-                modules['torchscript-frozen'] = freeze_for_inference(modules['torchscript'])
             for kind, module in modules.items():
                 cases[f'{variant:6s} {extent} {kind}'] = {
                     'variant': variant, 'extent': extent, 'kind': kind, 'params': params,
                     'fns': _runner(module, images, motion), 'times': ([], [], [])}
-    for path in args.model:
-        loaded, meta = load_exported(path)
-        for kind, module in (('torchscript', loaded),
-                             ('torchscript-frozen', freeze_for_inference(loaded))):
-            cases[f'{path.stem} {kind}'] = {
-                'variant': meta.get('model_config', {}).get('attention', '?'), 'extent': path.name,
-                'kind': kind, 'params': meta.get('parameters', 0),
-                'fns': _runner(module, images, motion), 'times': ([], [], [])}
     with torch.inference_mode():
         for _ in range(args.warmup):
             for case in cases.values():
@@ -121,8 +107,7 @@ def main(argv: list[str] | None = None) -> int:
               f'{row["render_ms"]:>7.1f}')
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({'provenance': provenance(),
-                                         'threads': args.threads, 'repeats': args.repeats,
+        args.json.write_text(json.dumps({'threads': args.threads, 'repeats': args.repeats,
                                          'torch': torch.__version__, 'results': results},
                                         indent=2))
     return 0

@@ -39,8 +39,6 @@ from bevrender_ros.model.preprocess import normalisation_dict
 METADATA_FILE = 'metadata.json'
 FORMAT = 'bevrender_ros.torchscript'
 FORMAT_VERSION = 1
-#: The methods a renderer calls on an exported module.
-INFERENCE_METHODS = ('init_state', 'step', 'render')
 _RESERVED = ('format', 'format_version', 'geometry', 'cameras', 'input', 'model_config',
              'parameters')
 
@@ -205,7 +203,7 @@ def load_exported(path: str | Path, expected_geometry: BevGeometry | None = None
     if int(meta.get('format_version', -1)) > FORMAT_VERSION:
         raise ModelLoadError(f'{path}: format version {meta.get("format_version")} is newer '
                              f'than this package reads ({FORMAT_VERSION})')
-    for method in INFERENCE_METHODS:
+    for method in ('init_state', 'step', 'render'):
         if not hasattr(module, method):
             raise ModelLoadError(f'{path}: TorchScript module has no {method}()')
     problems: list[str] = []
@@ -223,12 +221,3 @@ def load_exported(path: str | Path, expected_geometry: BevGeometry | None = None
                              f'expected): ' + '; '.join(problems))
     module.eval()
     return module, meta
-
-
-def freeze_for_inference(module: torch.jit.ScriptModule) -> torch.jit.ScriptModule:
-    """The module with its weights and attributes inlined as constants (``torch.jit.freeze``,
-    keeping :data:`INFERENCE_METHODS`): the same outputs (within float rounding), faster on the
-    CPU because the graph optimiser can fold what no longer changes. ``bench/bench_model.py``
-    times both side by side (``torchscript`` and ``torchscript-frozen``). Inference only: a
-    frozen module has no parameters to train."""
-    return torch.jit.freeze(module.eval(), preserved_attrs=list(INFERENCE_METHODS))

@@ -46,7 +46,7 @@ import numpy as np
 import torch
 
 from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
-from bevrender_ros.model.export import freeze_for_inference, load_exported, ModelLoadError
+from bevrender_ros.model.export import load_exported, ModelLoadError
 from bevrender_ros.model.preprocess import normalize_tensor, prepare_images
 from bevrender_ros.renderers import WINDOW_SECONDS
 
@@ -89,7 +89,7 @@ class ModelRenderer:
     @staticmethod
     def load(path: str | Path, cameras: Sequence[PinholeCamera] | None = None,
              expected_geometry: BevGeometry | None = None, threads: int | None = 1,
-             window_seconds: float = WINDOW_SECONDS, freeze: bool = True) -> ModelRenderer:
+             window_seconds: float = WINDOW_SECONDS) -> ModelRenderer:
         """Load an exported model (:func:`bevrender_ros.model.export.load_exported`).
 
         Args:
@@ -98,14 +98,10 @@ class ModelRenderer:
                 :class:`ModelLoadError` naming the field (names/order, size, K, T_base_cam).
             expected_geometry: if given, the model's geometry must equal it (field named).
             threads: torch threads; window_seconds: see the class.
-            freeze: run the frozen module (same renders, faster; see
-                :func:`~bevrender_ros.model.export.freeze_for_inference`).
 
         The BEV geometry comes from the model's metadata: :attr:`geometry`.
         """
         module, meta = load_exported(path, expected_geometry, cameras)
-        if freeze:
-            module = freeze_for_inference(module)
         try:
             geometry = BevGeometry.from_dict(meta['geometry'])
             inp = meta['input']

@@ -17,7 +17,7 @@ import torch
 from bevrender_ros.geometry import PinholeCamera
 from bevrender_ros.model import (BevRenderConfig, BevRenderNet, export_torchscript,
                                  IMAGENET_MEAN, load_exported, ModelLoadError)
-from bevrender_ros.model.export import freeze_for_inference, script_model
+from bevrender_ros.model.export import script_model
 
 
 @pytest.fixture
@@ -51,22 +51,6 @@ def test_exported_step_and_render_equal_eager(exported: tuple[Path, BevRenderNet
     assert BevRenderConfig.from_dict(meta['model_config']) == net.config
     assert meta['training']['frames'] == 3 and meta['git_revision'] == 'abc123'
     assert meta['parameters'] == sum(p.numel() for p in net.parameters())
-
-
-def test_the_frozen_module_renders_what_the_exported_one_does(
-        exported: tuple[Path, BevRenderNet], rig: list[PinholeCamera]) -> None:
-    """What the node runs (ModelRenderer.load freezes) equals the exported module."""
-    path, _net = exported
-    module, _meta = load_exported(path, SMALL_GEOMETRY, rig)
-    frozen = freeze_for_inference(load_exported(path, SMALL_GEOMETRY, rig)[0])
-    assert not list(frozen.parameters())  # the weights are constants now
-    images, motions = random_window(1, 4, 3, seed=5)
-    with torch.inference_mode():
-        a, b = module.init_state(1), frozen.init_state(1)
-        for t in range(images.shape[1]):
-            a = module.step(images[:, t], a, motions[:, t])
-            b = frozen.step(images[:, t], b, motions[:, t])
-            assert torch.allclose(module.render(a), frozen.render(b), atol=1e-5)
 
 
 def test_geometry_mismatch_names_the_field(exported: tuple[Path, BevRenderNet],
