@@ -4,8 +4,9 @@ Threads: the executor thread only files incoming messages (camera sync, VIO buff
 decodes or renders; one worker thread localizes the complete frames. When frames arrive faster
 than they are processed, the waiting frame is replaced by the newer one and counted as dropped
 (``dropped_busy``), so no queue grows; ``frame_queue_size`` > 1 lets that many wait instead
-(bag replays that must localize every frame). Everything that does not need rclpy lives in
-:mod:`bevrender_ros.pipeline`.
+(bag replays that must localize every frame). The parameters' rclpy side is
+:mod:`bevrender_ros.node_parameters`; everything that does not need rclpy lives in the core
+(:mod:`bevrender_ros.pipeline`, ``input_guard``, ``time_policy``, ``diagnostics``).
 """
 
 from __future__ import annotations
@@ -22,11 +23,9 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.context import Context
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float32
@@ -43,36 +42,12 @@ from bevrender_ros.input_guard import (check_image_header, checked_covariance6,
                                        EntryGuard, finite_pose, InputLimits, SpeedGate)
 from bevrender_ros.runtime import (configure_process, one_line, params_file_problem,
                                    shut_down_quietly)
-from bevrender_ros.params import (apply_changes, ConfigError, default_for, DRIVERS, NodeSettings,
-                                  PARAMS, ParamSpec, settings_from_values, SPECS)
+from bevrender_ros.node_parameters import declare_parameters, HELP_EPILOG
+from bevrender_ros.params import apply_changes, ConfigError, NodeSettings, SPECS
 from bevrender_ros.pipeline import (build_localizer, Counters, covariance6, FrameMailbox,
                                     pose_msg_fields)
 from bevrender_ros.time_policy import (after_reset, anchor_odom, Decision, grown,
                                        InitialPoseRequest, InputClock, JUMP_NS, late_vio_warning)
-
-HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
-               'config/localizer.yaml\n\nParameters ([live]: can be set while running, the '
-               'others are read-only):\n' + '\n'.join(
-                   f'  {p.name} (default {p.default!r}){" [live]" if p.live else ""}: '
-                   f'{p.description}' for p in PARAMS))
-
-
-def _descriptor(spec: ParamSpec) -> Any:
-    """The ``ParameterDescriptor`` of a parameter: static type, range, choices, read-only."""
-    descriptor = ParameterDescriptor(
-        name=spec.name, description=spec.description, read_only=not spec.live,
-        additional_constraints=spec.constraints(),
-        type=Parameter.Type.from_parameter_value(spec.default).value)
-    bounded = spec.min_value is not None or spec.max_value is not None
-    if bounded and isinstance(spec.default, float):
-        descriptor.floating_point_range = [FloatingPointRange(
-            from_value=-math.inf if spec.min_value is None else float(spec.min_value),
-            to_value=math.inf if spec.max_value is None else float(spec.max_value), step=0.0)]
-    elif bounded and isinstance(spec.default, int) and not isinstance(spec.default, bool):
-        descriptor.integer_range = [IntegerRange(
-            from_value=-2**63 if spec.min_value is None else int(spec.min_value),
-            to_value=2**63 - 1 if spec.max_value is None else int(spec.max_value), step=1)]
-    return descriptor
 
 
 class LocalizerNode(Node):
@@ -84,7 +59,7 @@ class LocalizerNode(Node):
 
     def __init__(self, context: Context | None = None) -> None:
         super().__init__('localizer', context=context)
-        self.settings = self._declare_parameters()
+        self.settings = declare_parameters(self)
         self._staged: NodeSettings | None = None  # validated, applied after the set
         self.add_on_set_parameters_callback(self._validate_parameter_change)
         self.add_post_set_parameters_callback(self._apply_parameter_change)
@@ -129,32 +104,6 @@ class LocalizerNode(Node):
             f'({self.localizer.geo_map.width_px}x{self.localizer.geo_map.height_px} px), '
             f'renderer {self.settings["renderer"]}, cameras '
             f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
-
-    def _declare_parameters(self) -> NodeSettings:
-        """Declare every parameter of :data:`PARAMS`; returns the validated settings.
-
-        First untyped, so that a wrong type or value in the params file stops start-up with
-        the validator's one-line message (and 200 is taken for 200.0), the drivers (``renderer``,
-        ``ncc_method``) first: the others default to their values (``params.default_for``);
-        then again with the validated value and the full descriptor: static type, range,
-        choices and read-only unless live, so that ``ros2 param set`` refuses what would not
-        be applied.
-        """
-        untyped = ParameterDescriptor(dynamic_typing=True)
-        # The drivers pick the defaults of the others (params.DEPENDENT_DEFAULTS).
-        values = {name: self.declare_parameter(name, SPECS[name].default, untyped).value
-                  for name in DRIVERS}
-        keyed = {name: value if value in SPECS[name].choices else SPECS[name].default
-                 for name, value in values.items()}
-        values.update({spec.name: self.declare_parameter(
-            spec.name, default_for(spec.name, keyed), untyped).value
-            for spec in PARAMS if spec.name not in DRIVERS})
-        settings = settings_from_values(values, self.get_fully_qualified_name())
-        for spec in PARAMS:
-            self.undeclare_parameter(spec.name)
-            self.declare_parameter(spec.name, settings[spec.name], _descriptor(spec),
-                                   ignore_override=True)
-        return settings
 
     def _validate_parameter_change(self, params: list[Any]) -> SetParametersResult:
         """On-set callback: accept only valid values of live parameters."""
