@@ -502,6 +502,12 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - see below
+        # A SIGINT between two spins shuts the context down under the executor, which then
+        # fails to build its wait set (RCLError) instead of raising ExternalShutdownException:
+        # that is the ordinary shutdown. An error while the context is still valid is a bug.
+        if rclpy.ok():
+            raise
     finally:
         shut_down_quietly([node.shutdown, node.destroy_node, rclpy.try_shutdown])
     return 0

@@ -75,7 +75,7 @@ def test_an_unfinished_world_is_refused(tmp_path: Path, capsys) -> None:
 def test_every_matcher_flag_is_the_nodes_parameter(tiny_world: Path, tmp_path: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     from bevrender_ros.evaluation.cli import PARAMETER_FLAGS
-    from bevrender_ros.params import PARAMS, SPECS
+    from bevrender_ros.params import default_for, PARAMS, SPECS
     out = tmp_path / 'eval.json'
     given = {'search_m': 150.0, 'ncc_method': 'ccorr_normed', 'yaw_search_deg': 2.0,
              'min_score': 0.5, 'min_sharpness': 2.5, 'max_jump_m': 30.0,
@@ -89,9 +89,12 @@ def test_every_matcher_flag_is_the_nodes_parameter(tiny_world: Path, tmp_path: P
     assert cli.main(argv) == 0
     params = json.loads(out.read_text())['node_parameters']
     assert {k: params[k] for k in given} == given
-    # Everything else is the node's default: evaluate runs what the node runs.
+    # Everything else is the node's default for the method's renderer: evaluate runs what the
+    # node runs.
+    chosen = {**given, 'renderer': 'ipm'}
     assert {k: v for k, v in params.items() if k not in given} == {
-        p.name: p.default for p in PARAMS if p.name not in (*given, 'map_path', 'cameras_file')}
+        p.name: chosen.get(p.name, default_for(p.name, chosen)) for p in PARAMS
+        if p.name not in (*given, 'map_path', 'cameras_file')}
     # The flags' help is the parameter table's.
     capsys.readouterr()
     with pytest.raises(SystemExit):
