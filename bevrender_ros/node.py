@@ -24,6 +24,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -90,7 +91,10 @@ class LocalizerNode(Node):
                                  qos_profile_sensor_data)
         self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                  self._on_initialpose, reliable)
-        self.create_timer(self.settings['diagnostics_period_s'], self._on_diagnostics_timer)
+        # On the steady clock: under use_sim_time a paused or finished bag stops /clock, and a
+        # ROS-time timer with it, while the worker may still be working off queued frames.
+        self.create_timer(self.settings['diagnostics_period_s'], self._on_diagnostics_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._last_wait_log = 0.0
         self._pending_initial = self._configured_initial_pose()
         if self._pending_initial is not None:

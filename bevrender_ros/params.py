@@ -91,7 +91,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     # --- outputs ---------------------------------------------------------------------------------
     ParamSpec('map_frame', 'map', 'Frame id of the published poses.'),
     ParamSpec('base_frame', 'base_link', 'Frame id of the vehicle body.'),
-    ParamSpec('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s).',
+    ParamSpec('diagnostics_period_s', 1.0, 'Period of the /diagnostics status (s, on the '
+              'steady clock: the status keeps coming while sim time stands still).',
               min_value=0.1),
     # --- map reading (appended) ----------------------------------------------------------------
     ParamSpec('map_cache_tiles', 64, 'GeoTIFF, VRT and tile-folder maps are read window by '

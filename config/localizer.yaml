@@ -66,7 +66,7 @@
     map_frame: 'map'
     # Frame id of the vehicle body.
     base_frame: 'base_link'
-    # Period of the /diagnostics status (s).
+    # Period of the /diagnostics status (s, on the steady clock: the status keeps coming while sim time stands still).
     diagnostics_period_s: 1.0
     # GeoTIFF, VRT and tile-folder maps are read window by window (map_max_pixels then limits PNG/JPG maps only): decoded 256 px tiles kept per layer (RGB and the gray copy; 64 = 16 MB; a rotated 200 m search region needs up to 36).
     map_cache_tiles: 64

@@ -153,6 +153,21 @@ def test_grouped_parameters_read_nested_from_a_params_file_reach_the_core(
     assert len(log.strip().splitlines()) == 1, log
 
 
+def test_diagnostics_keep_coming_while_sim_time_stands_still(world: dict[str, Any],
+                                                             tmp_path: Path) -> None:
+    """``use_sim_time`` with no /clock (a paused or finished bag): the status still comes once a
+    period, so a node working off queued frames does not look dead."""
+    node = start_node(tmp_path, ros_args=('-p', 'use_sim_time:=true'), **_paths(world))
+    peer = Peer()
+    try:
+        peer.listen('/diagnostics', DiagnosticArray)
+        assert peer.spin_until(lambda: len(peer.received['/diagnostics']) >= 2, 30.0), \
+            _log(tmp_path)
+    finally:
+        peer.close()
+        stop_node(node)
+
+
 def test_set_parameters_refuses_bad_and_read_only_values_and_applies_a_live_gate(
         world: dict[str, Any], tmp_path: Path) -> None:
     node = start_node(tmp_path, **_paths(world))
