@@ -89,7 +89,8 @@ class MatcherConfig:
     # offroad network on red: models/bevrender_offroad.md).
     gray_weights: tuple[float, float, float] = setting(
         LUMA_WEIGHTS, 'Weights of red, green, blue in the single-channel image that is matched '
-        '(map and BEV alike; normalised to sum 1); default luma.')
+        '(map and BEV alike; normalised to sum 1): luma by default, red for the shipped '
+        'network, whose renders carry the terrain in red.')
     # A smooth render against map content of its own bandwidth: fine texture the render cannot
     # show otherwise raises the NCC's window variance where it is and biases the peak towards
     # featureless ground.

@@ -13,13 +13,14 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from bevrender_ros.params import (default_for, DRIVERS, NodeSettings, PARAMS, ParamSpec,
-                                  settings_from_values, SPECS)
+from bevrender_ros.params import (default_for, default_text, DRIVERS, NodeSettings, PARAMS,
+                                  ParamSpec, settings_from_values, SPECS)
 
 HELP_EPILOG = ('Run: ros2 run bevrender_ros localizer --ros-args --params-file '
                'config/localizer.yaml\n\nParameters ([live]: can be set while running, the '
                'others are read-only):\n' + '\n'.join(
-                   f'  {p.name} (default {p.default!r}){" [live]" if p.live else ""}: '
+                   f'  {p.name} (default {default_text(p, "")})'
+                   f'{" [live]" if p.live else ""}: '
                    f'{p.description}' for p in PARAMS))
 
 

@@ -281,19 +281,28 @@ def _range_text(p: ParamSpec) -> str:
 def markdown_table() -> str:
     """The README's parameter table, generated from :data:`PARAMS`."""
     rows = [TABLE_HEADER, '|---|---|---|---|---|']
-    rows += [f'| `{p.name}` | {_default_text(p)} | {_range_text(p)} | '
+    rows += [f'| `{p.name}` | {default_text(p)} | {_range_text(p)} | '
              f'{"yes" if p.live else ""} | {p.description} |' for p in PARAMS]
     return '\n'.join(rows)
 
 
-def _default_text(p: ParamSpec) -> str:
-    """The default column: the value, and the values for other drivers' values
-    (:data:`DEPENDENT_DEFAULTS`) where they differ."""
-    text = f'`{_yaml_value(p.default)}`'
+def default_text(p: ParamSpec, quote: str = '`') -> str:
+    """The default of ``p`` in words: the value the node takes when nothing is set (the drivers
+    at their defaults), then the values other driver values give (:data:`DEPENDENT_DEFAULTS`),
+    e.g. ``'pkg.pt' (renderer: ipm, ipm-accum: '')``. ``quote``: around each value (the
+    README's backticks; '' in ``localizer --help``)."""
+    effective = default_for(p.name, {})
+    text = f'{quote}{_yaml_value(effective)}{quote}'
     for driver, by_value in DEPENDENT_DEFAULTS.items():
-        for value, defaults in by_value.items():
-            if p.name in defaults:
-                text += f' (`{driver}: {value}`: `{_yaml_value(defaults[p.name])}`)'
+        if not any(p.name in defaults for defaults in by_value.values()):
+            continue
+        others: dict[str, list[str]] = {}
+        for choice in SPECS[driver].choices:
+            value = default_for(p.name, {driver: choice})
+            if value != effective:
+                others.setdefault(_yaml_value(value), []).append(choice)
+        for value_text, choices in others.items():
+            text += f' ({quote}{driver}: {", ".join(choices)}{quote}: {quote}{value_text}{quote})'
     return text
 
 

@@ -48,7 +48,7 @@
     min_sharpness: 3.0
     # Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate usually decides first.
     max_jump_m: 25.0
-    # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike; normalised to sum 1); default luma.
+    # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike; normalised to sum 1): luma by default, red for the shipped network, whose renders carry the terrain in red.
     gray_weights: [1.0, 0.0, 0.0]
     # Gaussian low-pass of the map before matching, sigma (m): brings the map to a smooth render's level of detail; 0 = none.
     map_blur_m: 0.0
