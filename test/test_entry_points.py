@@ -164,7 +164,7 @@ def _frame() -> Any:
 def test_renderer_bevrender_alone_brings_the_networks_model_and_matching(
         tiny_world: Path) -> None:
     """``-p renderer:=bevrender`` and nothing else: the node runs the shipped model with the
-    matching chosen for it (params.RENDERER_DEFAULTS), and an explicit value still wins."""
+    matching chosen for it (params.DEPENDENT_DEFAULTS), and an explicit value still wins."""
     from bevrender_ros.params import NETWORK_MATCHING, SHIPPED_MODEL
     context = rclpy.context.Context()
     rclpy.init(args=['--ros-args', '-p', f'map_path:={tiny_world / "map.tif"}',
