@@ -118,6 +118,16 @@ def param_specs(cls: type, prefix: str = '') -> tuple[ParamSpec, ...]:
     return tuple(specs)
 
 
+def from_known_keys(cls: type, values: dict[str, Any], label: str) -> Any:
+    """``cls(**values)`` from a plain dict (YAML, code); keys that are not fields raise
+    ``ValueError`` naming them and the fields (``label``: what the keys are, e.g. 'filter')."""
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f'unknown {label} keys {unknown}; expected some of {sorted(known)}')
+    return cls(**values)
+
+
 def config_from_values(cls: type, values: dict[str, Any], prefix: str = '',
                        **fixed: Any) -> Any:
     """Build ``cls`` from validated node values (by parameter name) plus ``fixed`` fields.

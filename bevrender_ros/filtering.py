@@ -27,14 +27,14 @@ ROS-free; the localizer uses ``map_pose(odom)`` as the prior of the next search 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
 from typing import Any
 
 import numpy as np
 from scipy.special import gammaincinv
 
-from bevrender_ros.config_fields import setting
+from bevrender_ros.config_fields import from_known_keys, setting
 from bevrender_ros.geometry import SE2, wrap_angle
 
 #: Robust reweighting of accepted fixes.
@@ -115,11 +115,7 @@ class FilterConfig:
     @staticmethod
     def from_dict(values: dict[str, Any]) -> FilterConfig:
         """Build from a plain dict; unknown keys raise ``ValueError``."""
-        known = {f.name for f in fields(FilterConfig)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown filter keys {unknown}; expected some of {sorted(known)}')
-        return FilterConfig(**values)
+        return from_known_keys(FilterConfig, values, 'filter')
 
 
 class CorrectionFilter:

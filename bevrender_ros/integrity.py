@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from bevrender_ros.config_fields import setting
+from bevrender_ros.config_fields import from_known_keys, setting
 from bevrender_ros.filtering import chi2_quantile, CorrectionFilter, FilterConfig
 from bevrender_ros.geometry import SE2
 
@@ -143,12 +143,7 @@ class SupervisorConfig:
     @staticmethod
     def from_dict(values: dict[str, Any]) -> SupervisorConfig:
         """Build from a plain dict; unknown keys raise ``ValueError``."""
-        known = {f.name for f in fields(SupervisorConfig)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown supervisor keys {unknown}; expected some of '
-                             f'{sorted(known)}')
-        return SupervisorConfig(**values)
+        return from_known_keys(SupervisorConfig, values, 'supervisor')
 
 
 @dataclass(frozen=True)

@@ -10,13 +10,13 @@ the comments above their fields.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
 from typing import Any
 
 import numpy as np
 
-from bevrender_ros.config_fields import setting
+from bevrender_ros.config_fields import from_known_keys, setting
 from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.ncc import BACKENDS, METHODS
 
@@ -199,11 +199,7 @@ class MatcherConfig:
     @staticmethod
     def from_dict(values: dict[str, Any]) -> MatcherConfig:
         """Build from a plain dict (YAML, ROS parameters); unknown keys raise ``ValueError``."""
-        known = {f.name for f in fields(MatcherConfig)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f'unknown matcher keys {unknown}; expected some of {sorted(known)}')
-        return MatcherConfig(**values)
+        return from_known_keys(MatcherConfig, values, 'matcher')
 
 
 def _check(cfg: Any, name: str, ok: Any, expected: str) -> None:
