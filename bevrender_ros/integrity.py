@@ -265,7 +265,9 @@ class FixSupervisor:
         self.n_reacquired = 0
         #: Inflation factor applied to the last fused fix (nan before).
         self.last_inflation = math.nan
-        #: Why the last offered fix was not fused ('' when it was, or before any).
+        #: Why the last offered fix was not fused ('' when it was, or before any):
+        #: ``'prior_gate'``, ``'inconsistent_sequence'``, ``'unconfirmed'``, ``'gate'``,
+        #: ``'reacquiring'`` (lost, too few agreeing fixes) or ``'lost'``.
         self.last_rejection = ''
 
     # --- state -----------------------------------------------------------------------------
@@ -338,6 +340,8 @@ class FixSupervisor:
                 self._used(inflation)
                 self._set('localizing', 'fix agrees with the estimate')
                 fused = True
+            elif not fused and self.last_rejection != 'reacquiring':
+                self.last_rejection = 'lost'  # agreed, but outside the filter's gate
             return fused
         if not prior_ok:
             return self._reject(ev, 'prior_gate')

@@ -79,6 +79,10 @@ class FrameResult:
         timings_ms: wall time per stage (decode, render, match, filter; ``search_prep``: the
             map side of the match, run during ``render``).
         state: the integrity state after this frame (:attr:`Localizer.state`).
+        rejection: why the frame gave no fix: the matcher's failed gates
+            (:attr:`MatchResult.reason`), else the supervisor's
+            (:attr:`FixSupervisor.last_rejection`), ``'no match'`` without a match; ``''``
+            with a fix.
 
     ``fix`` is a fix the supervisor fused into the filter (with the filter on), so a published
     fix has passed the per-frame gates, the sequence-consistency test and the innovation gate;
@@ -98,6 +102,7 @@ class FrameResult:
     bev_valid: np.ndarray
     timings_ms: dict[str, float] = field(default_factory=dict)
     state: str = 'localizing'
+    rejection: str = ''
 
     @property
     def score(self) -> float:
@@ -302,8 +307,11 @@ class Localizer:
         filtered = self.prior(odom_pose)
         filtered_cov = (self.filter.pose_covariance(odom_pose) if self.use_filter
                         else np.diag([np.inf, np.inf, np.inf]))
+        rejection = '' if fix is not None else (
+            match.reason or (self.supervisor.last_rejection if self.use_filter else '')
+            or 'no match')
         return FrameResult(stamp_ns, odom_pose, prior, match, fix, fix_cov, filtered,
-                           filtered_cov, bev, valid, timings, self.state)
+                           filtered_cov, bev, valid, timings, self.state, rejection)
 
     def _matcher_now(self) -> MapMatcher:
         """The matcher of this frame: the widened one while lost, else the configured one."""

@@ -411,7 +411,7 @@ class LocalizerNode(Node):
             self.pub_score.publish(score)
         else:
             self.counters.rejected += 1
-            reason = result.match.reason if result.match is not None else 'no match'
+            reason = result.rejection or 'no match'
             self.counters.reasons[reason] = self.counters.reasons.get(reason, 0) + 1
         self.counters.last_score = result.score
         if not finite_pose(result.filtered):

@@ -69,3 +69,28 @@ def test_update_matcher_switches_gates_and_fusion_but_not_the_map_copy(small_map
     with pytest.raises(ValueError, match='gray_weights cannot change while running'):
         loc.update_matcher(replace(loc.matcher.config, gray_weights=(1.0, 0.0, 0.0)))
     assert loc.matcher.config.gray_weights != (1.0, 0.0, 0.0)
+
+
+def test_every_frame_without_a_fix_says_why(small_map: GeoMap) -> None:
+    """The supervisor's reasons reach the frame result (the node counts them by name)."""
+    from bevrender_ros.filtering import FilterConfig
+    from bevrender_ros.integrity import SupervisorConfig
+    renderer = MapCropRenderer(small_map)
+    loc = Localizer(small_map, renderer, MatcherConfig(search_m=120.0), FilterConfig(),
+                    supervisor_config=SupervisorConfig(confirm_fixes=2, fusion_frames=1.0))
+    truth, odom = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.01]))
+    reasons = []
+    for k in range(4):
+        if k:
+            step = SE2(2.0, 0.0, 0.05)
+            truth, odom = truth @ step, odom @ step
+        renderer.truth = truth
+        result = loc.process_images([], 1_000_000_000 * (k + 1), odom)
+        assert (result.fix is None) == bool(result.rejection)
+        reasons.append(result.rejection)
+    # The first fix waits for a second that agrees with it; then every frame gives a fix.
+    assert reasons == ['unconfirmed', '', '', '']
+    renderer.truth = SE2(0.0, 0.0, 0.0)  # a blank corner: the matcher's gates say why
+    result = loc.process_images([], 9_000_000_000, odom)
+    assert result.fix is None and result.rejection == result.match.reason != ''

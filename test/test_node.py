@@ -217,12 +217,19 @@ def test_installed_localizer_with_the_shipped_config_localizes(
     exe = colcon_install / 'bevrender_ros' / 'lib' / 'bevrender_ros' / 'localizer'
     shipped = colcon_install / 'bevrender_ros' / 'share' / 'bevrender_ros' / 'config' / \
         'localizer.yaml'
+    # frame_queue_size: every frame waits for the worker. The shipped network takes about
+    # 160 ms a frame here and more on a loaded CI machine: with the newest-wins hand-over of
+    # the shipped file most frames were dropped busy there, and the fused surface with them.
     peer, diag, code = _run(world, tmp_path, executable=exe, params_file=shipped,
-                            env=installed_env(colcon_install))
+                            env=installed_env(colcon_install),
+                            frame_queue_size=2 * len(world['frames']))
     fixes = peer.received[OUT + 'pose_fix']
-    processed, busy = int(diag['frames_processed']), int(diag['dropped_busy'])
-    assert processed + busy == int(diag['frames_received']) == len(world['frames'])
+    assert int(diag['frames_processed']) == int(diag['frames_received']) == len(world['frames'])
     assert len(fixes) > len(world['frames']) // 3
+    # Every frame without a fix is counted under a named reason (the supervisor's included).
+    reasons = dict(item.split(': ') for item in diag['rejection_reasons'].split(', ') if item)
+    assert all(reasons) and sum(map(int, reasons.values())) == int(diag['fixes_rejected'])
+    assert len(fixes) + int(diag['fixes_rejected']) == len(world['frames'])
     truth = world['truth']
     errors = [math.hypot(m.pose.position.x - truth.lookup(_stamp(m)).x,
                          m.pose.position.y - truth.lookup(_stamp(m)).y) for m in fixes]
