@@ -20,22 +20,61 @@ from bevrender_ros.geometry import BevGeometry, PinholeCamera, SE2
 
 
 @dataclass(frozen=True)
-class _CameraLookup:
-    map_u: np.ndarray  # (N, N) float32 source column per BEV pixel
-    map_v: np.ndarray  # (N, N) float32 source row per BEV pixel
+class GroundLookup:
+    """Where each heading-up BEV pixel's ground point (``z = 0`` of ``base_link``) is seen.
+
+    Attributes:
+        uv: ``(V, N, N, 2)`` float32 pixel coordinates (u, v) of the ground point in each camera.
+        owner: ``(N, N)`` int index of the camera that sees the point nearest (smallest depth),
+            which keeps the sharpest sample where the fields of view overlap; -1 where none does.
+        valid: ``(N, N)`` bool, ``owner >= 0``.
+    """
+
+    uv: np.ndarray
+    owner: np.ndarray
+    valid: np.ndarray
+
+
+def ground_lookup(geometry: BevGeometry, cameras: list[PinholeCamera],
+                  max_range_m: float = 30.0) -> GroundLookup:
+    """The inverse perspective mapping of a rig: the one IPM geometry of the package.
+
+    Args:
+        geometry: the BEV render grid (``render_size`` px at ``map_resolution`` m/px, forward
+            offset).
+        cameras: the rig, each at the image size the lookup is for (native, or scaled to a
+            network input with :meth:`PinholeCamera.scaled`).
+        max_range_m: ground points farther than this from a camera are not used (far ground is
+            smeared over few pixels and dominated by occluders).
+    """
+    n = geometry.render_size
+    grid = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing='xy'), axis=-1)
+    xy = geometry.bev_pixel_to_vehicle(grid)
+    ground = np.concatenate([xy, np.zeros((n, n, 1))], axis=-1)
+    depths = np.full((len(cameras), n, n), np.inf)
+    uvs = []
+    for i, cam in enumerate(cameras):
+        uv, depth, valid = cam.project(ground)
+        rng = np.linalg.norm(ground - cam.centre_base, axis=-1)
+        valid &= rng <= max_range_m
+        depths[i][valid] = depth[valid]
+        uvs.append(uv.astype(np.float32))
+    owner = np.argmin(depths, axis=0)
+    valid = np.isfinite(depths.min(axis=0))
+    owner[~valid] = -1
+    return GroundLookup(np.stack(uvs), owner, valid)
 
 
 class IpmRenderer:
     """Render a heading-up ground-plane BEV from synchronised camera images.
 
-    Each BEV pixel takes its colour from the camera that sees its ground point nearest (smallest
-    depth), which keeps the sharpest sample where the fields of view overlap.
+    Each BEV pixel takes its colour from the camera that sees its ground point nearest
+    (:func:`ground_lookup`).
 
     Args:
         geometry: the BEV geometry (render size, resolution, forward offset).
         cameras: the rig; images passed to :meth:`render` come in this order.
-        max_range_m: ground points farther than this from a camera are not used (far ground is
-            smeared over few pixels and dominated by occluders).
+        max_range_m: ground points farther than this from a camera are not used.
     """
 
     def __init__(self, geometry: BevGeometry, cameras: list[PinholeCamera],
@@ -44,22 +83,11 @@ class IpmRenderer:
             raise ValueError('IpmRenderer needs at least one camera')
         self.geometry = geometry
         self.cameras = list(cameras)
-        n = geometry.render_size
-        grid = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing='xy'), axis=-1)
-        xy = geometry.bev_pixel_to_vehicle(grid)
-        ground = np.concatenate([xy, np.zeros((n, n, 1))], axis=-1)
-        depths = np.full((len(cameras), n, n), np.inf)
-        self._lookups: list[_CameraLookup] = []
-        for i, cam in enumerate(cameras):
-            uv, depth, valid = cam.project(ground)
-            rng = np.linalg.norm(ground - cam.centre_base, axis=-1)
-            valid &= rng <= max_range_m
-            depths[i][valid] = depth[valid]
-            self._lookups.append(_CameraLookup(uv[..., 0].astype(np.float32),
-                                               uv[..., 1].astype(np.float32)))
-        self._owner = np.argmin(depths, axis=0)
-        self.valid = np.isfinite(depths.min(axis=0))
-        self._owner[~self.valid] = -1
+        lookup = ground_lookup(geometry, self.cameras, max_range_m)
+        self._maps = [(np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1]))
+                      for uv in lookup.uv]
+        self._owner = lookup.owner
+        self.valid = lookup.valid
 
     name = 'ipm'
 
@@ -83,11 +111,11 @@ class IpmRenderer:
             raise ValueError(f'expected {len(self.cameras)} images, got {len(images)}')
         n = self.geometry.render_size
         bev = np.zeros((n, n, 3), np.uint8)
-        for i, (cam, image, lookup) in enumerate(zip(self.cameras, images, self._lookups)):
+        for i, (cam, image, (map_u, map_v)) in enumerate(zip(self.cameras, images, self._maps)):
             if image.shape[:2] != (cam.height, cam.width):
                 raise ValueError(f'camera {cam.name}: image is {image.shape[1]}x{image.shape[0]}'
                                  f', calibration says {cam.width}x{cam.height}')
-            sampled = cv2.remap(image, lookup.map_u, lookup.map_v, cv2.INTER_LINEAR,
+            sampled = cv2.remap(image, map_u, map_v, cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_REPLICATE)
             mine = self._owner == i
             bev[mine] = sampled[mine]

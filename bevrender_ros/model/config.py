@@ -48,6 +48,12 @@ class BevRenderConfig:
             reference's 0.2 on one layer drops the whole camera branch for 20 % of samples).
         backprop_history: ``forward`` back-propagates through all frames of the window instead
             of running the history frames under ``no_grad`` (BEVFormer's default).
+        ground_width: channels of the ground skip path
+            (:class:`~bevrender_ros.model.ground.GroundProjection`: the current views projected
+            onto the ground at full render resolution refine the render); 0 = no such path
+            (the paper, and every model before it).
+        ground_range_m: ground points farther than this from a camera are left out of the
+            ground projection (m).
     """
 
     embed_dim: int = 64
@@ -66,6 +72,8 @@ class BevRenderConfig:
     render_inner_relu: bool = True
     drop_path: float = 0.0
     backprop_history: bool = False
+    ground_width: int = 0
+    ground_range_m: float = 30.0
 
     def __post_init__(self) -> None:
         if self.attention not in ATTENTION_VARIANTS:
@@ -86,7 +94,9 @@ class BevRenderConfig:
             raise ValueError(f'render_width must be a multiple of 8, got {self.render_width}')
         if not 0.0 <= self.drop_path < 1.0:
             raise ValueError(f'drop_path must be in [0, 1), got {self.drop_path}')
-        for name in ('tsa_offset_range', 'sca_offset_range', 'min_depth_m'):
+        if int(self.ground_width) < 0:
+            raise ValueError(f'ground_width must be >= 0, got {self.ground_width}')
+        for name in ('tsa_offset_range', 'sca_offset_range', 'min_depth_m', 'ground_range_m'):
             if not float(getattr(self, name)) >= 0.0:
                 raise ValueError(f'BevRenderConfig.{name} must be >= 0')
 

@@ -12,10 +12,13 @@ frames under ``no_grad`` unless ``config.backprop_history``) and renders the las
 transition, the first included, goes through the same metric SE(2) warp; the first motion of a
 window only moves an empty state, so its value does not matter.
 
-The state is a tuple ``(bev (B, C, l, w), valid (B, 1, l, w))`` in the frame of the last step:
-``valid`` is 1 where the features are an encoder output and 0 where there is nothing (the
-initial state; cells the warp brings in from outside the grid). Features are 0 where ``valid``
-is 0.
+The state is a tuple ``(bev (B, C, l, w), valid (B, 1, l, w), ground (B, G, S, S))`` in the
+frame of the last step: ``valid`` is 1 where the features are an encoder output and 0 where
+there is nothing (the initial state; cells the warp brings in from outside the grid). Features
+are 0 where ``valid`` is 0. ``ground`` is the last step's views projected onto the ground
+(:mod:`bevrender_ros.model.ground`, G = 4) for a network with the ground skip path
+(``config.ground_width`` > 0), else empty (G = 0); it is the current frame's only, never
+warped.
 
 The module never changes its own train/eval mode. It is TorchScript-friendly: ``init_state``,
 ``step``, ``render`` and ``forward`` are scripted by :mod:`bevrender_ros.model.export`.
@@ -32,6 +35,7 @@ from bevrender_ros.geometry import BevGeometry, PinholeCamera
 from bevrender_ros.model.backbone import PatchProjection
 from bevrender_ros.model.config import BevRenderConfig
 from bevrender_ros.model.encoder import EncoderLayer
+from bevrender_ros.model.ground import GROUND_CHANNELS, GroundProjection
 from bevrender_ros.model.projection import project_reference_points, ReferenceProjection
 from bevrender_ros.model.render_head import RenderHead
 from bevrender_ros.model.warp import BevWarp
@@ -48,6 +52,7 @@ class BevRenderNet(nn.Module):
 
     # Plain-Python descriptions of the rig; TorchScript must not try to compile them.
     __jit_ignored_attributes__ = ['geometry', 'cameras', 'config', 'reference']
+    __constants__ = ['ground_skip']  # TorchScript prunes the branch not taken
 
     def __init__(self, geometry: BevGeometry, cameras: Sequence[PinholeCamera],
                  config: BevRenderConfig | None = None) -> None:
@@ -74,21 +79,31 @@ class BevRenderNet(nn.Module):
         self.warp = BevWarp(geometry)
         self.encoder = EncoderLayer(geometry, self.reference, config)
         self.render_head = RenderHead(config.embed_dim, geometry.render_size,
-                                      config.render_width, config.render_inner_relu)
+                                      config.render_width, config.render_inner_relu,
+                                      config.ground_width)
+        self.ground_skip = config.ground_width > 0
+        self.render_size = geometry.render_size
+        self.ground_channels = GROUND_CHANNELS if self.ground_skip else 0
+        if self.ground_skip:
+            self.ground = GroundProjection(geometry, self.cameras, config.input_width,
+                                           config.input_height, config.ground_range_m)
 
     @torch.jit.export
-    def init_state(self, batch: int) -> Tuple[Tensor, Tensor]:
-        """Empty state for ``batch`` sequences: ``(zeros (B, C, l, w), zeros (B, 1, l, w))``."""
+    def init_state(self, batch: int) -> Tuple[Tensor, Tensor, Tensor]:
+        """Empty state for ``batch`` sequences: zeros ``(B, C, l, w)``, ``(B, 1, l, w)``,
+        ``(B, G, S, S)``."""
         q = self.bev_query
         bev = torch.zeros(batch, self.embed_dim, self.cells_l, self.cells_w, dtype=q.dtype,
                           device=q.device)
         valid = torch.zeros(batch, 1, self.cells_l, self.cells_w, dtype=q.dtype,
                             device=q.device)
-        return bev, valid
+        ground = torch.zeros(batch, self.ground_channels, self.render_size, self.render_size,
+                             dtype=q.dtype, device=q.device)
+        return bev, valid, ground
 
     @torch.jit.export
-    def step(self, images: Tensor, prev_state: Tuple[Tensor, Tensor],
-             motion: Tensor) -> Tuple[Tensor, Tensor]:
+    def step(self, images: Tensor, prev_state: Tuple[Tensor, Tensor, Tensor],
+             motion: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
         """One encoder pass: warp the previous state to this frame, attend to the cameras.
 
         Args:
@@ -98,7 +113,7 @@ class BevRenderNet(nn.Module):
                 this frame's ``base_link`` in the previous one.
 
         Returns:
-            the new state ``(bev (B, C, l, w), valid (B, 1, l, w) = 1)``.
+            the new state ``(bev (B, C, l, w), valid (B, 1, l, w) = 1, ground)``.
         """
         if images.dim() != 5 or images.shape[1] != self.num_views or images.shape[2] != 3 \
                 or images.shape[3] != self.input_height or images.shape[4] != self.input_width:
@@ -112,12 +127,15 @@ class BevRenderNet(nn.Module):
         feats = feats.reshape(b, v, feats.shape[1], feats.shape[2], feats.shape[3])
         prev, prev_valid = self.warp(prev_state[0], prev_state[1], motion)
         bev = self.encoder(self.bev_query.expand(b, -1, -1, -1), prev, prev_valid, feats)
-        return bev, torch.ones_like(prev_valid)
+        ground = prev_state[2]
+        if self.ground_skip:
+            ground = self.ground(images)
+        return bev, torch.ones_like(prev_valid), ground
 
     @torch.jit.export
-    def render(self, state: Tuple[Tensor, Tensor]) -> Tensor:
-        """``(bev, valid)`` -> ``(B, 3, S, S)`` heading-up RGB render in [0, 1]."""
-        return self.render_head(state[0])
+    def render(self, state: Tuple[Tensor, Tensor, Tensor]) -> Tensor:
+        """``(bev, valid, ground)`` -> ``(B, 3, S, S)`` heading-up RGB render in [0, 1]."""
+        return self.render_head(state[0], state[2])
 
     def forward(self, images: Tensor, motions: Tensor) -> Tensor:
         """Render the last frame of a window.

@@ -16,6 +16,13 @@ reference code (Table I's "(Conv2d + BN) x 2 + Sigmoid" would put a BN right bef
 sigmoid). With ``inner_relu`` every conv + BN is followed by a ReLU; otherwise (the reference)
 only the end of each block is, which makes each block's 4 convs a single linear map. If ``8 l``
 (or ``8 w``) differs from the render size, the image is bilinearly resized to it at the end.
+
+With ``ground_width`` > 0 (``BevRenderConfig.ground_skip``) the head also takes the current
+views projected onto the ground at full render resolution
+(:class:`~bevrender_ros.model.ground.GroundProjection`, 4 channels) and refines its render with
+them: the last block's features and the projection go through two 3x3 convs (ReLU) and a 1x1
+conv whose output is added to the RGB logits before the sigmoid. That 1x1 conv starts at zero,
+so a head fine-tuned from one without the path starts from the same renders.
 """
 
 from __future__ import annotations
@@ -45,8 +52,10 @@ def _conv_stack(widths: List[int], inner_relu: bool, first_kernel: int = 3,
 class RenderHead(nn.Module):
     """``(B, C, l, w)`` BEV features -> ``(B, 3, render_size, render_size)`` in [0, 1]."""
 
+    __constants__ = ['ground_skip']  # TorchScript prunes the branch not taken
+
     def __init__(self, in_channels: int, render_size: int, width: int = 64,
-                 inner_relu: bool = True) -> None:
+                 inner_relu: bool = True, ground_width: int = 0) -> None:
         super().__init__()
         w0, w2, w4, w8 = width, width // 2, width // 4, width // 8
         self.render_size = int(render_size)
@@ -62,21 +71,49 @@ class RenderHead(nn.Module):
             last.append(nn.ReLU(inplace=True))
         last.append(nn.Conv2d(w8, 3, 1))
         self.upsample3 = nn.Sequential(*last)
+        self.ground_skip = ground_width > 0
+        if self.ground_skip:
+            from bevrender_ros.model.ground import GROUND_CHANNELS
+            out = nn.Conv2d(ground_width, 3, 1)
+            nn.init.zeros_(out.weight)
+            nn.init.zeros_(out.bias)  # type: ignore[arg-type]  # a biased conv
+            self.refine = nn.Sequential(
+                nn.Conv2d(w8 + GROUND_CHANNELS, ground_width, 3, padding=1),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(ground_width, ground_width, 3, padding=1),
+                nn.ReLU(inplace=True),
+                out)
 
     @staticmethod
     def _up(x: Tensor) -> Tensor:
         return F.interpolate(x, scale_factor=2.0, mode='bilinear', align_corners=False)
 
-    def forward(self, bev: Tensor) -> Tensor:
-        """``(B, C, l, w)`` -> ``(B, 3, S, S)`` RGB in [0, 1] (S = render size)."""
+    def _to_render_size(self, x: Tensor) -> Tensor:
+        if x.shape[-2] != self.render_size or x.shape[-1] != self.render_size:
+            x = F.interpolate(x, size=[self.render_size, self.render_size], mode='bilinear',
+                              align_corners=False)
+        return x
+
+    def forward(self, bev: Tensor, ground: Tensor) -> Tensor:
+        """``(B, C, l, w)`` features and ``(B, 4, S, S)`` ground projection (``(B, 0, S, S)``
+        without the ground path, where it is not used) -> ``(B, 3, S, S)`` RGB in [0, 1]."""
         # Channels-last runs the oneDNN convs ~25 % faster on CPU; the output is made contiguous.
         x = bev.contiguous(memory_format=torch.channels_last)
         x = self.decoder3(self.decoder2(self.decoder1(self.decoder0(x))))
         x = self.upsample0(self._up(x))
         x = self.upsample1(self._up(x))
         x = self.upsample2(self._up(x))
-        x = self.upsample3(self._up(x)).sigmoid().contiguous()
-        if x.shape[-2] != self.render_size or x.shape[-1] != self.render_size:
-            x = F.interpolate(x, size=[self.render_size, self.render_size], mode='bilinear',
-                              align_corners=False)
-        return x
+        x = self._up(x)
+        last = len(self.upsample3) - 1
+        feats = x
+        for i, layer in enumerate(self.upsample3):
+            if i == last:
+                feats = x  # the last block's features, before the 1x1 conv to RGB
+            x = layer(x)
+        x = self._to_render_size(x)
+        if self.ground_skip:
+            feats = self._to_render_size(feats)
+            skip = torch.cat([feats, ground.to(feats.dtype)], dim=1)
+            # Channels-last: these few-channel convs at full resolution run ~3x faster.
+            x = x + self.refine(skip.contiguous(memory_format=torch.channels_last))
+        return x.sigmoid().contiguous()

@@ -7,6 +7,7 @@ run's checkpoint or an exported model), else a fresh initialisation with, when
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Callable
 
 import numpy as np
@@ -18,6 +19,9 @@ from bevrender_ros.model.config import BevRenderConfig
 from bevrender_ros.model.network import BevRenderNet
 from bevrender_ros.training.checkpoints import initial_weights
 from bevrender_ros.training.config import ConfigError
+
+#: State-dict prefixes of the ground skip path (weights a model without it does not have).
+GROUND_PATH_KEYS = ('render_head.refine.', 'ground.')
 
 
 def split_model_config(values: dict[str, Any]) -> tuple[BevGeometry, BevRenderConfig]:
@@ -49,8 +53,8 @@ def init_output_bias(model: BevRenderNet, mean_rgb: list[float]) -> None:
     A fresh render head outputs sigmoid(~0) = mid-grey; the first few hundred CPU steps would
     otherwise go into learning the average colour of the terrain.
     """
-    last = [m for m in model.render_head.modules() if isinstance(m, nn.Conv2d)][-1]
-    if last.bias is None or last.bias.numel() != 3:
+    last = model.render_head.upsample3[-1]  # the 1x1 conv to RGB (not the ground path's)
+    if not isinstance(last, nn.Conv2d) or last.bias is None or last.bias.numel() != 3:
         return
     p = torch.tensor(mean_rgb, dtype=last.bias.dtype).clamp(0.02, 0.98)
     with torch.no_grad():
@@ -76,11 +80,21 @@ def build_model(geometry: BevGeometry, cameras: list[PinholeCamera], net_cfg: Be
     elif tc['init_from']:
         weights, init_geometry, init_config, described = initial_weights(tc['init_from'])
         diffs = BevGeometry.from_dict(init_geometry).differences(geometry)
-        if diffs or BevRenderConfig.from_dict(init_config) != net_cfg:
+        init_cfg = BevRenderConfig.from_dict(init_config)
+        adds_ground = init_cfg.ground_width == 0 and net_cfg.ground_width > 0
+        if adds_ground:  # fine-tune a model without the ground path into one with it
+            init_cfg = replace(init_cfg, ground_width=net_cfg.ground_width,
+                               ground_range_m=net_cfg.ground_range_m)
+        if diffs or init_cfg != net_cfg:
             raise ConfigError(f"train.init_from {tc['init_from']}: trained with another model: "
                               f"geometry {diffs}, model_config {init_config}")
-        model.load_state_dict(weights)
-        say(f'initialised from {described}; fresh optimiser')
+        keys = model.load_state_dict(weights, strict=not adds_ground)
+        new = [k for k in keys.missing_keys if not k.startswith(GROUND_PATH_KEYS)]
+        if new or keys.unexpected_keys:
+            raise ConfigError(f"train.init_from {tc['init_from']}: weights do not fit: missing "
+                              f"{new}, unexpected {keys.unexpected_keys}")
+        say(f'initialised from {described}; fresh optimiser'
+            + ('; the ground path starts at zero (the same renders)' if adds_ground else ''))
     elif tc['init_output_bias']:
         val_ids = {id(c) for c in data.val_caches}
         train_caches = [c for c in data.caches if id(c) not in val_ids]
@@ -107,7 +121,7 @@ class EveryFrameRenders(nn.Module):
         state = self.net.init_state(images.shape[0])
         renders = []
         for t in range(images.shape[1]):
-            state = self.net.step(images[:, t], (state[0].detach(), state[1].detach()),
-                                  motions[:, t])
+            state = self.net.step(images[:, t], (state[0].detach(), state[1].detach(),
+                                                 state[2]), motions[:, t])
             renders.append(self.net.render(state))
         return torch.stack(renders, dim=1)

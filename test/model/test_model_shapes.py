@@ -17,13 +17,14 @@ def test_step_render_forward_shapes(small_net: BevRenderNet) -> None:
     net = small_net.eval()
     images, motions = random_window(2, 3, 3)
     with torch.no_grad():
-        bev, valid = net.init_state(2)
+        bev, valid, ground = net.init_state(2)
         assert bev.shape == (2, 16, 8, 8) and valid.shape == (2, 1, 8, 8)
+        assert ground.shape == (2, 0, 64, 64)  # no ground path
         assert float(valid.abs().sum()) == 0.0
-        bev, valid = net.step(images[:, 0], (bev, valid), motions[:, 0])
+        bev, valid, ground = net.step(images[:, 0], (bev, valid, ground), motions[:, 0])
         assert bev.shape == (2, 16, 8, 8) and valid.shape == (2, 1, 8, 8)
         assert torch.all(valid == 1.0)
-        out = net.render((bev, valid))
+        out = net.render((bev, valid, ground))
         assert out.shape == (2, 3, 64, 64)
         assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
         window = net(images, motions)
