@@ -153,3 +153,23 @@ def test_init_from_an_exported_model_starts_from_its_weights(tiny_world: Path,
     with pytest.raises(ValueError, match='tiny.pt: not a readable checkpoint'):
         train(tiny_config(tmp_path / 'third', tiny_world, max_steps=1,
                           init_from=str(exported)), progress=False, log=lambda _m: None)
+
+
+def test_fine_tuning_adds_the_ground_path_and_trains_it(tiny_world: Path,
+                                                         tmp_path: Path) -> None:
+    """init_from a model without the ground path: its weights carry over, the path learns."""
+    from bevrender_ros.cli import main
+    first = tiny_config(tmp_path / 'first', tiny_world, max_steps=2)
+    train(first, progress=False, log=lambda _m: None)
+    exported = tmp_path / 'plain.pt'
+    assert main(['export', '--checkpoint', str(Path(first['run_dir']) / 'last.pt'),
+                 '--out', str(exported)]) == 0
+    cfg = tiny_config(tmp_path / 'second', tiny_world, max_steps=6, init_from=str(exported))
+    cfg['model']['ground_width'] = 4
+    logs: list[str] = []
+    summary = train(cfg, progress=False, log=logs.append)
+    assert any('the ground path starts at zero' in line for line in logs)
+    out = summary['weights']['render_head.refine.4.weight']
+    assert float(out.abs().sum()) > 0.0  # the zero-initialised output conv has moved
+    ckpt = load_checkpoint(Path(cfg['run_dir']) / 'last.pt')
+    assert ckpt['model_config']['ground_width'] == 4
