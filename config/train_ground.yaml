@@ -4,10 +4,10 @@
 # the texture its cameras see into the BEV instead of the look of its training terrain. The
 # path starts at zero: step 0 renders exactly what the shipped model renders.
 # World mix (a subset of config/train_varied.yaml, all disjoint from every held-out world):
-#   - offroad-varied seeds 201-208 (a random map style per seed: bevrender_ros/sim/styles.py);
+#   - offroad-varied seeds 201-206 (a random map style per seed: bevrender_ros/sim/styles.py);
 #   - the corpus orthophoto yell-541000-4977000 (role train in data/orthophotos/SOURCES.yaml),
 #     seeds 301-304, with its trees and bushes in 3D;
-#   - offroad seeds 101-104 (the shipped model's own training worlds: keep their look).
+#   - offroad seeds 101-102 (the shipped model's own training worlds: keep their look).
 # Validation (checkpoint selection): offroad 107 and offroad-varied 130. Held-out results:
 # offroad seeds 1-10 and the held-out orthophoto's worlds, never used here.
 #   torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train \
@@ -25,16 +25,12 @@ data:
     - {preset: offroad-varied, seed: 204, frames: 450}
     - {preset: offroad-varied, seed: 205, frames: 450}
     - {preset: offroad-varied, seed: 206, frames: 450}
-    - {preset: offroad-varied, seed: 207, frames: 450}
-    - {preset: offroad-varied, seed: 208, frames: 450}
     - {map_image: yell-541000-4977000, seed: 301, frames: 300}
     - {map_image: yell-541000-4977000, seed: 302, frames: 300}
     - {map_image: yell-541000-4977000, seed: 303, frames: 300}
     - {map_image: yell-541000-4977000, seed: 304, frames: 300}
     - {preset: offroad, seed: 101, frames: 450}
     - {preset: offroad, seed: 102, frames: 450}
-    - {preset: offroad, seed: 103, frames: 450}
-    - {preset: offroad, seed: 104, frames: 450}
   val_worlds:
     - {preset: offroad, seed: 107, frames: 300}
     - {preset: offroad-varied, seed: 130, frames: 300}
@@ -53,7 +49,7 @@ model:
 train:
   init_from: models/bevrender_offroad.pt   # the shipped model (exported weights)
   batch_size: 4            # per rank (x 6 supervised renders)
-  max_steps: 600
+  max_steps: 300
   max_minutes: 100.0       # safety cap per process start; resume continues the run
   lr: 4.0e-4
   min_lr: 2.0e-5

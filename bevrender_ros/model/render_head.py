@@ -17,7 +17,7 @@ sigmoid). With ``inner_relu`` every conv + BN is followed by a ReLU; otherwise (
 only the end of each block is, which makes each block's 4 convs a single linear map. If ``8 l``
 (or ``8 w``) differs from the render size, the image is bilinearly resized to it at the end.
 
-With ``ground_width`` > 0 (``BevRenderConfig.ground_skip``) the head also takes the current
+With ``ground_width`` > 0 (``BevRenderConfig.ground_width``) the head also takes the current
 views projected onto the ground at full render resolution
 (:class:`~bevrender_ros.model.ground.GroundProjection`, 4 channels) and refines its render with
 them: the last block's features and the projection go through two 3x3 convs (ReLU) and a 1x1
@@ -32,6 +32,8 @@ from typing import List
 import torch
 from torch import nn, Tensor
 import torch.nn.functional as F
+
+from bevrender_ros.model.ground import GROUND_CHANNELS
 
 
 def _conv_stack(widths: List[int], inner_relu: bool, first_kernel: int = 3,
@@ -73,7 +75,6 @@ class RenderHead(nn.Module):
         self.upsample3 = nn.Sequential(*last)
         self.ground_skip = ground_width > 0
         if self.ground_skip:
-            from bevrender_ros.model.ground import GROUND_CHANNELS
             out = nn.Conv2d(ground_width, 3, 1)
             nn.init.zeros_(out.weight)
             nn.init.zeros_(out.bias)  # type: ignore[arg-type]  # a biased conv
@@ -110,10 +111,10 @@ class RenderHead(nn.Module):
             if i == last:
                 feats = x  # the last block's features, before the 1x1 conv to RGB
             x = layer(x)
+        if not self.ground_skip:
+            return self._to_render_size(x.sigmoid().contiguous())
         x = self._to_render_size(x)
-        if self.ground_skip:
-            feats = self._to_render_size(feats)
-            skip = torch.cat([feats, ground.to(feats.dtype)], dim=1)
-            # Channels-last: these few-channel convs at full resolution run ~3x faster.
-            x = x + self.refine(skip.contiguous(memory_format=torch.channels_last))
+        skip = torch.cat([self._to_render_size(feats), ground.to(feats.dtype)], dim=1)
+        # Channels-last: these few-channel convs at full resolution run ~3x faster.
+        x = x + self.refine(skip.contiguous(memory_format=torch.channels_last))
         return x.sigmoid().contiguous()
