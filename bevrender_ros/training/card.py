@@ -63,6 +63,30 @@ CURVE_HEADING = ('## Validation curve (held-out sequences, recurrent node loop, 
                  'VIO prior, peak error)')
 
 
+def orthophoto_table(worlds: list[dict[str, Any]]) -> list[str]:
+    """The real orthophotos of the training worlds (``{map_image: NAME, ...}`` specs) with
+    their source and licence from ``data/orthophotos/SOURCES.yaml``; empty without any."""
+    from bevrender_ros.sim.orthophotos import CorpusError, image_entry
+    names = sorted({str(w['map_image']) for w in worlds if w.get('map_image')})
+    if not names:
+        return []
+    lines = ['| orthophoto | worlds | area | origin | package | licence |',
+             '|---|---|---|---|---|---|']
+    for name in names:
+        seeds = ', '.join(str(w['seed']) for w in worlds if w.get('map_image') == name)
+        try:
+            e = image_entry(name)
+        except CorpusError:
+            lines.append(f'| {name} | seeds {seeds} | - | not in the corpus | - | - |')
+            continue
+        pkg = e.get('package', {})
+        lines.append(f'| {name} | seeds {seeds} | {e.get("area", "-")} | '
+                     f'{" ".join(str(e.get("origin", "-")).split())} | '
+                     f'{pkg.get("registry")}: {pkg.get("name")} {pkg.get("version")} | '
+                     f'{" ".join(str(e.get("licence", "-")).split())} |')
+    return lines
+
+
 def _existing_curve(text: str) -> list[str] | None:
     """The validation-curve section's lines of an existing card (without its heading)."""
     if CURVE_HEADING not in text:
@@ -116,6 +140,9 @@ def write_card(card: Path, model_path: Path, meta: dict[str, Any],
         '|---|---|---|---|---|']
     lines += [f'| {s["name"]} | {s["frames"]} | {_fmt(s["duration_s"], ".0f")} | '
               f'{s["train_frames"]} | {s["val_frames"]} |' for s in seqs]
+    orthophotos = orthophoto_table(data.get('worlds', []))
+    if orthophotos:
+        lines += ['', '### Real orthophotos trained on', ''] + orthophotos
     lines += ['', CURVE_HEADING, '']
     kept = None if 'history' in training else _existing_curve(old)
     lines += kept if kept is not None else validation_table(training.get('history', []))

@@ -147,3 +147,17 @@ def test_config_overrides_and_errors(tmp_path: Path) -> None:
     from bevrender_ros.training.data import ensure_world
     with pytest.raises(ConfigError, match='reserved for evaluation'):
         ensure_world(tmp_path, {'preset': 'offroad', 'seed': 11})
+
+
+def test_card_lists_every_real_orthophoto_trained_on_with_its_licence() -> None:
+    from bevrender_ros.training.card import orthophoto_table
+    worlds = [{'preset': 'offroad', 'seed': 101},
+              {'map_image': 'yell-541000-4977000', 'seed': 301},
+              {'map_image': 'yell-541000-4977000', 'seed': 302},
+              {'map_image': 'nowhere', 'seed': 303}]
+    rows = orthophoto_table(worlds)
+    assert len(rows) == 4  # header, rule, two images
+    ours = next(r for r in rows if r.startswith('| yell-541000-4977000 |'))
+    assert 'seeds 301, 302' in ours and 'CC0 1.0' in ours and 'pypi: deepforest 1.5.2' in ours
+    assert 'not in the corpus' in next(r for r in rows if r.startswith('| nowhere |'))
+    assert orthophoto_table(worlds[:1]) == []
