@@ -96,8 +96,10 @@ def _existing_curve(text: str) -> list[str] | None:
 
 
 def write_card(card: Path, model_path: Path, meta: dict[str, Any],
-               evaluation: dict[str, Any] | None = None, command: str | None = None) -> None:
-    """Write (or regenerate) the model card of an exported model from its metadata.
+               evaluations: list[dict[str, Any]] | None = None,
+               command: str | None = None) -> None:
+    """Write (or regenerate) the model card of an exported model from its metadata and
+    ``bevrender evaluate --json`` results (one table each, under its settings).
 
     The notes below :data:`MARKER` are kept; so is the validation curve when the metadata has
     none (models exported before it carried ``training.history``).
@@ -146,8 +148,10 @@ def write_card(card: Path, model_path: Path, meta: dict[str, Any],
     lines += ['', CURVE_HEADING, '']
     kept = None if 'history' in training else _existing_curve(old)
     lines += kept if kept is not None else validation_table(training.get('history', []))
-    if evaluation:
-        lines += ['', '## Held-out evaluation (`bevrender evaluate`)', '']
+    if evaluations:
+        lines += ['', '## Held-out evaluation (`bevrender evaluate`)']
+    for evaluation in evaluations or []:
+        lines += ['']
         settings = {k: evaluation[k] for k in ('search_m', 'filter') if k in evaluation}
         settings.update(evaluation.get('matcher', {}))
         if settings:

@@ -33,8 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument('--out', type=Path, required=True, help='output model, e.g. models/NAME.pt')
     e.add_argument('--card', action='store_true',
                    help='also write the model card NAME.md next to the model')
-    e.add_argument('--eval-json', type=Path,
-                   help='`bevrender evaluate --json` output to include in the card')
+    e.add_argument('--eval-json', type=Path, action='append', default=[],
+                   help='`bevrender evaluate --json` output to include in the card (repeat: '
+                        'one table each, with its settings)')
     e.add_argument('--command', help='the command that produced the checkpoint (for the card)')
     e.set_defaults(func=run_export)
 
@@ -48,8 +49,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog='example: bevrender card --model models/bevrender_offroad.pt --eval-json '
                'bench/results/evaluate-offroad-11-14.json --command "make model"')
     c.add_argument('--model', type=Path, required=True, help='exported model (models/NAME.pt)')
-    c.add_argument('--eval-json', type=Path,
-                   help='`bevrender evaluate --json` output to include in the card')
+    c.add_argument('--eval-json', type=Path, action='append', default=[],
+                   help='`bevrender evaluate --json` output to include in the card (repeat: '
+                        'one table each, with its settings)')
     c.add_argument('--command', help='the command that reproduces the model (for the card)')
     c.set_defaults(func=run_card)
 
@@ -117,16 +119,18 @@ def run_card(args: argparse.Namespace) -> int:
     return _write_card(args.model, meta, args.eval_json, args.command)
 
 
-def _write_card(model: Path, meta: dict[str, Any], eval_json: Path | None,
+def _write_card(model: Path, meta: dict[str, Any], eval_jsons: list[Path],
                 command: str | None) -> int:
     from bevrender_ros.training.card import write_card
-    try:
-        evaluation = json.loads(eval_json.read_text()) if eval_json else None
-    except (OSError, ValueError) as exc:
-        print(f'bevrender: --eval-json {eval_json}: not a readable evaluation JSON ({exc})',
-              file=sys.stderr)
-        return 2
+    evaluations = []
+    for eval_json in eval_jsons:
+        try:
+            evaluations.append(json.loads(eval_json.read_text()))
+        except (OSError, ValueError) as exc:
+            print(f'bevrender: --eval-json {eval_json}: not a readable evaluation JSON ({exc})',
+                  file=sys.stderr)
+            return 2
     card = model.with_suffix('.md')
-    write_card(card, model, meta, evaluation, command)
+    write_card(card, model, meta, evaluations, command)
     print(f'wrote {card}')
     return 0

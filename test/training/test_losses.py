@@ -156,7 +156,7 @@ def test_init_from_an_exported_model_starts_from_its_weights(tiny_world: Path,
 
 
 def test_fine_tuning_adds_the_ground_path_and_trains_it(tiny_world: Path,
-                                                         tmp_path: Path) -> None:
+                                                        tmp_path: Path) -> None:
     """init_from a model without the ground path: its weights carry over, the path learns."""
     from bevrender_ros.cli import main
     first = tiny_config(tmp_path / 'first', tiny_world, max_steps=2)

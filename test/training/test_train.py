@@ -107,9 +107,17 @@ def test_card_is_regenerated_from_the_exported_model(trained, tmp_path: Path, ca
     evaluation = tmp_path / 'eval.json'
     evaluation.write_text(json.dumps({'sequences': {'w2': {'ipm': {
         'frames': 4, 'fixes': 2, 'fix': {'mean_m': 0.5, 'std_m': 0.1, 'match_rate': 0.5}}}}}))
-    assert main(['card', '--model', str(out), '--eval-json', str(evaluation)]) == 0
+    fused = tmp_path / 'fused.json'
+    fused.write_text(json.dumps({'matcher': {'fusion_frames': 20.0}, 'sequences': {'w3': {
+        'bevrender': {'frames': 4, 'fixes': 4, 'fix': {'mean_m': 0.7, 'std_m': 0.2,
+                                                       'match_rate': 1.0}}}}}))
+    assert main(['card', '--model', str(out), '--eval-json', str(evaluation),
+                 '--eval-json', str(fused)]) == 0
     text = card.read_text()
     assert '| w2 | ipm | 4 | 2 | 0.50 ± 0.10 | 50.0 |' in text
+    # One table per evaluation, under its own settings.
+    assert text.index('| w2 | ipm') < text.index('Settings: `fusion_frames` 20.0') \
+        < text.index('| w3 | bevrender | 4 | 4 | 0.70 ± 0.20 | 100.0 |')
     assert curve[0] in text and text.endswith(MARKER + '\nA hand-written note.\n')
     # A model exported before the metadata carried the curve keeps the card's curve section.
     extra = {'metadata.json': ''}
