@@ -3,6 +3,8 @@
 # (bevrender_ros/model/ground.py, BevRenderConfig.ground_width), so that the network can carry
 # the texture its cameras see into the BEV instead of the look of its training terrain. The
 # path starts at zero: step 0 renders exactly what the shipped model renders.
+# Run once (2026-12-16, 41 min on 2 cores): worse than the shipped model on both validation
+# worlds, so not adopted; the measurements are in bevrender_ros/model/README.md.
 # World mix (a subset of config/train_varied.yaml, all disjoint from every held-out world):
 #   - offroad-varied seeds 201-206 (a random map style per seed: bevrender_ros/sim/styles.py);
 #   - the corpus orthophoto yell-541000-4977000 (role train in data/orthophotos/SOURCES.yaml),
