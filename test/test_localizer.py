@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Iterator
+
 import numpy as np
 import pytest
 
 from bevrender_ros.geometry import BevGeometry, SE2
-from bevrender_ros.localizer import Localizer
+from bevrender_ros.localizer import FrameResult, Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap
 from bevrender_ros.matcher_config import MatcherConfig
 
@@ -30,6 +32,18 @@ class MapCropRenderer:
         self.resets += 1
 
 
+def _drive(loc: Localizer, renderer: MapCropRenderer, truth: SE2, odom: SE2,
+           frames: int) -> Iterator[tuple[SE2, SE2, FrameResult]]:
+    """Drive 2 m and 0.05 rad a frame from ``truth`` / ``odom``, one frame a second; yields
+    ``(truth, odom, result)`` of each frame, the first at the start pose."""
+    for k in range(frames):
+        if k:
+            step = SE2(2.0, 0.0, 0.05)
+            truth, odom = truth @ step, odom @ step
+        renderer.truth = truth
+        yield truth, odom, loc.process_images([], 1_000_000_000 * (k + 1), odom)
+
+
 def test_fused_fixes_follow_the_truth_and_history_resets(small_map: GeoMap) -> None:
     renderer = MapCropRenderer(small_map)
     loc = Localizer(small_map, renderer, MatcherConfig(search_m=120.0, fusion_frames=5), None)
@@ -37,12 +51,7 @@ def test_fused_fixes_follow_the_truth_and_history_resets(small_map: GeoMap) -> N
     truth, odom = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
     vio_error = SE2(3.0, -2.0, 0.0)  # VIO is 3.6 m off: the search must find the truth
     loc.set_pose(truth @ vio_error, odom, np.diag([9.0, 9.0, 0.01]))
-    for k in range(6):
-        if k:
-            step = SE2(2.0, 0.0, 0.05)
-            truth, odom = truth @ step, odom @ step
-        renderer.truth = truth
-        result = loc.process_images([], 1_000_000_000 * (k + 1), odom)
+    for truth, odom, result in _drive(loc, renderer, truth, odom, 6):
         assert result.fix is not None, result.match.reasons
         assert result.fix.distance_to(truth) < 0.3
     assert not loc.fusion.empty
@@ -81,12 +90,7 @@ def test_every_frame_without_a_fix_says_why(small_map: GeoMap) -> None:
     truth, odom = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
     loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.01]))
     reasons = []
-    for k in range(4):
-        if k:
-            step = SE2(2.0, 0.0, 0.05)
-            truth, odom = truth @ step, odom @ step
-        renderer.truth = truth
-        result = loc.process_images([], 1_000_000_000 * (k + 1), odom)
+    for truth, odom, result in _drive(loc, renderer, truth, odom, 4):
         assert (result.fix is None) == bool(result.rejection)
         reasons.append(result.rejection)
     # The first fix waits for a second that agrees with it; then every frame gives a fix.
