@@ -74,12 +74,13 @@ def nees_summary(values: np.ndarray) -> dict[str, float]:
 def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None,
               use_filter: bool | None = False) -> Any:
     """The node's settings from ``params`` (matched as rcl does: ``/**`` or the node's own
-    section) on ``world``'s map and calibration; ``use_filter`` None keeps the file's."""
+    section) on ``world``'s map, calibration and DEM (if it has one); ``use_filter`` None keeps
+    the file's."""
     from dataclasses import replace
     from bevrender_ros.evaluation.params_file import node_values
+    from bevrender_ros.evaluation.runner import EvalSequence
     from bevrender_ros.params import settings_from_values
-    values = dict(node_values(params), map_path=str(WorldFolder(world).map_path),
-                  cameras_file=str(WorldFolder(world).cameras_path))
+    values = {**node_values(params), **EvalSequence.from_world(world).file_values()}
     if use_filter is not None:
         values['use_filter'] = use_filter
     settings = settings_from_values(values)
@@ -119,7 +120,7 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
     t0 = time.perf_counter()
     for frame, gt, vio in _anchored_frames(world, loc, max_frames):
         images = [decode_any(msg) for msg in frame.images]
-        res = loc.process_images(images, frame.stamp_ns, frame.odom_pose)
+        res = loc.process_images(images, frame.stamp_ns, frame.odom_pose, tilt=frame.odom_tilt)
         m = res.match
         computed = m is not None and np.all(np.isfinite(m.covariance))
         rows['stamp_ns'].append(frame.stamp_ns)
@@ -150,7 +151,7 @@ def closed_loop(world: Path, params: Path, max_frames: int | None = None) -> dic
     vio_e, filt_e, filt_n, fix_e, fix_n, states = [], [], [], [], [], []
     for frame, gt, vio in _anchored_frames(world, loc, max_frames):
         res = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
-                                 frame.odom_pose)
+                                 frame.odom_pose, tilt=frame.odom_tilt)
         vio_e.append(vio.distance_to(gt))
         e = np.array([res.filtered.x - gt.x, res.filtered.y - gt.y])
         filt_e.append(float(np.hypot(*e)))

@@ -11,7 +11,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
-from bevrender_ros.geometry import SE2
+from bevrender_ros.geometry import SE2, Tilt
 from bevrender_ros.sync import ApproximateSync, PoseBuffer
 
 
@@ -23,11 +23,14 @@ class Frame:
         stamp_ns: the newest camera stamp of the set (ns); fixes carry this stamp.
         images: raw camera messages in rig order (decode with :mod:`bevrender_ros.images`).
         odom_pose: ``T_odom_base`` interpolated at ``stamp_ns``.
+        odom_tilt: the VIO's roll and pitch at ``stamp_ns``; None when the odometry did not
+            give them (the ground is then taken as the plane of ``base_link``).
     """
 
     stamp_ns: int
     images: list[Any]
     odom_pose: SE2
+    odom_tilt: Tilt | None = None
 
 
 @dataclass
@@ -88,9 +91,10 @@ class FrameAssembler:
                 self.stats.dropped_no_odom += 1
         return self._release()
 
-    def add_odom(self, stamp_ns: int, pose: SE2) -> list[Frame]:
-        """Add a VIO pose (``T_odom_base``); returns frames that became complete."""
-        if not self.odom.add(stamp_ns, pose):
+    def add_odom(self, stamp_ns: int, pose: SE2, tilt: Tilt | None = None) -> list[Frame]:
+        """Add a VIO pose (``T_odom_base``) and its roll/pitch if known; returns frames that
+        became complete."""
+        if not self.odom.add(stamp_ns, pose, tilt):
             self.stats.odom_rejected += 1
         return self._release()
 
@@ -101,7 +105,7 @@ class FrameAssembler:
             pose = self.odom.lookup(stamp)
             if pose is not None:
                 self._pending.popleft()
-                out.append(Frame(stamp, images, pose))
+                out.append(Frame(stamp, images, pose, self.odom.lookup_tilt(stamp)))
                 self.stats.frames += 1
                 continue
             oldest, newest = self.odom.oldest_stamp_ns, self.odom.newest_stamp_ns

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -36,6 +36,26 @@ def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
         raise ValueError(f'quaternion ({x}, {y}, {z}, {w}) is not a rotation')
     x, y, z, w = x / norm, y / norm, z / norm, w / norm
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class Tilt(NamedTuple):
+    """Roll and pitch of ``base_link`` against gravity (REP-103, radians): what the VIO's
+    orientation says beside its yaw. ``Tilt(0, 0)``: level."""
+
+    roll: float
+    pitch: float
+
+
+def tilt_from_quaternion(x: float, y: float, z: float, w: float) -> Tilt:
+    """Roll and pitch of a quaternion ``(x, y, z, w)`` (``Rz(yaw) Ry(pitch) Rx(roll)``, the
+    convention of :func:`rotation_from_rpy`); a zero quaternion raises ``ValueError``."""
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise ValueError(f'quaternion ({x}, {y}, {z}, {w}) is not a rotation')
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    return Tilt(roll, pitch)
 
 
 def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:

@@ -1,7 +1,8 @@
 """Inverse perspective mapping: the classical, learning-free bird's-eye view.
 
 :class:`IpmRenderer` projects each heading-up BEV pixel (a point on the ground plane ``z = 0`` of
-``base_link``) into the cameras and samples them; :class:`AccumulatingIpm` fuses the last frames'
+``base_link``, or on the terrain of a DEM: :mod:`bevrender_ros.terrain`) into the cameras and
+samples them; :class:`AccumulatingIpm` fuses the last frames'
 ground projections with the VIO motion, in the spirit of Litman et al.'s occupancy mapping (the
 paper's classical baseline). Both produce the same heading-up grid as the network's render:
 ``geometry.render_size`` pixels at ``geometry.map_resolution`` m/px.
@@ -36,7 +37,7 @@ class GroundLookup:
 
 
 def ground_lookup(geometry: BevGeometry, cameras: list[PinholeCamera],
-                  max_range_m: float = 30.0) -> GroundLookup:
+                  max_range_m: float = 30.0, ground: np.ndarray | None = None) -> GroundLookup:
     """The inverse perspective mapping of a rig: the one IPM geometry of the package.
 
     Args:
@@ -46,11 +47,16 @@ def ground_lookup(geometry: BevGeometry, cameras: list[PinholeCamera],
             network input with :meth:`PinholeCamera.scaled`).
         max_range_m: ground points farther than this from a camera are not used (far ground is
             smeared over few pixels and dominated by occluders).
+        ground: ``(N, N, 3)`` ``base_link`` points of the BEV pixels' ground
+            (:meth:`bevrender_ros.terrain.TerrainGround.points`); None = the plane ``z = 0``.
     """
     n = geometry.render_size
-    grid = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing='xy'), axis=-1)
-    xy = geometry.bev_pixel_to_vehicle(grid)
-    ground = np.concatenate([xy, np.zeros((n, n, 1))], axis=-1)
+    if ground is None:
+        grid = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing='xy'), axis=-1)
+        xy = geometry.bev_pixel_to_vehicle(grid)
+        ground = np.concatenate([xy, np.zeros((n, n, 1))], axis=-1)
+    elif ground.shape != (n, n, 3):
+        raise ValueError(f'ground points must be ({n}, {n}, 3), got {ground.shape}')
     depths = np.full((len(cameras), n, n), np.inf)
     uvs = []
     for i, cam in enumerate(cameras):
@@ -69,7 +75,8 @@ class IpmRenderer:
     """Render a heading-up ground-plane BEV from synchronised camera images.
 
     Each BEV pixel takes its colour from the camera that sees its ground point nearest
-    (:func:`ground_lookup`).
+    (:func:`ground_lookup`): on the plane of ``base_link`` (a lookup fixed for the rig), or on
+    the terrain points :meth:`render` is given (a lookup per frame).
 
     Args:
         geometry: the BEV geometry (render size, resolution, forward offset).
@@ -88,38 +95,51 @@ class IpmRenderer:
                       for uv in lookup.uv]
         self._owner = lookup.owner
         self.valid = lookup.valid
+        self.max_range_m = max_range_m
 
     name = 'ipm'
+    #: Projects onto the terrain points it is given (see :class:`BevRenderer`).
+    uses_ground = True
 
     def reset(self) -> None:
         """Nothing to forget: a single-frame renderer."""
 
     def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
-               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+               stamp_ns: int | None = None, ground: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Project the images onto the ground.
 
         Args:
             images: one ``(H, W, 3)`` uint8 RGB image per camera, in rig order, each of the
                 camera's calibrated size.
             odom_pose, stamp_ns: unused (no history); part of the renderer interface.
+            ground: ``(N, N, 3)`` ``base_link`` points of the BEV pixels' ground on the terrain;
+                None = the plane ``z = 0`` of ``base_link``.
 
         Returns:
             ``bev`` ``(N, N, 3)`` uint8 heading-up, and ``valid`` ``(N, N)`` bool (a ground point
-            some camera sees within range). The validity mask is fixed for a rig.
+            some camera sees within range; fixed for a rig on the plane).
         """
         if len(images) != len(self.cameras):
             raise ValueError(f'expected {len(self.cameras)} images, got {len(images)}')
+        if ground is None:
+            maps, owner, valid = self._maps, self._owner, self.valid
+        else:
+            lookup = ground_lookup(self.geometry, self.cameras, self.max_range_m, ground)
+            maps = [(np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1]))
+                    for uv in lookup.uv]
+            owner, valid = lookup.owner, lookup.valid
         n = self.geometry.render_size
         bev = np.zeros((n, n, 3), np.uint8)
-        for i, (cam, image, (map_u, map_v)) in enumerate(zip(self.cameras, images, self._maps)):
+        for i, (cam, image, (map_u, map_v)) in enumerate(zip(self.cameras, images, maps)):
             if image.shape[:2] != (cam.height, cam.width):
                 raise ValueError(f'camera {cam.name}: image is {image.shape[1]}x{image.shape[0]}'
                                  f', calibration says {cam.width}x{cam.height}')
             sampled = cv2.remap(image, map_u, map_v, cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_REPLICATE)
-            mine = self._owner == i
+            mine = owner == i
             bev[mine] = sampled[mine]
-        return bev, self.valid.copy()
+        return bev, valid.copy()
 
 
 def warp_bev(image: np.ndarray, valid: np.ndarray, motion: SE2, resolution: float,
@@ -168,6 +188,7 @@ class AccumulatingIpm:
     """
 
     name = 'ipm-accum'
+    uses_ground = True
 
     def __init__(self, renderer: IpmRenderer, frames: int) -> None:
         if frames < 1:
@@ -186,14 +207,16 @@ class AccumulatingIpm:
         self._history.clear()
 
     def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
-               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+               stamp_ns: int | None = None, ground: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Render the fused BEV for the current frame at ``odom_pose`` (``T_odom_base``).
 
         The history is the last ``frames`` frames; ``stamp_ns`` is not needed for that.
+        ``ground``: the current frame's terrain points (:meth:`IpmRenderer.render`).
         """
         if odom_pose is None:
             raise ValueError('AccumulatingIpm needs the odom pose of every frame')
-        bev, valid = self.renderer.render(images)
+        bev, valid = self.renderer.render(images, ground=ground)
         fused, fused_valid = bev.copy(), valid.copy()
         geometry = self.renderer.geometry
         for past_pose, past_bev, past_valid in reversed(self._history):

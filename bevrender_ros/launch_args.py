@@ -23,13 +23,14 @@ ARGUMENTS: tuple[tuple[str, str, str], ...] = (
      'Topic remappings FROM:=TO, separated by commas or spaces, e.g. '
      '"cam_front/image_raw:=/front/image vio/odom:=/vio/odometry"'),
     ('map_path', '', 'Aerial map; when set, overrides map_path of params_file'),
+    ('dem_path', '', 'Terrain DEM of the map area; when set, overrides dem_path'),
     ('cameras_file', '', 'Camera calibration YAML; when set, overrides cameras_file'),
     ('model_path', '', 'TorchScript model; when set, overrides model_path'),
     ('use_sim_time', 'false', 'Use /clock (bag replay) instead of the wall clock'),
     ('log_level', 'info', 'Logging level'),
 )
 #: Launch arguments that override the parameter of the same name when not empty.
-PATH_OVERRIDES = ('map_path', 'cameras_file', 'model_path')
+PATH_OVERRIDES = ('map_path', 'dem_path', 'cameras_file', 'model_path')
 
 
 def parse_remappings(text: str) -> list[tuple[str, str]]:

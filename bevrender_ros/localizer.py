@@ -27,12 +27,13 @@ from bevrender_ros.errors import NotInitialized
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.frames import Frame
 from bevrender_ros.fusion import SurfaceFusion
-from bevrender_ros.geometry import BevGeometry, SE2
+from bevrender_ros.geometry import BevGeometry, SE2, Tilt
 from bevrender_ros.images import decode_any
 from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.registration import MapMatcher, MatchResult, PreparedSearch
+from bevrender_ros.terrain import ElevationModel, TerrainGround
 
 
 #: Matcher gates that judge the fix against the prior, not the peak's quality.
@@ -45,17 +46,23 @@ class BevRenderer(Protocol):
     """What the localizer needs from a BEV renderer (network, IPM, accumulating IPM)."""
 
     name: str
+    #: Whether :meth:`render` projects onto the ``ground`` points it is given (the IPMs); the
+    #: localizer computes them only for such renderers.
+    uses_ground: bool
 
     @property
     def geometry(self) -> BevGeometry:
         """The output raster: ``render_size`` px at ``map_resolution`` m/px (read-only)."""
 
     def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
-               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+               stamp_ns: int | None = None, ground: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Return a heading-up ``(N, N, 3)`` uint8 BEV and its ``(N, N)`` bool validity.
 
         ``odom_pose`` (``T_odom_base``) and ``stamp_ns`` let temporal renderers move their state
-        and age out frames older than their window.
+        and age out frames older than their window. ``ground``: ``(N, N, 3)`` ``base_link``
+        points of the BEV pixels' ground on the terrain (:mod:`bevrender_ros.terrain`); None =
+        the plane ``z = 0`` of ``base_link``.
         """
 
     def reset(self) -> None:
@@ -125,16 +132,26 @@ class Localizer:
         supervisor_config: which fixes reach the filter, and when the localizer is lost
             (:mod:`bevrender_ros.integrity`); default settings with the matcher's
             ``fusion_frames``. Used only with the filter.
+        terrain: the DEM of the map area (:mod:`bevrender_ros.terrain`): renderers that use it
+            (``renderer.uses_ground``) project onto the terrain under the search centre, with
+            the frame's VIO tilt; None = the plane of ``base_link``.
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
                  matcher_config: MatcherConfig | None = None,
                  filter_config: FilterConfig | None = None,
                  overlap_search: bool = True,
-                 supervisor_config: SupervisorConfig | None = None) -> None:
+                 supervisor_config: SupervisorConfig | None = None,
+                 terrain: ElevationModel | None = None) -> None:
         self.geo_map = geo_map
         self.geometry = renderer.geometry
         self.renderer = renderer
+        self.terrain = (TerrainGround(self.geometry, terrain)
+                        if terrain is not None and renderer.uses_ground else None)
+        #: Frames rendered on the terrain, and frames that had to use the plane of
+        #: ``base_link`` although a DEM is loaded (no VIO tilt, or off the DEM).
+        self.terrain_frames = 0
+        self.flat_frames = 0
         self.matcher = MapMatcher(geo_map, matcher_config or MatcherConfig(), self.geometry)
         fusion_frames = self.matcher.config.fusion_frames
         self.supervisor = FixSupervisor(filter_config or FilterConfig(), supervisor_config
@@ -203,7 +220,9 @@ class Localizer:
         return {'state': self.state, 'state_reason': self.state_reason,
                 'fixes_fused': str(sup.n_fused), 'fixes_gated': str(sup.n_gated),
                 'fixes_inconsistent': str(sup.n_inconsistent),
-                'reacquisitions': str(sup.n_reacquired)}
+                'reacquisitions': str(sup.n_reacquired),
+                **({'terrain_frames': str(self.terrain_frames),
+                    'flat_ground_frames': str(self.flat_frames)} if self.terrain else {})}
 
     def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
         """Initialise (or re-initialise) with ``T_map_base`` known at ``T_odom_base``.
@@ -238,6 +257,17 @@ class Localizer:
         if self.fusion is not None:
             self.fusion.reset()
 
+    def _ground(self, prior: SE2, tilt: Tilt | None) -> np.ndarray | None:
+        """The terrain points under the BEV at ``prior`` (None: the plane of ``base_link``)."""
+        if self.terrain is None:
+            return None
+        ground = self.terrain.points(prior, tilt) if tilt is not None else None
+        if ground is None:
+            self.flat_frames += 1
+        else:
+            self.terrain_frames += 1
+        return ground
+
     def prior(self, odom_pose: SE2) -> SE2:
         """The pose the next search is centred on: filtered, or VIO alone without the filter."""
         if self._vio_correction is None:
@@ -253,11 +283,14 @@ class Localizer:
         images = [decode_any(msg) for msg in frame.images]
         t1 = time.perf_counter()
         timings['decode'] = 1e3 * (t1 - t0)
-        return self.process_images(images, frame.stamp_ns, frame.odom_pose, timings)
+        return self.process_images(images, frame.stamp_ns, frame.odom_pose, timings,
+                                   frame.odom_tilt)
 
     def process_images(self, images: list[np.ndarray], stamp_ns: int, odom_pose: SE2,
-                       timings: dict[str, float] | None = None) -> FrameResult:
-        """Localize one frame of already-decoded ``(H, W, 3)`` uint8 RGB images (rig order)."""
+                       timings: dict[str, float] | None = None,
+                       tilt: Tilt | None = None) -> FrameResult:
+        """Localize one frame of already-decoded ``(H, W, 3)`` uint8 RGB images (rig order);
+        ``tilt``: the VIO's roll and pitch at the frame (used with a DEM)."""
         timings = {} if timings is None else timings
         prior = self.prior(odom_pose)
         prior_cov = None
@@ -273,8 +306,9 @@ class Localizer:
         pending: Future[PreparedSearch] | None = None
         if self._search_pool is not None:
             pending = self._search_pool.submit(matcher.prepare, prior, self._full_bev)
+        ground = self._ground(prior, tilt)
         try:
-            bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
+            bev, valid = self.renderer.render(images, odom_pose, stamp_ns, ground=ground)
         finally:
             # Never leave the search running into the next frame, whatever the renderer did.
             prepared = pending.result() if pending is not None else None

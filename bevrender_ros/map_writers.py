@@ -32,10 +32,38 @@ _KEY_PROJECTED_CRS = 3072
 _MODEL_TYPE_PROJECTED = 1
 _RASTER_PIXEL_IS_AREA = 1
 
-__all__ = ['save_geotiff', 'save_image_yaml', 'split_into_tiles', 'TileFn', 'write_geotiff_tiles']
+__all__ = ['save_dem_geotiff', 'save_geotiff', 'save_image_yaml', 'split_into_tiles', 'TileFn',
+           'write_geotiff_tiles']
 
 #: ``tile_fn(v0, v1, u0, u1)`` -> ``(v1 - v0, u1 - u0, 3)`` uint8 RGB of those pixels.
 TileFn = Callable[[int, int, int, int], np.ndarray]
+
+
+def _georeference_tags(resolution: float, corner_utm: tuple[float, float], crs: str
+                       ) -> list[tuple[int, str, int, Any, bool]]:
+    """tifffile ``extratags`` of a north-up raster: pixel scale, the north-west tie point and
+    the GeoKeyDirectory of ``crs`` (which must have an EPSG code)."""
+    epsg = _epsg_code(crs)
+    scale = (float(resolution), float(resolution), 0.0)
+    tie = (0.0, 0.0, 0.0, float(corner_utm[0]), float(corner_utm[1]), 0.0)
+    geokeys = (1, 1, 0, 3,
+               _KEY_MODEL_TYPE, 0, 1, _MODEL_TYPE_PROJECTED,
+               _KEY_RASTER_TYPE, 0, 1, _RASTER_PIXEL_IS_AREA,
+               _KEY_PROJECTED_CRS, 0, 1, epsg)
+    return [(_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
+            (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
+
+
+def save_dem_geotiff(path: str | Path, heights: np.ndarray, resolution: float,
+                     corner_utm: tuple[float, float], crs: str) -> None:
+    """Write terrain heights ``(H, W)`` (m, row 0 = north) as a single-band float32 GeoTIFF:
+    the DEM that :func:`bevrender_ros.terrain.load_elevation` reads (``dem_path``)."""
+    import tifffile
+    data = np.ascontiguousarray(np.asarray(heights, np.float32))
+    if data.ndim != 2:
+        raise ValueError(f'a DEM is (H, W) heights, got shape {data.shape}')
+    tifffile.imwrite(path, data, photometric='minisblack', compression='zlib',
+                     extratags=_georeference_tags(resolution, corner_utm, crs))
 
 
 def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: TileFn,
@@ -52,16 +80,7 @@ def write_geotiff_tiles(path: str | Path, height: int, width: int, tile_fn: Tile
     import tifffile
     if tile_px % 16:
         raise ValueError(f'GeoTIFF tiles must be a multiple of 16 px, got {tile_px}')
-    epsg = _epsg_code(crs)
-    scale = (float(resolution), float(resolution), 0.0)
-    tie = (0.0, 0.0, 0.0, float(corner_utm[0]), float(corner_utm[1]), 0.0)
-    geokeys = (1, 1, 0, 3,
-               _KEY_MODEL_TYPE, 0, 1, _MODEL_TYPE_PROJECTED,
-               _KEY_RASTER_TYPE, 0, 1, _RASTER_PIXEL_IS_AREA,
-               _KEY_PROJECTED_CRS, 0, 1, epsg)
-    extratags: list[tuple[int, str, int, Any, bool]] = [
-        (_TAG_PIXEL_SCALE, 'd', 3, scale, True), (_TAG_TIEPOINT, 'd', 6, tie, True),
-        (_TAG_GEOKEYS, 'H', len(geokeys), geokeys, True)]
+    extratags = _georeference_tags(resolution, corner_utm, crs)
     if nodata is not None:
         extratags.append((42113, 's', 0, str(int(nodata)), True))  # GDAL_NODATA
 

@@ -9,7 +9,7 @@ import math
 from typing import Any
 
 from bevrender_ros.errors import MessageError
-from bevrender_ros.geometry import SE2, yaw_from_quaternion
+from bevrender_ros.geometry import SE2, Tilt, tilt_from_quaternion, yaw_from_quaternion
 
 
 def pose_to_se2(pose: Any, what: str = 'pose', quaternion_tolerance: float = 0.1) -> SE2:
@@ -27,3 +27,10 @@ def pose_to_se2(pose: Any, what: str = 'pose', quaternion_tolerance: float = 0.1
     if not abs(norm - 1.0) <= quaternion_tolerance:
         raise MessageError(f'{what}: orientation quaternion has norm {norm:.3f}, expected 1')
     return SE2(float(p.x), float(p.y), yaw_from_quaternion(q.x, q.y, q.z, q.w))
+
+
+def pose_tilt(pose: Any) -> Tilt:
+    """Roll and pitch of a ``geometry_msgs/Pose`` orientation already accepted by
+    :func:`pose_to_se2` (of an odometry in a gravity-aligned frame: against gravity)."""
+    q = pose.orientation
+    return tilt_from_quaternion(float(q.x), float(q.y), float(q.z), float(q.w))

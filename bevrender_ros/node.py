@@ -38,6 +38,7 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.images import ImageDecodeError, image_fields
 from bevrender_ros.localizer import FrameResult, NotInitialized
 from bevrender_ros.maps import MapError
+from bevrender_ros.messages import pose_tilt
 from bevrender_ros.input_guard import (check_image_header, checked_covariance6,
                                        checked_initialpose, checked_pose, checked_stamp,
                                        EntryGuard, finite_pose, InputLimits, SpeedGate)
@@ -46,7 +47,7 @@ from bevrender_ros.runtime import (configure_process, one_line, params_file_prob
 from bevrender_ros.node_parameters import declare_parameters, HELP_EPILOG
 from bevrender_ros.params import apply_changes, ConfigError, NodeSettings, SPECS
 from bevrender_ros.pipeline import (build_localizer, Counters, covariance6, FrameMailbox,
-                                    pose_msg_fields)
+                                    pose_msg_fields, terrain_description)
 from bevrender_ros.time_policy import (after_reset, anchor_odom, Decision, grown,
                                        InitialPoseRequest, InputClock, JUMP_NS, late_vio_warning)
 
@@ -107,7 +108,8 @@ class LocalizerNode(Node):
             f'localizer ready: map {self.settings["map_path"]} '
             f'({self.localizer.geo_map.width_px}x{self.localizer.geo_map.height_px} px), '
             f'renderer {self.settings["renderer"]}, cameras '
-            f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m')
+            f'{[c.topic for c in self.cameras]}, search {self.settings["search_m"]:.0f} m, '
+            f'ground {terrain_description(self.settings, self.localizer)}')
 
     def _validate_parameter_change(self, params: list[Any]) -> SetParametersResult:
         """On-set callback: accept only valid values of live parameters."""
@@ -189,7 +191,7 @@ class LocalizerNode(Node):
             pose = checked_pose(msg.pose.pose, topic, self.limits, 'bad_odom',
                                 'odometry_out_of_bounds')
             checked_covariance6(msg.pose.covariance, topic, 'odometry_bad_covariance')
-            self._admit(len(self.cameras), stamp, pose)
+            self._admit(len(self.cameras), stamp, (pose, pose_tilt(msg.pose.pose)))
 
     def _admit(self, stream: int, stamp_ns: int, payload: Any) -> None:
         """Pass a message through the input clock; use what it releases."""
@@ -225,12 +227,13 @@ class LocalizerNode(Node):
             frames = self.assembler.add_image(stream, stamp_ns, payload)
         else:
             topic = self.settings['odom_topic']
-            if self.speed_gate.check(stamp_ns, payload, topic):
-                self._vio_jumped(payload)
+            pose, tilt = payload
+            if self.speed_gate.check(stamp_ns, pose, topic):
+                self._vio_jumped(pose)
             if self._first_odom_ns is None:
                 self._first_odom_ns = stamp_ns
                 self._warn_if_vio_late()
-            frames = self.assembler.add_odom(stamp_ns, payload)
+            frames = self.assembler.add_odom(stamp_ns, pose, tilt)
         self._apply_pending_initial()
         for frame in frames:
             self._offer(frame)

@@ -99,6 +99,12 @@ PARAMS: tuple[ParamSpec, ...] = (
               'window (map_max_pixels then limits PNG/JPG maps only): decoded 256 px tiles '
               'kept per layer (RGB and the gray copy; 64 = 16 MB; a rotated 200 m search '
               'region needs up to 36).', min_value=4, max_value=100_000),
+    ParamSpec('dem_path', '', 'Terrain heights of the map area (a DTM): a single-band GeoTIFF '
+              "or VRT in the map's CRS, metres, any resolution (1-10 m/px is typical). With it "
+              'the IPM renderers project onto the terrain under the search centre, tilted by '
+              "the VIO's roll and pitch (its odom frame must be gravity-aligned, as VIO's is); "
+              'empty = the ground is the plane of base_link (flat land). The network renderer '
+              'does not use it. ' + PATH_FORMS),
     # --- time and plausibility (input_guard, time_policy) ---------------------------------------
     ParamSpec('initial_pose_stamp', 0.0, 'ROS time (s) at which initial_pose holds; it is tied '
               'to the VIO pose interpolated there. 0 = the stamp of the first camera image.',

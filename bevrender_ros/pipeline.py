@@ -23,6 +23,7 @@ from bevrender_ros.match_covariance import UNMEASURED_VARIANCE
 from bevrender_ros.params import NodeSettings
 from bevrender_ros.paths import resolve_resource
 from bevrender_ros.renderers import make_renderer
+from bevrender_ros.terrain import ElevationModel, load_elevation
 from bevrender_ros.time_policy import JUMP_NS
 
 #: A ROS-time step backwards larger than this, on every input together, resets everything (a
@@ -132,16 +133,32 @@ def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCame
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]),
                        resolution=renderer.geometry.map_resolution,
                        cache_tiles=settings['map_cache_tiles'])
-    return localizer_from_parts(settings, geo_map, renderer), cameras
+    dem = (load_elevation(resolve_resource(settings['dem_path']), geo_map)
+           if settings['dem_path'] else None)
+    return localizer_from_parts(settings, geo_map, renderer, terrain=dem), cameras
 
 
 def localizer_from_parts(settings: NodeSettings, geo_map: GeoMap, renderer: BevRenderer,
-                         overlap_search: bool = True) -> Localizer:
-    """The localizer of ``settings`` (matcher, filter, supervisor) on a loaded map and
+                         overlap_search: bool = True, terrain: ElevationModel | None = None
+                         ) -> Localizer:
+    """The localizer of ``settings`` (matcher, filter, supervisor) on a loaded map, DEM and
     renderer: :func:`build_localizer`'s last step, and the benchmarks' way to time their own
     renderers in the node's localizer."""
     return Localizer(geo_map, renderer, settings.matcher, settings.filter,
-                     overlap_search=overlap_search, supervisor_config=settings.supervisor)
+                     overlap_search=overlap_search, supervisor_config=settings.supervisor,
+                     terrain=terrain)
+
+
+def terrain_description(settings: NodeSettings, localizer: Localizer) -> str:
+    """What the renderer takes as the ground, for the node's start-up line."""
+    if not settings['dem_path']:
+        return 'the plane of base_link (no dem_path)'
+    if localizer.terrain is None:
+        return (f'the plane of base_link (renderer {settings["renderer"]} does not use '
+                f'dem_path {settings["dem_path"]})')
+    dem = localizer.terrain.dem
+    return (f'the terrain of {settings["dem_path"]} ({dem.heights.shape[1]}x'
+            f'{dem.heights.shape[0]} px at {dem.resolution:g} m) with the VIO tilt')
 
 
 def pose_msg_fields(pose: SE2) -> tuple[tuple[float, float, float], tuple[float, ...]]:

@@ -15,7 +15,7 @@ from rosbags.typesys import get_typestore, Stores
 from bevrender_ros.errors import RecordingError
 from bevrender_ros.frames import Frame, FrameAssembler
 from bevrender_ros.geometry import PinholeCamera
-from bevrender_ros.messages import MessageError, pose_to_se2
+from bevrender_ros.messages import MessageError, pose_tilt, pose_to_se2
 from bevrender_ros.sync import PoseBuffer, stamp_to_ns
 
 DEFAULT_ODOM_TOPIC = '/vio/odom'
@@ -100,7 +100,8 @@ def read_frames(path: str | Path, topics: RecordingTopics, slop_ns: int = 50_000
             stamp = stamp_to_ns(msg.header.stamp)
             if conn.topic == topics.odom:
                 try:
-                    frames = assembler.add_odom(stamp, pose_to_se2(msg.pose.pose, conn.topic))
+                    frames = assembler.add_odom(stamp, pose_to_se2(msg.pose.pose, conn.topic),
+                                                pose_tilt(msg.pose.pose))
                 except MessageError:
                     assembler.stats.odom_rejected += 1
                     continue

@@ -12,7 +12,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from bevrender_ros.geometry import interpolate_se2, SE2
+from bevrender_ros.geometry import interpolate_se2, SE2, Tilt
 
 T = TypeVar('T')
 
@@ -107,7 +107,8 @@ class ApproximateSync(Generic[T]):
 class PoseBuffer:
     """A short, time-ordered buffer of planar poses, interpolated at arbitrary stamps.
 
-    Used for the VIO odometry (``T_odom_base``) looked up at the camera stamp.
+    Used for the VIO odometry (``T_odom_base``) looked up at the camera stamp; each pose may
+    carry the VIO's roll and pitch (:class:`~bevrender_ros.geometry.Tilt`), looked up alike.
 
     Args:
         max_age_ns: poses older than the newest by more than this are discarded.
@@ -125,6 +126,7 @@ class PoseBuffer:
         self.max_gap_ns = max_gap_ns
         self._stamps: deque[int] = deque()
         self._poses: deque[SE2] = deque()
+        self._tilts: deque[Tilt | None] = deque()
 
     def __len__(self) -> int:
         return len(self._stamps)
@@ -133,6 +135,7 @@ class PoseBuffer:
         """Forget all poses."""
         self._stamps.clear()
         self._poses.clear()
+        self._tilts.clear()
 
     @property
     def oldest_stamp_ns(self) -> int | None:
@@ -149,15 +152,18 @@ class PoseBuffer:
         """The newest pose, or None when empty."""
         return self._poses[-1] if self._poses else None
 
-    def add(self, stamp_ns: int, pose: SE2) -> bool:
-        """Append a pose; returns False (and ignores it) when it is not newer than the last."""
+    def add(self, stamp_ns: int, pose: SE2, tilt: Tilt | None = None) -> bool:
+        """Append a pose (and its tilt, if known); returns False (and ignores it) when it is not
+        newer than the last."""
         if self._stamps and stamp_ns <= self._stamps[-1]:
             return False
         self._stamps.append(stamp_ns)
         self._poses.append(pose)
+        self._tilts.append(tilt)
         while self._stamps and self._stamps[0] < stamp_ns - self.max_age_ns:
             self._stamps.popleft()
             self._poses.popleft()
+            self._tilts.popleft()
         return True
 
     def lookup(self, stamp_ns: int) -> SE2 | None:
@@ -175,3 +181,22 @@ class PoseBuffer:
         if t1 - t0 > self.max_gap_ns:
             return None
         return interpolate_se2(self._poses[j - 1], self._poses[j], (stamp_ns - t0) / (t1 - t0))
+
+    def lookup_tilt(self, stamp_ns: int) -> Tilt | None:
+        """Tilt at ``stamp_ns`` (linear in roll and pitch), or None when the stamp is not covered
+        or a pose it needs came without one."""
+        if not self._stamps or stamp_ns < self._stamps[0]:
+            return None
+        if stamp_ns >= self._stamps[-1]:
+            if stamp_ns - self._stamps[-1] <= self.max_extrapolation_ns:
+                return self._tilts[-1]
+            return None
+        j = bisect_left(self._stamps, stamp_ns)
+        if self._stamps[j] == stamp_ns:
+            return self._tilts[j]
+        t0, t1 = self._stamps[j - 1], self._stamps[j]
+        a, b = self._tilts[j - 1], self._tilts[j]
+        if t1 - t0 > self.max_gap_ns or a is None or b is None:
+            return None
+        f = (stamp_ns - t0) / (t1 - t0)
+        return Tilt(a.roll + f * (b.roll - a.roll), a.pitch + f * (b.pitch - a.pitch))

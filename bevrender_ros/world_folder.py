@@ -5,6 +5,8 @@ bench read::
 
     DIR/
       map.tif        the aerial map (GeoTIFF)           WorldFolder.map_path
+      dem.tif        the terrain heights (GeoTIFF)      WorldFolder.dem_path (worlds since
+                     2026-12-21; a folder without one is evaluated on the base_link plane)
       cameras.yaml   the rig's calibration              WorldFolder.cameras_path
       bag/           the rosbag2 recording              WorldFolder.bag_path
       world.yaml     how the world was made + status    WorldFolder.meta_path, .meta()
@@ -26,11 +28,12 @@ import yaml
 from bevrender_ros.errors import WorldError
 
 MAP_FILE = 'map.tif'
+DEM_FILE = 'dem.tif'
 CAMERAS_FILE = 'cameras.yaml'
 BAG_DIR = 'bag'
 META_FILE = 'world.yaml'
 #: Files and folders of a world (only these are replaced when a world is regenerated).
-WORLD_FILES = (MAP_FILE, BAG_DIR, CAMERAS_FILE, META_FILE)
+WORLD_FILES = (MAP_FILE, DEM_FILE, BAG_DIR, CAMERAS_FILE, META_FILE)
 #: ``generator`` in the world.yaml of a simulated world.
 GENERATOR = 'bevrender_ros.sim'
 
@@ -53,6 +56,11 @@ class WorldFolder:
     def map_path(self) -> Path:
         """The aerial map, ``DIR/map.tif``."""
         return self.root / MAP_FILE
+
+    @property
+    def dem_path(self) -> Path:
+        """The terrain heights, ``DIR/dem.tif`` (may be missing: older worlds)."""
+        return self.root / DEM_FILE
 
     @property
     def cameras_path(self) -> Path:
@@ -116,11 +124,12 @@ class WorldFolder:
     def was_made_with(self, preset: str, seed: int, frames: int,
                       map_image: str | None = None) -> bool:
         """Whether this is a complete world of exactly this preset, seed and frame count, and
-        with ``map_image`` (a file name) on the orthophoto of that name (so a run that needs it
-        can reuse it instead of simulating it again); never raises."""
+        with ``map_image`` (a file name) on the orthophoto of that name, with its DEM (so a run
+        that needs it can reuse it instead of simulating it again); never raises."""
         try:
             meta = self.meta()
-            return (meta.get('status') == 'complete' and int(meta.get('seed', -1)) == seed
+            return (meta.get('status') == 'complete' and self.dem_path.is_file()
+                    and int(meta.get('seed', -1)) == seed
                     and meta.get('preset') == preset and int(meta.get('frames', -1)) == frames
                     and (map_image is None
                          or Path(str(meta.get('map_image'))).name == map_image))

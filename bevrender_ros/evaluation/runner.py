@@ -29,6 +29,7 @@ from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.renderers import make_renderer, RENDERERS
 from bevrender_ros.sync import PoseBuffer
+from bevrender_ros.terrain import load_elevation
 from bevrender_ros.world_folder import WorldFolder
 
 #: Evaluation methods: the renderers, and VIO alone (no correction).
@@ -37,12 +38,14 @@ METHODS = (*RENDERERS, 'vio')
 
 @dataclass(frozen=True)
 class EvalSequence:
-    """One evaluation sequence: a recording, its map and its camera calibration."""
+    """One evaluation sequence: a recording, its map, its camera calibration and its DEM
+    (None: the renderers project onto the plane of ``base_link``)."""
 
     name: str
     bag: Path
     map_path: Path
     cameras_path: Path
+    dem_path: Path | None = None
 
     @staticmethod
     def from_world(world: Path) -> EvalSequence:
@@ -55,7 +58,14 @@ class EvalSequence:
         """
         folder = WorldFolder(world)
         folder.check_complete()
-        return EvalSequence(folder.name, folder.bag_path, folder.map_path, folder.cameras_path)
+        dem = folder.dem_path if folder.dem_path.is_file() else None
+        return EvalSequence(folder.name, folder.bag_path, folder.map_path, folder.cameras_path,
+                            dem)
+
+    def file_values(self) -> dict[str, str]:
+        """The node parameters that name this sequence's files (map, calibration, DEM)."""
+        return {'map_path': str(self.map_path), 'cameras_file': str(self.cameras_path),
+                'dem_path': '' if self.dem_path is None else str(self.dem_path)}
 
 
 @dataclass
@@ -138,10 +148,9 @@ class MethodRun:
 def node_settings_for(seq: EvalSequence, values: dict[str, Any], renderer: str
                       ) -> NodeSettings:
     """The node's settings for ``seq``: the parameter ``values`` (those of a params file) with
-    the sequence's map and calibration and ``renderer``, validated by the node's own
+    the sequence's map, calibration and DEM and ``renderer``, validated by the node's own
     :func:`~bevrender_ros.params.settings_from_values` (raises ``ConfigError``)."""
-    return settings_from_values({**values, 'map_path': str(seq.map_path),
-                                 'cameras_file': str(seq.cameras_path), 'renderer': renderer})
+    return settings_from_values({**values, **seq.file_values(), 'renderer': renderer})
 
 
 class AnchoredFrame(NamedTuple):
@@ -206,7 +215,9 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
             sigmas = tuple(settings['initial_pose_sigma'])
             continue
         renderer = make_renderer(method, cameras, model_path, geometry)
-        localizers[method] = Localizer(geo_map, renderer, matcher_config, filter_config)
+        dem = load_elevation(seq.dem_path, geo_map) if seq.dem_path is not None else None
+        localizers[method] = Localizer(geo_map, renderer, matcher_config, filter_config,
+                                       terrain=dem)
     runs = {m: MethodRun(m, localizers[m].geometry if m in localizers else None)
             for m in methods}
     cov0 = np.diag(np.square(sigmas))
@@ -226,7 +237,8 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
                                                    float('nan'), 0.0))
         for method, loc in localizers.items():
             t0 = time.perf_counter()
-            result = loc.process_images(images, frame.stamp_ns, frame.odom_pose)
+            result = loc.process_images(images, frame.stamp_ns, frame.odom_pose,
+                                        tilt=frame.odom_tilt)
             ms = decode_ms + 1e3 * (time.perf_counter() - t0)
             peak = result.match.pose if result.match is not None else None
             fix_cov = None if result.fix_covariance is None else result.fix_covariance[:2, :2]

@@ -67,6 +67,8 @@ class ModelRenderer:
     """
 
     name = 'bevrender'
+    #: The network renders on the ground it learned; DEM terrain points are not an input.
+    uses_ground = False
 
     def __init__(self, module: Any, geometry: BevGeometry, input_size: tuple[int, int],
                  num_views: int, window_seconds: float = WINDOW_SECONDS, threads: int | None = 1,
@@ -163,7 +165,8 @@ class ModelRenderer:
             return self.module.render(self._state)
 
     def render(self, images: list[np.ndarray], odom_pose: SE2 | None = None,
-               stamp_ns: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+               stamp_ns: int | None = None, ground: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """Render the BEV of one frame.
 
         Args:
@@ -172,6 +175,7 @@ class ModelRenderer:
             odom_pose: ``T_odom_base`` (VIO) at the frame; None resets the history.
             stamp_ns: the frame stamp (optional): a gap over ``window_seconds`` or a backward
                 jump resets the history.
+            ground: not used (:attr:`uses_ground` is False); part of the renderer interface.
 
         Returns:
             ``bev`` ``(S, S, 3)`` uint8 heading-up RGB and ``valid`` ``(S, S)`` bool (all True;

@@ -3,6 +3,7 @@
 Output directory layout::
 
     map.tif        georeferenced aerial map (GeoTIFF, UTM); the map frame is its SW corner
+    dem.tif        the terrain heights (float32 GeoTIFF, same CRS): the world's DEM
     bag/           rosbag2 (mcap or sqlite3): cameras (raw Image, or JPEG CompressedImage on
                    <camera topic>/compressed), camera infos, /vio/odom, ground truth, tf
     cameras.yaml   the rig (calibration.save_cameras), read by the node and by training
@@ -33,7 +34,7 @@ from bevrender_ros.calibration import save_cameras
 from bevrender_ros.errors import SimError
 from bevrender_ros.geometry import camera_mount, PinholeCamera, rotation_from_rpy, se3
 from bevrender_ros.map_loading import load_map
-from bevrender_ros.map_writers import save_geotiff
+from bevrender_ros.map_writers import save_dem_geotiff, save_geotiff
 from bevrender_ros.maps import GeoMap, MapError
 from bevrender_ros.sim import bagwriter as bw
 from bevrender_ros.sim import styles
@@ -50,7 +51,7 @@ from bevrender_ros.sim.summary import (add_map_objects_yaml, add_style_yaml, Sim
                                        write_world_yaml)
 from bevrender_ros.sim.trajectory import make_trajectory, Trajectory, TrajectoryError
 from bevrender_ros.sim.vio import simulate_vio
-from bevrender_ros.sim.world import BASE_ALTITUDE_M, generate_ground
+from bevrender_ros.sim.world import BASE_ALTITUDE_M, generate_ground, Terrain
 from bevrender_ros.world_folder import GENERATOR, WORLD_FILES, WorldFolder
 
 
@@ -262,6 +263,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
     geo_map = GeoMap.create(aerial, ground.geo_map.resolution, ground.geo_map.corner_utm,
                             ground.geo_map.crs, source=str(folder.map_path))
     save_geotiff(folder.map_path, geo_map)
+    save_terrain_dem(folder.dem_path, ground.terrain, geo_map)
     save_cameras(folder.cameras_path, cameras)
     app = draw_appearance(params.appearance, params.world.map_sun_yaw_deg,
                           params.world.map_sun_elevation_deg, len(cameras), rng_app)
@@ -333,6 +335,14 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
 #: The smallest trajectory margin a map image may get (m): the rendered BEV (51.3 m square)
 #: turned by any heading stays inside the map.
 MIN_MAP_MARGIN_M = 38.0
+
+
+def save_terrain_dem(path: Path, terrain: Terrain, geo_map: GeoMap) -> None:
+    """Write the world's terrain as its DEM (``dem.tif``: heights above the ellipsoid, m, on
+    the heightfield's own grid, in the map's CRS), what a user's DTM is to the node."""
+    corner = (geo_map.origin_utm[0] + terrain.x0, geo_map.origin_utm[1] + terrain.y1)
+    save_dem_geotiff(path, terrain.height + np.float32(BASE_ALTITUDE_M), terrain.resolution,
+                     corner, geo_map.crs)
 
 
 def fit_margin(params: Preset, user_map: GeoMap) -> Preset:

@@ -24,7 +24,7 @@ from bevrender_ros.sim.stamps import LATENCY_NS, Stamps
 from bevrender_ros.sim.styles import MapStyle
 from bevrender_ros.sim.trajectory import Trajectory
 from bevrender_ros.sim.world import BASE_ALTITUDE_M
-from bevrender_ros.world_folder import BAG_DIR, CAMERAS_FILE, GENERATOR, MAP_FILE
+from bevrender_ros.world_folder import BAG_DIR, CAMERAS_FILE, DEM_FILE, GENERATOR, MAP_FILE
 
 
 @dataclass
@@ -105,7 +105,7 @@ def write_world_yaml(summary: SimSummary, params: Preset, geo_map: GeoMap, truth
         'storage': storage,
         'image_format': image_format,
         'map_image': None if map_image is None else str(map_image),
-        'files': {'map': MAP_FILE, 'bag': BAG_DIR, 'cameras': CAMERAS_FILE},
+        'files': {'map': MAP_FILE, 'dem': DEM_FILE, 'bag': BAG_DIR, 'cameras': CAMERAS_FILE},
         'map': {
             'crs': geo_map.crs, 'resolution': geo_map.resolution,
             'corner_utm': [float(v) for v in geo_map.corner_utm],
