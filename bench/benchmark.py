@@ -38,7 +38,7 @@ filtered pose).
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import json
 import os
 from pathlib import Path
@@ -50,7 +50,7 @@ from typing import Any
 
 from bevrender_ros.errors import WorldError
 from bevrender_ros.evaluation.cli import evaluation_values
-from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
+from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence, FILE_PARAMETERS
 from bevrender_ros.params import SPECS
 from bevrender_ros.provenance import provenance
 from bevrender_ros.world_folder import WorldFolder
@@ -98,9 +98,12 @@ def suite_worlds(suite: str, ortho: str | None = None,
 SUITES = ('short', 'hard', 'long', 'ortho')
 
 
-def _complete(world: Path) -> bool:
+def _complete(world: Path, needs_dem: bool = True) -> bool:
+    """A finished world (with its DEM, unless ``needs_dem`` is False: worlds made elsewhere)."""
+    folder = WorldFolder(world)
     try:
-        return WorldFolder(world).meta().get('status') == 'complete'
+        return folder.meta().get('status') == 'complete' and (
+            folder.dem_path.is_file() or not needs_dem)
     except WorldError:
         return False
 
@@ -114,7 +117,7 @@ def simulate_command(spec: WorldSpec, world: Path) -> list[str]:
 def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
     """Simulate the world unless it is complete; returns what the JSON records about it."""
     command = simulate_command(spec, world)
-    if spec.path is not None and not _complete(world):
+    if spec.path is not None and not _complete(world, needs_dem=False):
         raise SystemExit(f'benchmark: {world} is not a finished world (world.yaml status)')
     if not _complete(world):
         print(f'simulating {spec.name}: {shlex.join(command[1:])}', flush=True)
@@ -129,7 +132,8 @@ def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
             'duration_s': meta['trajectory']['duration_s'],
             'vio_drift_percent': meta['vio'].get('drift_percent'),
             'vio_final_error_m': meta['vio']['final_position_error_m'],
-            'bag_bytes': meta.get('bag_bytes')}
+            'bag_bytes': meta.get('bag_bytes'),
+            'dem': WorldFolder(world).dem_path.is_file()}
 
 
 def results_path(config: str) -> Path:
@@ -138,11 +142,12 @@ def results_path(config: str) -> Path:
 
 
 def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: int | None,
-               resume: bool, out: Path, notes: list[str]) -> None:
-    """Evaluate every world with one params file; the JSON is rewritten after each world."""
+               resume: bool, out: Path, notes: list[str], use_dem: bool = True) -> None:
+    """Evaluate every world with one params file; the JSON is rewritten after each world.
+    ``use_dem`` False: on the plane of base_link although the worlds have a DEM."""
     values = evaluation_values(Path(config))
     renderer = str(values.get('renderer', SPECS['renderer'].default))
-    node_parameters = {k: v for k, v in values.items() if k not in ('map_path', 'cameras_file')}
+    node_parameters = {k: v for k, v in values.items() if k not in FILE_PARAMETERS}
     record: dict[str, Any] = {}
     if resume and out.is_file():
         record = json.loads(out.read_text())
@@ -153,7 +158,7 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
     record.update({'provenance': provenance(), 'config': config,
                    'node_parameters': node_parameters,
                    'methods': [renderer, 'vio'], 'frames_limit': frames,
-                   'notes': notes})
+                   'use_dem': use_dem, 'notes': notes})
     record.setdefault('worlds', {})
     for spec in specs:
         if resume and spec.name in record['worlds']:
@@ -162,7 +167,11 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
         world = spec.path or worlds_dir / spec.name
         info = ensure_world(spec, world)
         t0 = time.perf_counter()
-        runs = evaluate_sequence(EvalSequence.from_world(world), [renderer, 'vio'],
+        seq = EvalSequence.from_world(world)
+        if not use_dem:
+            seq = replace(seq, dem_path=None)
+        info['dem'] = seq.dem_path is not None
+        runs = evaluate_sequence(seq, [renderer, 'vio'],
                                  max_frames=frames, progress=False, node_values=values)
         info['evaluate_s'] = round(time.perf_counter() - t0, 1)
         info['provenance'] = provenance()  # of this world's evaluation (--resume adds worlds)
@@ -251,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--resume', action='store_true',
                    help='keep the worlds already in the results file and skip them')
     p.add_argument('--out', type=Path, help='results file (only with one --config)')
+    p.add_argument('--no-dem', action='store_true',
+                   help="project onto the plane of base_link, ignoring the worlds' DEMs "
+                        '(the IPM before terrain support)')
     p.add_argument('--table', type=Path, metavar='JSON',
                    help='print the README table of a results file and exit')
     args = p.parse_args(argv)
@@ -270,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         specs = [w for w in specs if w.name in args.world]
     for config in configs:
         run_config(config, specs, args.worlds, args.frames, args.resume,
-                   args.out or results_path(config), notes)
+                   args.out or results_path(config), notes, use_dem=not args.no_dem)
     return 0
 
 

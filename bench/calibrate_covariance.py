@@ -72,15 +72,17 @@ def nees_summary(values: np.ndarray) -> dict[str, float]:
 
 # --- record ------------------------------------------------------------------------------------
 def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None,
-              use_filter: bool | None = False) -> Any:
+              use_filter: bool | None = False, use_dem: bool = True) -> Any:
     """The node's settings from ``params`` (matched as rcl does: ``/**`` or the node's own
-    section) on ``world``'s map, calibration and DEM (if it has one); ``use_filter`` None keeps
-    the file's."""
+    section) on ``world``'s map, calibration and DEM (if it has one and ``use_dem``);
+    ``use_filter`` None keeps the file's."""
     from dataclasses import replace
     from bevrender_ros.evaluation.params_file import node_values
     from bevrender_ros.evaluation.runner import EvalSequence
     from bevrender_ros.params import settings_from_values
     values = {**node_values(params), **EvalSequence.from_world(world).file_values()}
+    if not use_dem:
+        values['dem_path'] = ''
     if use_filter is not None:
         values['use_filter'] = use_filter
     settings = settings_from_values(values)
@@ -108,11 +110,11 @@ def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None
 
 
 def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
-           matcher: dict[str, Any] | None = None) -> None:
+           matcher: dict[str, Any] | None = None, use_dem: bool = True) -> None:
     """Run ``params``' localizer (filter off) over ``world`` and save the per-frame record."""
     from bevrender_ros.pipeline import build_localizer
 
-    settings = _settings(params, world, matcher)
+    settings = _settings(params, world, matcher, use_dem=use_dem)
     loc, _ = build_localizer(settings)
     rows: dict[str, list[Any]] = {k: [] for k in (
         'stamp_ns', 'truth', 'odom', 'vio', 'peak', 'cov', 'score', 'psr', 'peak_ratio',
@@ -137,17 +139,19 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, **{k: np.asarray(v) for k, v in rows.items()},
              meta=json.dumps({'world': str(world), 'params': str(params),
+                              'ground': 'terrain' if loc.terrain is not None else 'plane',
                               'fusion_frames': settings.matcher.fusion_frames,
                               'seconds': time.perf_counter() - t0}))
     print(f'{out}: {len(rows["stamp_ns"])} frames in {time.perf_counter() - t0:.0f} s')
 
 
-def closed_loop(world: Path, params: Path, max_frames: int | None = None) -> dict[str, Any]:
+def closed_loop(world: Path, params: Path, max_frames: int | None = None,
+                use_dem: bool = True) -> dict[str, Any]:
     """Run ``params``' localizer with its filter over ``world``: APE and NEES of the published
     fixes and the filtered pose against ground truth, the states, VIO alone beside it."""
     from bevrender_ros.pipeline import build_localizer
 
-    loc, _ = build_localizer(_settings(params, world, use_filter=None))
+    loc, _ = build_localizer(_settings(params, world, use_filter=None, use_dem=use_dem))
     vio_e, filt_e, filt_n, fix_e, fix_n, states = [], [], [], [], [], []
     for frame, gt, vio in _anchored_frames(world, loc, max_frames):
         res = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
@@ -162,7 +166,9 @@ def closed_loop(world: Path, params: Path, max_frames: int | None = None) -> dic
             fix_n.append(float(nees(fe[None], res.fix_covariance[None, :2, :2])[0]))
         states.append(res.state)
     fe_arr = np.array(filt_e)
-    return {'world': world.name, 'params': str(params), 'frames': len(filt_e),
+    return {'world': world.name, 'params': str(params),
+            'ground': 'terrain' if loc.terrain is not None else 'base_link plane',
+            'frames': len(filt_e),
             'vio_ape_m': float(np.mean(vio_e)), 'filtered_ape_m': float(fe_arr.mean()),
             'filtered_max_m': float(fe_arr.max()), 'filtered_nees': nees_summary(filt_n),
             'fixes': len(fix_e), 'fix_ape_m': float(np.mean(fix_e)) if fix_e else None,
@@ -303,6 +309,10 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument('--params', type=Path, required=True)
     c.add_argument('--max-frames', type=int)
     c.add_argument('--json', type=Path)
+    for sub_parser in (r, c):
+        sub_parser.add_argument('--no-dem', action='store_true',
+                                help="project onto the base_link plane although the world "
+                                     'has a DEM (dem.tif)')
     p = sub.add_parser('report')
     p.add_argument('recordings', type=Path, nargs='+')
     p.add_argument('--cov-scale', type=float, default=1.0,
@@ -316,12 +326,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--json', type=Path)
     args = ap.parse_args(argv)
     if args.cmd == 'record':
-        record(args.world, args.params, args.out, args.max_frames, args.matcher)
+        record(args.world, args.params, args.out, args.max_frames, args.matcher,
+               not args.no_dem)
         return 0
     if args.cmd == 'closed-loop':
         runs = []
         for world in args.world:
-            runs.append(closed_loop(world, args.params, args.max_frames))
+            runs.append(closed_loop(world, args.params, args.max_frames, not args.no_dem))
             print(json.dumps(runs[-1]), flush=True)
         if args.json:
             args.json.write_text(json.dumps(runs, indent=1) + '\n')

@@ -47,7 +47,8 @@ class BevRenderer(Protocol):
 
     name: str
     #: Whether :meth:`render` projects onto the ``ground`` points it is given (the IPMs); the
-    #: localizer computes them only for such renderers.
+    #: localizer computes and passes them only to such renderers (a renderer without the
+    #: attribute is taken as not using them).
     uses_ground: bool
 
     @property
@@ -146,8 +147,8 @@ class Localizer:
         self.geo_map = geo_map
         self.geometry = renderer.geometry
         self.renderer = renderer
-        self.terrain = (TerrainGround(self.geometry, terrain)
-                        if terrain is not None and renderer.uses_ground else None)
+        self.terrain = (TerrainGround(self.geometry, terrain) if terrain is not None
+                        and getattr(renderer, 'uses_ground', False) else None)
         #: Frames rendered on the terrain, and frames that had to use the plane of
         #: ``base_link`` although a DEM is loaded (no VIO tilt, or off the DEM).
         self.terrain_frames = 0
@@ -308,7 +309,10 @@ class Localizer:
             pending = self._search_pool.submit(matcher.prepare, prior, self._full_bev)
         ground = self._ground(prior, tilt)
         try:
-            bev, valid = self.renderer.render(images, odom_pose, stamp_ns, ground=ground)
+            if ground is None:
+                bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
+            else:
+                bev, valid = self.renderer.render(images, odom_pose, stamp_ns, ground=ground)
         finally:
             # Never leave the search running into the next frame, whatever the renderer did.
             prepared = pending.result() if pending is not None else None

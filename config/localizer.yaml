@@ -70,6 +70,8 @@
     diagnostics_period_s: 1.0
     # GeoTIFF, VRT and tile-folder maps are read window by window (map_max_pixels then limits PNG/JPG maps only): decoded 256 px tiles kept per layer (RGB and the gray copy; 64 = 16 MB; a rotated 200 m search region needs up to 36).
     map_cache_tiles: 64
+    # Terrain heights of the map area (a DTM): a single-band GeoTIFF or VRT in the map's CRS, metres, any resolution (1-10 m/px is typical). With it the IPM renderers project onto the terrain under the search centre, tilted by the VIO's roll and pitch (its odom frame must be gravity-aligned, as VIO's is); empty = the ground is the plane of base_link (flat land). The network renderer does not use it. Absolute, package://PACKAGE/PATH (in its share directory) or relative (to the working directory, else to the bevrender_ros share directory).
+    dem_path: ''
     # ROS time (s) at which initial_pose holds; it is tied to the VIO pose interpolated there. 0 = the stamp of the first camera image.
     initial_pose_stamp: 0.0
     # Refuse VIO and initial poses whose x, y or z is farther than this from 0 (m).

@@ -94,7 +94,7 @@ def test_every_matcher_flag_is_the_nodes_parameter(tiny_world: Path, tmp_path: P
     chosen = {**given, 'renderer': 'ipm'}
     assert {k: v for k, v in params.items() if k not in given} == {
         p.name: chosen.get(p.name, default_for(p.name, chosen)) for p in PARAMS
-        if p.name not in (*given, 'map_path', 'cameras_file')}
+        if p.name not in (*given, 'map_path', 'cameras_file', 'dem_path')}
     # The flags' help is the parameter table's.
     capsys.readouterr()
     with pytest.raises(SystemExit):

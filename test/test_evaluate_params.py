@@ -42,10 +42,11 @@ def test_params_build_the_nodes_localizer(config: Path, tiny_world: Path, tmp_pa
     assert cli.main(['evaluate', '--world', str(tiny_world), '--params', str(config),
                      '--frames', '3', '--quiet', '--json', str(out)]) == 0
     # ... and the localizer is built by the node's own function from the node's settings for
-    # that file, with only the map and calibration taken from the world.
+    # that file, with only the map, calibration and DEM taken from the world.
     expected = settings_from_values({**_file_values(config),
                                      'map_path': str(tiny_world / 'map.tif'),
-                                     'cameras_file': str(tiny_world / 'cameras.yaml')})
+                                     'cameras_file': str(tiny_world / 'cameras.yaml'),
+                                     'dem_path': str(tiny_world / 'dem.tif')})
     (settings,) = built
     assert settings == expected
     record = json.loads(out.read_text())
@@ -53,7 +54,8 @@ def test_params_build_the_nodes_localizer(config: Path, tiny_world: Path, tmp_pa
     assert set(seq) == {values['renderer'], 'vio'}  # the config's renderer beside VIO alone
     assert record['params_file'] == str(config)
     assert record['node_parameters'] == {k: v for k, v in expected.values.items()
-                                         if k not in ('map_path', 'cameras_file')}
+                                         if k not in ('map_path', 'cameras_file', 'dem_path')}
+    assert record['dem'] == {tiny_world.name: str(tiny_world / 'dem.tif')}
     assert record['matcher']['fusion_frames'] == values['fusion_frames']
     # Every field of the configs the node built is on record.
     assert record['filter'] == asdict(expected.filter)

@@ -51,6 +51,8 @@ def test_was_made_with_compares_preset_seed_and_frames(tmp_path: Path) -> None:
     world = WorldFolder(tmp_path)
     world.meta_path.write_text(f'generator: {GENERATOR}\nstatus: complete\npreset: hard\n'
                                'seed: 12\nframes: 90\n')
+    assert not world.was_made_with('hard', 12, 90)   # made before worlds had a DEM
+    world.dem_path.write_bytes(b'')
     assert world.was_made_with('hard', 12, 90)
     assert not world.was_made_with('hard', 12, 91)
     assert not world.was_made_with('offroad', 12, 90)
@@ -65,6 +67,7 @@ def test_the_simulator_writes_this_layout(tiny_world: Path) -> None:
     assert WORLD_FILES == simulate_mod.WORLD_FILES and GENERATOR == simulate_mod.GENERATOR
     world = WorldFolder(tiny_world)
     assert world.has_recording() and world.map_path.is_file() and world.cameras_path.is_file()
+    assert world.dem_path.is_file()
     world.check_complete()
     assert world.is_generated()
     assert world.was_made_with('offroad', 5, 36)  # conftest's tiny_world

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from dataclasses import fields
+from dataclasses import fields, replace
 import json
 import math
 from pathlib import Path
@@ -13,8 +13,8 @@ from typing import Any
 import yaml
 
 from bevrender_ros.errors import BevrenderError
-from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, METHODS, MethodRun,
-                                             node_settings_for)
+from bevrender_ros.evaluation.runner import (EvalSequence, evaluate_sequence, FILE_PARAMETERS,
+                                             METHODS, MethodRun, node_settings_for)
 from bevrender_ros.map_loading import load_map
 from bevrender_ros.params import NETWORK_MATCHING, SPECS
 from bevrender_ros.paths import resource_arg
@@ -41,6 +41,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument('--bag', type=Path, help='rosbag2 recording (with --map and --cameras)')
     p.add_argument('--map', type=resource_arg, help='aerial map: GeoTIFF or PNG/JPG + YAML')
     p.add_argument('--cameras', type=resource_arg, help='camera calibration YAML')
+    p.add_argument('--dem', type=resource_arg,
+                   help="terrain DEM for --bag (single-band GeoTIFF in the map's CRS, the "
+                        "node's dem_path); a --world uses its own dem.tif")
+    p.add_argument('--no-dem', action='store_true',
+                   help="project onto the plane of base_link: ignore the worlds' dem.tif and "
+                        '--dem (the IPM before terrain support)')
     p.add_argument('--params', type=Path, metavar='FILE',
                    help="the node's ROS 2 parameter file (e.g. config/localizer.yaml): evaluate "
                         'what the node runs with it; the methods default to its renderer and vio')
@@ -113,9 +119,11 @@ def _sequences(args: argparse.Namespace) -> list[EvalSequence]:
     if args.bag:
         if not (args.map and args.cameras):
             raise SystemExit('bevrender evaluate: --bag needs --map and --cameras')
-        seqs.append(EvalSequence(args.bag.name, args.bag, args.map, args.cameras))
+        seqs.append(EvalSequence(args.bag.name, args.bag, args.map, args.cameras, args.dem))
     if not seqs:
         raise SystemExit('bevrender evaluate: give --world DIR or --bag/--map/--cameras')
+    if args.no_dem:
+        seqs = [replace(seq, dem_path=None) for seq in seqs]
     return seqs
 
 
@@ -236,7 +244,8 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
         settings = None
-        for seq in _sequences(args):
+        sequences = _sequences(args)
+        for seq in sequences:
             # What the node runs: the same validator, the same construction (the settings of
             # the first renderer go into the JSON; every method is built the same way).
             renderer = next((m for m in methods if m != 'vio'),
@@ -263,7 +272,9 @@ def run(args: argparse.Namespace) -> int:
             'supervisor': _config_record(settings.supervisor),
             'params_file': None if args.params is None else str(args.params),
             'node_parameters': {k: v for k, v in settings.values.items()
-                                if k not in ('map_path', 'cameras_file')},
+                                if k not in FILE_PARAMETERS},
+            'dem': {seq.name: None if seq.dem_path is None else str(seq.dem_path)
+                    for seq in sequences},
             'sequences': {seq: {m: r.summary() for m, r in runs.items()}
                           for seq, runs in results.items()}}
         args.json.write_text(json.dumps(record, indent=2))

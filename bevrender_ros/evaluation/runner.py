@@ -36,6 +36,10 @@ from bevrender_ros.world_folder import WorldFolder
 METHODS = (*RENDERERS, 'vio')
 
 
+#: The node parameters that name a sequence's files (:meth:`EvalSequence.file_values`).
+FILE_PARAMETERS = ('map_path', 'cameras_file', 'dem_path')
+
+
 @dataclass(frozen=True)
 class EvalSequence:
     """One evaluation sequence: a recording, its map, its camera calibration and its DEM
