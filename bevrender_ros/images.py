@@ -45,16 +45,30 @@ _ENCODINGS: dict[str, tuple[int, str, int | None]] = {
 LUMA_WEIGHTS = (0.299, 0.587, 0.114)
 
 
-def to_gray(rgb: np.ndarray, weights: tuple[float, float, float] = LUMA_WEIGHTS) -> np.ndarray:
+#: Added to R + G + B before a chromaticity divides by it (gray levels): dark, noisy pixels
+#: would otherwise swing between extremes.
+CHROMATICITY_OFFSET = 30.0
+
+
+def to_gray(rgb: np.ndarray, weights: tuple[float, float, float] = LUMA_WEIGHTS,
+            chromaticity: bool = False) -> np.ndarray:
     """``(H, W, 3)`` RGB (uint8, or float in 0..255) -> ``(H, W)`` float32 ``rgb @ weights``.
 
     With weights that sum to 1 (as :data:`LUMA_WEIGHTS`) the result stays in 0..255.
+    ``chromaticity``: ``255 (rgb @ weights) / (R + G + B + CHROMATICITY_OFFSET)`` instead, also
+    in 0..255: the share of the weighted channel in the brightness, which a shadow or an
+    exposure change (all channels scaled alike) leaves as it is.
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f'expected an (H, W, 3) RGB image, got shape {rgb.shape}')
+    rgb = rgb.astype(np.float32, copy=False)
     kernel = np.asarray(weights, np.float32).reshape(1, 3)
-    return cv2.transform(rgb.astype(np.float32, copy=False), kernel)
+    gray = cv2.transform(rgb, kernel)
+    if not chromaticity:
+        return gray
+    total = cv2.transform(rgb, np.ones((1, 3), np.float32))
+    return np.float32(255.0) * gray / (total + np.float32(CHROMATICITY_OFFSET))
 
 
 #: Refuse images larger than this many pixels (a garbage header must not allocate gigabytes).

@@ -168,7 +168,7 @@ class Localizer:
         self.fusion = SurfaceFusion(fusion_frames) if fusion_frames > 1 else None
 
     #: Matcher settings baked into the map copy made at start-up: they cannot change later.
-    FIXED_MATCHER_FIELDS = ('gray_weights', 'map_blur_m')
+    FIXED_MATCHER_FIELDS = ('gray_weights', 'gray_chromaticity', 'map_blur_m')
 
     def check_matcher_update(self, config: MatcherConfig) -> None:
         """Raise ValueError if ``config`` changes a setting that :meth:`update_matcher` cannot."""

@@ -251,10 +251,11 @@ def gaussian_radius_px(sigma_px: float) -> int:
 
 
 def matching_map(geo_map: GeoMap, weights: tuple[float, float, float],
-                 blur_m: float = 0.0) -> GeoMap:
+                 blur_m: float = 0.0, chromaticity: bool = False) -> GeoMap:
     """The single-channel map the matcher correlates against, with the same georeference.
 
-    Gray = RGB weighted by ``weights`` (:func:`~bevrender_ros.images.to_gray`), Gaussian
+    Gray = RGB weighted by ``weights`` (:func:`~bevrender_ros.images.to_gray`, as a
+    chromaticity if ``chromaticity``), Gaussian
     low-passed with standard deviation ``blur_m`` metres when > 0, rounded to uint8. An
     in-memory map is converted at once; a windowed one tile by tile as crops need it, with a
     halo as wide as the blur kernel, so the pixels are identical either way. Pixels within the
@@ -263,7 +264,7 @@ def matching_map(geo_map: GeoMap, weights: tuple[float, float, float],
     sigma_px = blur_m / geo_map.resolution if blur_m > 0 else 0.0
 
     def convert(rgb: np.ndarray) -> np.ndarray:
-        gray = to_gray(rgb, weights)
+        gray = to_gray(rgb, weights, chromaticity)
         if sigma_px > 0:
             gray = cv2.GaussianBlur(gray, (0, 0), sigma_px)
         return np.clip(np.rint(gray), 0, 255).astype(np.uint8)

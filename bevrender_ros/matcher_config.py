@@ -91,6 +91,13 @@ class MatcherConfig:
         LUMA_WEIGHTS, 'Weights of red, green, blue in the single-channel image that is matched '
         '(map and BEV alike; normalised to sum 1): luma by default, red for the shipped '
         'network, whose renders carry the terrain in red.')
+    # The aerial map's shadows were cast by another sun than the one the cameras see: under
+    # trees the shadow pattern, displaced by metres, pulls a luma match off together over long
+    # stretches (README "Terrain").
+    gray_chromaticity: bool = setting(
+        False, 'Match the weighted channel divided by the brightness (R + G + B): a '
+        'chromaticity that shadows and exposure do not change (map and BEV alike; e.g. '
+        'gray_weights [0, 1, 0]: the green share).')
     # A smooth render against map content of its own bandwidth: fine texture the render cannot
     # show otherwise raises the NCC's window variance where it is and biases the peak towards
     # featureless ground.

@@ -160,7 +160,8 @@ class MapMatcher:
         # windowed map is converted tile by tile as the crops need it), decimated by block
         # means when the grid is coarser than the map.
         self.gray_map = decimated_map(
-            matching_map(geo_map, self.config.gray_weights, self.config.map_blur_m), decimation)
+            matching_map(geo_map, self.config.gray_weights, self.config.map_blur_m,
+                         self.config.gray_chromaticity), decimation)
         # BEV masks rarely change; the yaw candidates share one.
         self._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
 
@@ -248,7 +249,7 @@ class MapMatcher:
         cfg = self.config
         res_map = self.resolution
         res_bev = float(self.geometry.map_resolution if bev_res is None else bev_res)
-        gray, mask = _template_gray(bev, valid, cfg.gray_weights)
+        gray, mask = _template_gray(bev, valid, cfg.gray_weights, cfg.gray_chromaticity)
         if not (res_bev > 0 and math.isfinite(res_bev)):
             raise ValueError(f'bev_res must be a positive number, got {bev_res!r}')
         if not all(math.isfinite(v) for v in prior.as_tuple()):
@@ -423,11 +424,13 @@ class PreparedSearch:
 
 # --- template preparation ----------------------------------------------------------------------
 def _template_gray(bev: np.ndarray, valid: np.ndarray | None,
-                   weights: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """Validate the BEV and return its gray ``(N, N)`` float32 version and bool mask."""
+                   weights: tuple[float, float, float], chromaticity: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the BEV and return its gray ``(N, N)`` float32 version (a chromaticity if
+    asked, as the map's) and bool mask."""
     bev = np.asarray(bev)
     if bev.ndim == 3 and bev.shape[2] == 3:
-        gray = to_gray(bev, weights)
+        gray = to_gray(bev, weights, chromaticity)
     elif bev.ndim == 2:
         gray = bev.astype(np.float32)
     else:

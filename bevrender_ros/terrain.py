@@ -187,3 +187,4 @@ class TerrainGround:
         level = np.concatenate([self.offsets, dz[..., None]], axis=-1)
         # level = R p_base with R = Ry(pitch) Rx(roll): p_base = R^T level (row vectors: @ R).
         return level @ rotation_from_rpy(tilt.roll, tilt.pitch, 0.0)
+

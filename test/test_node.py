@@ -115,14 +115,19 @@ def _run(world: dict[str, Any], tmp_path: Path, *, rate: float = 2.0, listen_bev
 def test_fixes_on_every_topic_match_offline_evaluation(world: dict[str, Any],
                                                        tmp_path: Path) -> None:
     # frame_queue_size: every frame waits for the worker (the same frames as offline, however
-    # loaded the machine); the default newest-wins hand-over is tested below.
-    peer, diag, _ = _run(world, tmp_path, frame_queue_size=2 * len(world['frames']))
+    # loaded the machine); the default newest-wins hand-over is tested below. On the world's
+    # DEM, as evaluate runs a world: the VIO tilt reaches the renderer from the odometry
+    # messages as from the bag.
+    peer, diag, _ = _run(world, tmp_path, frame_queue_size=2 * len(world['frames']),
+                         dem_path=str(world['path'] / 'dem.tif'))
     fixes = peer.received[OUT + 'pose_fix']
     covs = peer.received[OUT + 'pose_fix_cov']
     scores = peer.received[OUT + 'match_score']
     filtered = peer.received[OUT + 'filtered_pose']
     frame_stamps = [f.stamp_ns for f in world['frames']]
     assert int(diag['frames_processed']) == len(frame_stamps), diag
+    assert int(diag['terrain_frames']) == len(frame_stamps) and diag['flat_ground_frames'] == '0'
+    assert 'ground the terrain of' in (tmp_path / 'node.log').read_text()
     assert int(diag['dropped_busy']) == 0 and int(diag['bev_images_published']) == 0
     assert len(fixes) == len(covs) == len(scores) == int(diag['fixes_published']) > 0
     assert [_stamp(m) for m in filtered] == frame_stamps
@@ -238,6 +243,7 @@ def test_installed_localizer_with_the_shipped_config_localizes(
 
 @pytest.mark.parametrize('override, message', [
     ({'map_path': '/nonexistent/map.tif'}, 'map file does not exist'),
+    ({'dem_path': '/nonexistent/dem.tif'}, 'DEM file does not exist'),
     ({'search_m': 'far'}, 'parameter search_m: expected a number'),
     ({'renderer': 'bevrender', 'model_path': '/nonexistent/model.pt'}, 'model.pt'),
 ])

@@ -439,3 +439,32 @@ def test_fusion_needs_the_odometry_and_repeats_a_steady_match(geo_map):
         fused = m.register(bev, valid, prior, fusion=fusion, odom_pose=SE2(1.0, 2.0, 0.3))
         assert fused.accepted and fused.pose.distance_to(single.pose) < 0.02
         assert fused.score == pytest.approx(single.score, abs=1e-4)
+
+
+def _shadowed(rgb: np.ndarray, seed: int, shift_px: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """``rgb`` under blobs of shadow (all channels x 0.45, like a tree's), moved by
+    ``shift_px`` (rows, columns): the same trees under another sun."""
+    rng = np.random.default_rng(seed)
+    blobs = cv2.GaussianBlur(rng.standard_normal(rgb.shape[:2]).astype(np.float32), (0, 0), 25)
+    shade = np.roll(blobs > blobs.std() * 0.5, shift_px, axis=(0, 1))
+    return np.where(shade[..., None], rgb * 0.45, rgb).astype(np.uint8)
+
+
+def test_a_chromaticity_match_is_not_pulled_by_shadows_of_another_sun():
+    """Map and BEV of the same ground whose shadows fell 4.6 m apart (20 px): matched on luma
+    the peak follows the shadows; on the chromaticity it stays on the ground."""
+    # Faint brightness texture, the ground's make-up in its colour (green share), strong shadows.
+    ground = 150.0 + 0.2 * (texture(900, seed=4).astype(np.float32) - 128.0)
+    tint = 1.0 + 0.004 * (texture(900, seed=6).astype(np.float32) - 128.0)
+    rgb = np.clip(np.stack([ground * 0.8, ground * tint, ground * 0.5], -1), 0, 255)
+    aerial = GeoMap.create(_shadowed(rgb, 5), RES, (589000.0, 4477000.0), 'EPSG:32617')
+    seen = GeoMap.create(_shadowed(rgb, 5, (20, 0)), RES, (589000.0, 4477000.0), 'EPSG:32617')
+    true = SE2(100.0, 100.0, 0.3)
+    bev, valid = bev_at(seen, true)
+    errors = {}
+    for chroma in (False, True):
+        config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0),
+                               gray_chromaticity=chroma)
+        match = MapMatcher(aerial, config).register(bev, valid, true)
+        errors[chroma] = match.pose.distance_to(true)
+    assert errors[True] < 0.5 and errors[False] > 2.0, errors

@@ -167,3 +167,22 @@ def test_on_a_simulated_world_the_terrain_makes_ipm_fixes_more_precise(tiny_worl
             assert loc.terrain_frames == len(errors[ground]) and loc.flat_frames == 0
     plane, on_terrain = np.median(errors['plane']), np.median(errors['terrain'])
     assert on_terrain < 0.5 * plane, (on_terrain, plane)
+
+
+def test_a_simulated_world_s_dem_is_the_ground_its_vehicle_drives_on(tiny_world):
+    """dem.tif (heights above the ellipsoid) lies under the ground-truth path (map z), within
+    the difference between the terrain at the centre and the mean of the wheels' contacts."""
+    from bevrender_ros.recording import open_recording
+    from bevrender_ros.sim.world import BASE_ALTITUDE_M
+    dem = load_elevation(tiny_world / 'dem.tif', load_map(tiny_world / 'map.tif'))
+    reader = open_recording(tiny_world / 'bag')
+    try:
+        conns = [c for c in reader.connections if c.topic == '/ground_truth/pose']
+        points = [reader.deserialize(raw, conn.msgtype).pose.position
+                  for conn, _, raw in reader.messages(connections=conns)]
+    finally:
+        reader.close()
+    xyz = np.array([(p.x, p.y, p.z) for p in points])
+    heights = dem.sample(xyz[:, 0], xyz[:, 1]) - BASE_ALTITUDE_M
+    assert len(xyz) > 100 and np.ptp(xyz[:, 2]) > 0.2   # the path goes up and down
+    assert np.abs(heights - xyz[:, 2]).max() < 0.05
