@@ -141,6 +141,7 @@ def _node_values(world: Path, renderer: str, model: Path | str, start: SE2,
     return {
         'map_path': str(folder.map_path.resolve()),
         'cameras_file': str(folder.cameras_path.resolve()),
+        'dem_path': str(folder.dem_path.resolve()) if folder.dem_path.is_file() else '',
         'image_transport': 'compressed' if jpeg else 'raw',
         'renderer': renderer, 'model_path': str(model),
         'set_initial_pose': True, 'initial_pose': [start.x, start.y, start.yaw],

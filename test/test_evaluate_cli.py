@@ -13,12 +13,12 @@ from bevrender_ros import cli
 def _fixes(world: Path, tmp: Path, sharpness: float) -> dict:
     out = tmp / f'eval-{sharpness}.json'
     assert cli.main(['evaluate', '--world', str(world), '--method', 'ipm,vio', '--no-filter',
-                     '--min-sharpness', str(sharpness), '--frames', '12', '--quiet',
+                     '--min-sharpness', str(sharpness), '--frames', '36', '--quiet',
                      '--json', str(out)]) == 0
     record = json.loads(out.read_text())
     assert record['matcher']['min_sharpness'] == sharpness and record['filter'] is None
     (seq,) = record['sequences'].values()
-    assert set(seq) == {'ipm', 'vio'} and seq['vio']['fixes'] == 12
+    assert set(seq) == {'ipm', 'vio'} and seq['vio']['fixes'] == 36
     return seq['ipm']
 
 
