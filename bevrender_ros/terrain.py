@@ -3,9 +3,10 @@
 Without a DEM every renderer takes the ground as the plane ``z = 0`` of ``base_link``: right on
 flat land, and wrong on hills, where ground 10-30 m away lies above or below that plane and the
 ground projection puts what the cameras see metres from where it is (the error grows with the
-square of the range: a 1.5 m high camera and 2 degrees of slope change move a point 20 m away
-by about 9 m). With a DEM of the map area and the VIO's roll and pitch (gravity-aligned VIO
-knows them to a fraction of a degree) the ground under each BEV pixel is known:
+square of the range: seen from 1.8 m up, ground 20 m away and 0.75 m below the plane is drawn
+at 14 m, 0.75 m above it at 34 m). With a DEM of the map area and the VIO's roll and pitch
+(gravity-aligned VIO knows them to a fraction of a degree) the ground under each BEV pixel is
+known:
 
 * a BEV pixel is a *level* offset ``(x, y)`` from the vehicle in the heading frame (yaw only),
   as the north-up orthophoto it is matched against is level;
@@ -15,10 +16,10 @@ knows them to a fraction of a degree) the ground under each BEV pixel is known:
 
 The prior (the search centre) is off by the localization error, so the heights come from a
 place a few metres away: the DEM must be smooth at that scale (terrain, not canopy: a DTM).
-Measured on simulated worlds with 6 m of relief (validation world 135, IPM, single frames, the
-terrain's own heights): median fix error 2.05 m on the ``base_link`` plane, 0.35 m on the DEM
-with the VIO's tilt; the DEM without the tilt (2.51 m) or the tilt without the DEM (1.93 m) do
-not help on their own.
+Measured on a simulated world with 4.7 m of relief (validation world 135, IPM, single frames,
+the terrain's own heights): median fix error 2.05 m on the ``base_link`` plane, 0.35 m on the
+DEM with the VIO's tilt; the DEM without the tilt (2.51 m) or the tilt without the DEM (1.93 m)
+do not help on their own (README, "Terrain and shadows").
 
 :func:`load_elevation` reads a single-band GeoTIFF of heights in the map's CRS;
 :class:`TerrainGround` turns it into the ``(N, N, 3)`` ``base_link`` points of a frame's BEV
