@@ -103,11 +103,15 @@ def _ensure_world(world: Path, frames: int, seed: int, vio_drift: float,
     if folder.has_recording() and folder.map_path.exists():
         meta = folder.meta()
         made = _world_settings(meta)
-        if not meta or made == wanted:
+        if not meta or (made == wanted and folder.dem_path.is_file()):
             print(f'demo: using the cached world in {world}')
             return
-        print(f'demo: the world in {world} was made with seed, frames, drift, rate, format '
-              f'{made}; making it anew')
+        if made == wanted:
+            print(f'demo: the world in {world} has no DEM (made before 2026-12-21); making it '
+                  'anew')
+        else:
+            print(f'demo: the world in {world} was made with seed, frames, drift, rate, format '
+                  f'{made}; making it anew')
     from bevrender_ros.sim.simulate import simulate
     print(f'demo: generating a synthetic world in {world} ({frames} frames at '
           f'{camera_rate_hz:g} Hz, seed {seed}, VIO drift {vio_drift:g} %), once')
