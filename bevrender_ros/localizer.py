@@ -223,7 +223,8 @@ class Localizer:
                 'fixes_inconsistent': str(sup.n_inconsistent),
                 'reacquisitions': str(sup.n_reacquired),
                 **({'terrain_frames': str(self.terrain_frames),
-                    'flat_ground_frames': str(self.flat_frames)} if self.terrain else {})}
+                    'flat_ground_frames': str(self.flat_frames)}
+                   if self.terrain is not None else {})}
 
     def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
         """Initialise (or re-initialise) with ``T_map_base`` known at ``T_odom_base``.

@@ -118,17 +118,15 @@ def _read_window(src: Any, path: Path, geo_map: GeoMap, margin_m: float, max_pix
     from pyproj import CRS
     t = src.transform
     if src.count != 1:
-        raise MapError(f'{path}: a DEM has one band of heights, this file has '
-                       f'{src.count}')
+        raise MapError(f'{path}: a DEM has one band of heights, this file has {src.count}')
     if src.crs is None:
         raise MapError(f'{path}: no georeference (no CRS); is this a GeoTIFF?')
     if abs(t.b) > 1e-12 or abs(t.d) > 1e-12 or not (t.a > 0 and t.e < 0):
         raise MapError(f'{path}: the DEM must be north-up (no rotation); warp it first '
                        '(e.g. gdalwarp)')
-    if not CRS.from_user_input(src.crs.to_wkt()).equals(
-            CRS.from_user_input(geo_map.crs)):
-        raise MapError(f'{path}: DEM CRS {src.crs} differs from the map\'s '
-                       f'{geo_map.crs}; reproject it (e.g. gdalwarp -t_srs {geo_map.crs})')
+    if not CRS.from_user_input(src.crs.to_wkt()).equals(CRS.from_user_input(geo_map.crs)):
+        raise MapError(f"{path}: DEM CRS {src.crs} differs from the map's {geo_map.crs}; "
+                       f'reproject it (e.g. gdalwarp -t_srs {geo_map.crs})')
     if abs(abs(t.e) - t.a) > 1e-6 * t.a:
         raise MapError(f'{path}: DEM pixels must be square, got {t.a} x {-t.e} m')
     x_min, y_min, x_max, y_max = geo_map.bounds_map
@@ -188,4 +186,3 @@ class TerrainGround:
         level = np.concatenate([self.offsets, dz[..., None]], axis=-1)
         # level = R p_base with R = Ry(pitch) Rx(roll): p_base = R^T level (row vectors: @ R).
         return level @ rotation_from_rpy(tilt.roll, tilt.pitch, 0.0)
-
