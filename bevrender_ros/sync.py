@@ -166,37 +166,41 @@ class PoseBuffer:
             self._tilts.popleft()
         return True
 
-    def lookup(self, stamp_ns: int) -> SE2 | None:
-        """Pose at ``stamp_ns`` by interpolation, or None when the stamp is not covered."""
+    def _bracket(self, stamp_ns: int) -> tuple[int, int, float] | None:
+        """The buffer indices ``(i, j)`` around ``stamp_ns`` and the fraction of the way from
+        ``i`` to ``j`` (``i == j`` at a stored stamp or within the extrapolation past the
+        newest); None when the stamp is not covered (before the oldest, too far past the
+        newest, or across a gap longer than ``max_gap_ns``)."""
         if not self._stamps or stamp_ns < self._stamps[0]:
             return None
-        if stamp_ns >= self._stamps[-1]:
-            if stamp_ns - self._stamps[-1] <= self.max_extrapolation_ns:
-                return self._poses[-1]
-            return None
+        last = len(self._stamps) - 1
+        if stamp_ns >= self._stamps[last]:
+            ok = stamp_ns - self._stamps[last] <= self.max_extrapolation_ns
+            return (last, last, 0.0) if ok else None
         j = bisect_left(self._stamps, stamp_ns)
         if self._stamps[j] == stamp_ns:
-            return self._poses[j]
+            return j, j, 0.0
         t0, t1 = self._stamps[j - 1], self._stamps[j]
         if t1 - t0 > self.max_gap_ns:
             return None
-        return interpolate_se2(self._poses[j - 1], self._poses[j], (stamp_ns - t0) / (t1 - t0))
+        return j - 1, j, (stamp_ns - t0) / (t1 - t0)
+
+    def lookup(self, stamp_ns: int) -> SE2 | None:
+        """Pose at ``stamp_ns`` by interpolation, or None when the stamp is not covered."""
+        bracket = self._bracket(stamp_ns)
+        if bracket is None:
+            return None
+        i, j, f = bracket
+        return self._poses[i] if i == j else interpolate_se2(self._poses[i], self._poses[j], f)
 
     def lookup_tilt(self, stamp_ns: int) -> Tilt | None:
         """Tilt at ``stamp_ns`` (linear in roll and pitch), or None when the stamp is not covered
         or a pose it needs came without one."""
-        if not self._stamps or stamp_ns < self._stamps[0]:
+        bracket = self._bracket(stamp_ns)
+        if bracket is None:
             return None
-        if stamp_ns >= self._stamps[-1]:
-            if stamp_ns - self._stamps[-1] <= self.max_extrapolation_ns:
-                return self._tilts[-1]
+        i, j, f = bracket
+        a, b = self._tilts[i], self._tilts[j]
+        if a is None or b is None:
             return None
-        j = bisect_left(self._stamps, stamp_ns)
-        if self._stamps[j] == stamp_ns:
-            return self._tilts[j]
-        t0, t1 = self._stamps[j - 1], self._stamps[j]
-        a, b = self._tilts[j - 1], self._tilts[j]
-        if t1 - t0 > self.max_gap_ns or a is None or b is None:
-            return None
-        f = (stamp_ns - t0) / (t1 - t0)
         return Tilt(a.roll + f * (b.roll - a.roll), a.pitch + f * (b.pitch - a.pitch))
