@@ -69,6 +69,7 @@ if str(ROOT) not in sys.path:
 
 from bevrender_ros.calibration import load_cameras  # noqa: E402
 from bevrender_ros.errors import BevrenderError  # noqa: E402
+from bevrender_ros.evaluation.cli import param_assignment  # noqa: E402
 from bevrender_ros.frames import Frame  # noqa: E402
 from bevrender_ros.geometry import PinholeCamera, SE2  # noqa: E402
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS  # noqa: E402
@@ -118,7 +119,8 @@ def load_frames(world: Path, cameras: list[PinholeCamera], count: int
 def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
               network: bool = True, warmup: int | None = None, rounds: int | None = None,
               progress: bool = True, log: Callable[[str], None] | None = None,
-              only: Sequence[str] | None = None) -> dict[str, Any]:
+              only: Sequence[str] | None = None,
+              params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Time every case over ``rounds`` frames after ``warmup`` frames; returns the JSON record.
 
     Args:
@@ -150,7 +152,7 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
     origin = settings['map_origin_utm']
     geo_map = load_map(WorldFolder(world).map_path, max_pixels=settings['map_max_pixels'],
                        origin_utm=None if origin == [0.0, 0.0] else (origin[0], origin[1]))
-    cases = build_cases(world, cameras, geo_map, model, quick, network, say)
+    cases = build_cases(world, cameras, geo_map, model, quick, network, say, params or {})
     source = next(c for c in cases if c.name == 'ipm 3cam 200m')
     if only:
         cases = [c for c in cases if any(part in c.name for part in only)]
@@ -188,7 +190,7 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
             if i == 0:  # start (or a wrap-around of a short world): initial pose at the truth
                 loc.set_pose(gt, frame.odom_pose, cov0)
             sub = Frame(frame.stamp_ns, [frame.images[k] for k in case.cameras],
-                        frame.odom_pose)
+                        frame.odom_pose, frame.odom_tilt)
             c0, t0 = time.process_time(), time.perf_counter()
             result = loc.process(sub)
             total = 1e3 * (time.perf_counter() - t0)
@@ -368,6 +370,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--cases', default=None,
                    help='comma-separated parts of case names to run, e.g. "bevrender 3cam 200m" '
                         '(also matches its serial twin); the matcher-only case always runs')
+    p.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                   type=param_assignment,
+                   help='a node parameter for every case (repeatable; YAML value, as '
+                        'bevrender evaluate --param), e.g. --param gray_chromaticity=false')
     p.add_argument('--no-results', action='store_true',
                    help='do not write bench/results/bench-<date>.json (only --json)')
     return p
@@ -389,7 +395,7 @@ def run_cli(args: argparse.Namespace) -> int:
     try:
         record = run_bench(args.world, model, quick=args.quick, network=not args.no_network,
                            warmup=args.warmup, rounds=args.rounds,
-                           progress=sys.stderr.isatty(), only=only)
+                           progress=sys.stderr.isatty(), only=only, params=dict(args.param))
     except (BevrenderError, ValueError) as exc:
         print(f'bench_pipeline: {exc}', file=sys.stderr)
         return 2

@@ -20,6 +20,7 @@ from bevrender_ros.params import (NETWORK_MATCHING, NodeSettings,
 from bevrender_ros.pipeline import localizer_from_parts
 from bevrender_ros.registration import MapMatcher
 from bevrender_ros.renderers import make_renderer
+from bevrender_ros.terrain import load_elevation
 from bevrender_ros.world_folder import WorldFolder
 
 #: Frames of the paper's window: 5 history frames + the current one.
@@ -174,15 +175,21 @@ def _untrained_module(cameras: Sequence[PinholeCamera], meta: dict[str, Any] | N
 
 def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
                 model: Path | None, quick: bool, network: bool,
-                log: Callable[[str], None]) -> list[Case]:
-    """Every case of the run (see the module docstring), with its own localizer."""
+                log: Callable[[str], None], params: dict[str, Any] | None = None) -> list[Case]:
+    """Every case of the run (see the module docstring), with its own localizer; ``params``:
+    node parameters given to every case's settings."""
     cases: list[Case] = []
     searches = (200.0,) if quick else (100.0, 200.0, 400.0)
 
+    # The world's DEM, as the node would be given it: IPM projects onto the terrain per frame.
+    dem_file = WorldFolder(world).dem_path
+    dem = load_elevation(dem_file, geo_map) if dem_file.is_file() else None
+
     def localizer(renderer: Any, search_m: float, overlap: bool = True,
                   **overrides: Any) -> Localizer:
-        return localizer_from_parts(node_settings(world, search_m, **overrides), geo_map,
-                                    renderer, overlap_search=overlap)
+        return localizer_from_parts(node_settings(world, search_m, **{**(params or {}),
+                                                                      **overrides}),
+                                    geo_map, renderer, overlap_search=overlap, terrain=dem)
 
     ipm_geometry = BevGeometry()
     for search in (100.0, 200.0) if quick else (100.0, 200.0, 400.0):

@@ -18,6 +18,8 @@ The opt-in variant (``pytest -m slow test/test_hostile.py``) does the same over 
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import math
 import os
 from pathlib import Path
@@ -200,8 +202,9 @@ def finite(msg: Any) -> bool:
 def run_attack(world: dict[str, Any], tmp_path: Path, rate: float,
                seed: int = SEED) -> dict[str, Any]:
     """Replay ``world`` at ``rate`` under attack; compare with the clean (offline) fixes."""
-    clean = evaluate_sequence(EvalSequence.from_world(world['path']), ['ipm'],
-                              progress=False)['ipm'].records
+    # The node runs IPM on the plane of base_link (no dem_path), on luma: the same offline.
+    plane = replace(EvalSequence.from_world(world['path']), dem_path=None)
+    clean = evaluate_sequence(plane, ['ipm'], progress=False)['ipm'].records
     clean_fixes = {r.stamp_ns: r for r in clean if r.fix is not None}
     hostile = Hostile(world['cameras'], seed)
     try:

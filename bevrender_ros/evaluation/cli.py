@@ -57,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f'{DEFAULT_METHODS}; with --params: its renderer,vio)')
     add_parameter_flags(p)
     p.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
-                   type=_param_assignment,
+                   type=param_assignment,
                    help='set any node parameter (repeatable; YAML value, as ros2 run -p: '
                         '--param filter.robust_k=3.0 --param supervisor.confirm_fixes=3); '
                         'see the README parameter table')
@@ -101,7 +101,7 @@ def add_parameter_flags(parser: argparse.ArgumentParser) -> None:
         parser.add_argument('--' + name.replace('_', '-'), *FLAG_ALIASES.get(name, ()), **kwargs)
 
 
-def _param_assignment(text: str) -> tuple[str, Any]:
+def param_assignment(text: str) -> tuple[str, Any]:
     """``'NAME=VALUE'`` -> (name, YAML-parsed value) of a node parameter (argparse type)."""
     name, sep, value = text.partition('=')
     if not sep or name.strip() not in SPECS:
