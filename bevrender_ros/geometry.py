@@ -231,18 +231,24 @@ class PinholeCamera:
         """Project ``base_link`` points into the image.
 
         Args:
-            points_base: ``(..., 3)`` points in ``base_link`` (m).
+            points_base: ``(..., 3)`` points in ``base_link`` (m); float32 points are projected
+                in float32 (the per-frame terrain lookup), anything else in float64.
             min_depth: points closer than this along the optical axis are invalid (m).
 
         Returns:
             ``uv`` ``(..., 2)`` pixel coordinates, ``depth`` ``(...)`` along the optical axis (m),
             ``valid`` ``(...)`` bool: in front of the camera and inside the image.
         """
-        p_cam = transform_points(se3_inverse(self.T_base_cam), np.asarray(points_base, float))
+        points = np.asarray(points_base)
+        dtype = np.float32 if points.dtype == np.float32 else np.float64  # float32 stays
+        t_cam_base = se3_inverse(self.T_base_cam).astype(dtype)
+        p_cam = transform_points(t_cam_base, points.astype(dtype, copy=False))
         depth = p_cam[..., 2]
-        safe = np.where(depth > min_depth, depth, 1.0)
-        u = (self.K[0, 0] * p_cam[..., 0] + self.K[0, 1] * p_cam[..., 1]) / safe + self.K[0, 2]
-        v = self.K[1, 1] * p_cam[..., 1] / safe + self.K[1, 2]
+        safe = np.where(depth > min_depth, depth, dtype(1.0))
+        fx, skew, cx = float(self.K[0, 0]), float(self.K[0, 1]), float(self.K[0, 2])
+        fy, cy = float(self.K[1, 1]), float(self.K[1, 2])
+        u = (fx * p_cam[..., 0] + skew * p_cam[..., 1]) / safe + cx
+        v = fy * p_cam[..., 1] / safe + cy
         uv = np.stack([u, v], axis=-1)
         valid = ((depth > min_depth) & (u >= -0.5) & (u <= self.width - 0.5)
                  & (v >= -0.5) & (v <= self.height - 0.5))
