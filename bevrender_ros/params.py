@@ -129,21 +129,15 @@ SPECS = {spec.name: spec for spec in PARAMS}
 #: in red and are smooth. ``config/localizer.yaml`` is generated with them.
 NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0,
                                     'fusion_frames': 20.0}
-#: Matcher settings of the IPM renderers, chosen in the closed loop on the validation worlds
-#: (offroad seeds 131-136, on their DEMs; README "Terrain"): the green share of the brightness,
-#: which the shadows of another sun than the map's leave alone. ``config/localizer_ipm.yaml``
-#: is generated with them.
-IPM_MATCHING: dict[str, Any] = {'gray_weights': [0.0, 1.0, 0.0], 'gray_chromaticity': True}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:
 #: default}}}``: a parameter left unset takes the value here for its drivers' values, else its
 #: :data:`PARAMS` default. ``renderer: bevrender`` alone thus runs the shipped network with the
-#: matching chosen for it, not the network with IPM's matching (and ``renderer: ipm`` IPM's);
-#: ``ncc_method: ccorr_normed`` alone gets that method's score threshold.
+#: matching chosen for it, not the network with IPM's matching; ``ncc_method: ccorr_normed``
+#: alone gets that method's score threshold.
 DEPENDENT_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING},
-                 'ipm': IPM_MATCHING, 'ipm-accum': IPM_MATCHING},
+    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING}},
     'ncc_method': {'ccorr_normed': {'min_score': DEFAULT_MIN_SCORE['ccorr_normed']}},
 }
 #: The parameters whose values pick other defaults; they are read (and declared) first.

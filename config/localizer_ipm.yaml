@@ -48,9 +48,9 @@
     # Reject fixes farther than this from the prior (m); the filter's Mahalanobis gate usually decides first.
     max_jump_m: 25.0
     # Weights of red, green, blue in the single-channel image that is matched (map and BEV alike; normalised to sum 1): luma by default, red for the shipped network, whose renders carry the terrain in red.
-    gray_weights: [0.0, 1.0, 0.0]
+    gray_weights: [0.299, 0.587, 0.114]
     # Match the weighted channel divided by the brightness (R + G + B): a chromaticity that shadows and exposure do not change (map and BEV alike; e.g. gray_weights [0, 1, 0]: the green share).
-    gray_chromaticity: true
+    gray_chromaticity: false
     # Gaussian low-pass of the map before matching, sigma (m): brings the map to a smooth render's level of detail; 0 = none.
     map_blur_m: 0.0
     # Average the NCC surfaces over this effective number of frames, each carried by the VIO motion, before the peak is found and gated; 1 = every frame alone (the paper).

@@ -17,7 +17,6 @@ from typing import Any, Callable
 
 from bevrender_ros.dds import use_large_image_profile
 from bevrender_ros.geometry import SE2
-from bevrender_ros.images import LUMA_WEIGHTS
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.params import yaml_template
 
@@ -58,31 +57,21 @@ def _ros_arg(value: Any) -> str:
     return str(value)
 
 
-#: The matching :func:`start_node` gives an IPM renderer unless told otherwise: luma.
-NODE_TEST_IPM_MATCHING: dict[str, Any] = {'gray_weights': list(LUMA_WEIGHTS),
-                                          'gray_chromaticity': False}
-
-
 def start_node(params_dir: Path, executable: Path | None = None, params_file: Path | None = None,
                env: dict[str, str] | None = None, ros_args: tuple[str, ...] = (),
                **overrides: Any) -> subprocess.Popen[str]:
     """Start the localizer; output goes to ``params_dir/node.log``.
 
     Without ``params_file`` a params file holding ``overrides`` is written, with the IPM
-    renderer on luma unless they say otherwise (the tests of the node's ROS behaviour need a
-    fast renderer that publishes fixes on the tiny world, where IPM on the plane with its
-    shipped green share finds few; the default network runs in the tests that use the shipped
-    file); with one, the overrides go on the command line (``-p name:=value``) on top of it, as
-    a user would.
+    renderer unless they name one (the tests of the node's ROS behaviour need a fast renderer;
+    the default network runs in the tests that use the shipped file); with one, the overrides
+    go on the command line (``-p name:=value``) on top of it, as a user would.
     ``ros_args`` go after ``--ros-args`` first (e.g. ``-r __ns:=/ugv``).
     """
     args = list(ros_args)
     if params_file is None:
         params_file = params_dir / 'localizer.yaml'
-        values = {'renderer': 'ipm', **overrides}
-        if values['renderer'] in ('ipm', 'ipm-accum'):
-            values = {**NODE_TEST_IPM_MATCHING, **values}
-        params_file.write_text(yaml_template(values))
+        params_file.write_text(yaml_template({'renderer': 'ipm', **overrides}))
     else:
         for name, value in overrides.items():
             args += ['-p', f'{name}:={_ros_arg(value)}']

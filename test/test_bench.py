@@ -46,8 +46,8 @@ def test_the_bench_is_a_script_of_the_source_tree_not_a_subcommand(tmp_path: Pat
 def test_quick_bench_writes_stages_and_sane_numbers(tiny_world: Path, tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / 'bench.json'
-    # Luma: on the tiny world's first frames IPM's shipped green share finds no fix, and the
-    # check below that the cases really localize needs some (--param reaches every case).
+    # --param reaches every case (here IPM's own defaults, written out): on the tiny world's
+    # first frames the green share (gray_chromaticity) would find no fix for the check below.
     code = bench_pipeline.main(['--world', str(tiny_world), '--quick', '--no-network',
                                 '--no-results', '--json', str(out), '--warmup', '1',
                                 '--rounds', '3', '--param', 'gray_chromaticity=false',

@@ -88,7 +88,7 @@ def test_constraints_are_spelled_for_the_descriptors() -> None:
 
 
 def test_defaults_follow_the_renderer_unless_given() -> None:
-    from bevrender_ros.params import default_for, IPM_MATCHING, NETWORK_MATCHING, SHIPPED_MODEL
+    from bevrender_ros.params import default_for, NETWORK_MATCHING, SHIPPED_MODEL
     paths = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
     net = settings_from_values({**paths, 'renderer': 'bevrender'})
     assert net['model_path'] == SHIPPED_MODEL
@@ -96,9 +96,8 @@ def test_defaults_follow_the_renderer_unless_given() -> None:
     assert {k: net[k] for k in NETWORK_MATCHING} == NETWORK_MATCHING
     assert net.matcher.fusion_frames == NETWORK_MATCHING['fusion_frames']
     ipm = settings_from_values({**paths, 'renderer': 'ipm'})
-    assert {k: ipm[k] for k in IPM_MATCHING} == IPM_MATCHING and ipm['model_path'] == ''
-    assert ipm.matcher.gray_chromaticity and not net.matcher.gray_chromaticity
-    assert settings_from_values({**paths, 'renderer': 'ipm-accum'}).matcher == ipm.matcher
+    assert ipm['gray_weights'] == SPECS['gray_weights'].default and ipm['model_path'] == ''
+    assert not ipm.matcher.gray_chromaticity and not net.matcher.gray_chromaticity
     given = settings_from_values({**paths, 'renderer': 'bevrender', 'fusion_frames': 3.0})
     assert given['fusion_frames'] == 3.0 and given['gray_weights'] == [1.0, 0.0, 0.0]
     assert default_for('search_m', {'renderer': 'bevrender'}) == SPECS['search_m'].default
@@ -118,9 +117,7 @@ def test_config_dataclasses_are_the_parameters_source() -> None:
     settings = settings_from_values({**REQUIRED, 'renderer': 'ipm'})
     assert settings.filter == FilterConfig()
     assert settings.supervisor == SupervisorConfig()
-    # The method's score threshold and IPM's matching (params.DEPENDENT_DEFAULTS).
-    assert settings.matcher == replace(MatcherConfig(), min_score=0.3, gray_weights=(0, 1, 0),
-                                       gray_chromaticity=True)
+    assert settings.matcher == replace(MatcherConfig(), min_score=0.3)  # the method's default
     for cls, prefix in ((FilterConfig, 'filter.'), (SupervisorConfig, 'supervisor.')):
         names = {f.name for f in fields(cls)} - {'fusion_frames'}
         assert {n for n in SPECS if n.startswith(prefix)} == {prefix + n for n in names}
