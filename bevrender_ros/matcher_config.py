@@ -93,7 +93,8 @@ class MatcherConfig:
         'network, whose renders carry the terrain in red.')
     # The aerial map's shadows were cast by another sun than the one the cameras see: under
     # trees the shadow pattern, displaced by metres, pulls a luma match off together over long
-    # stretches (README "Terrain").
+    # stretches (README "Terrain and shadows"); an option, not the default (a kidnapped start
+    # re-acquired worse with it).
     gray_chromaticity: bool = setting(
         False, 'Match the weighted channel divided by the brightness (R + G + B): a '
         'chromaticity that shadows and exposure do not change (map and BEV alike; e.g. '
