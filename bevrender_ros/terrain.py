@@ -39,6 +39,7 @@ import numpy as np
 from bevrender_ros.errors import MapError
 from bevrender_ros.geometry import BevGeometry, rotation_from_rpy, SE2, Tilt
 from bevrender_ros.maps import GeoMap
+from bevrender_ros.point_sampling import remap_points
 from bevrender_ros.raster_headers import import_rasterio
 
 #: Area of the DEM read around the map (m): a search or BEV near the edge still finds heights.
@@ -72,17 +73,10 @@ class ElevationModel:
         """Bilinear heights (m) at ``map`` points (arrays of one shape); NaN outside the raster
         and next to no-data pixels."""
         x = np.asarray(x, np.float64)
-        shape = x.shape
-        u = (x.reshape(-1) - self.x0) / self.resolution - 0.5
-        v = (self.y1 - np.asarray(y, np.float64).reshape(-1)) / self.resolution - 0.5
-        cols = 1024
-        n = u.shape[0]
-        pad = (-n) % cols
-        uu = np.pad(u, (0, pad)).astype(np.float32).reshape(-1, cols)
-        vv = np.pad(v, (0, pad)).astype(np.float32).reshape(-1, cols)
-        out = cv2.remap(self.heights, uu, vv, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_CONSTANT, borderValue=float('nan'))
-        return out.reshape(-1)[:n].reshape(shape)
+        u = (x - self.x0) / self.resolution - 0.5
+        v = (self.y1 - np.asarray(y, np.float64)) / self.resolution - 0.5
+        return remap_points(self.heights, u, v, border=cv2.BORDER_CONSTANT,
+                            border_value=float('nan')).reshape(x.shape)
 
 
 def load_elevation(path: str | Path, geo_map: GeoMap, margin_m: float = DEM_MARGIN_M,

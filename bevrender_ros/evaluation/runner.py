@@ -29,7 +29,7 @@ from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from bevrender_ros.renderers import make_renderer, RENDERERS
 from bevrender_ros.sync import PoseBuffer
-from bevrender_ros.terrain import load_elevation
+from bevrender_ros.terrain import ElevationModel, load_elevation
 from bevrender_ros.world_folder import WorldFolder
 
 #: Evaluation methods: the renderers, and VIO alone (no correction).
@@ -209,6 +209,7 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
     geo_map = geo_map or load_map(seq.map_path)
     truth = read_truth(seq.bag)
     localizers: dict[str, Localizer] = {}
+    dem: ElevationModel | None = None
     sigmas = DEFAULT_INITIAL_SIGMAS
     for method in methods:
         if method == 'vio':
@@ -218,8 +219,9 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
             localizers[method], _ = build_localizer(settings)
             sigmas = tuple(settings['initial_pose_sigma'])
             continue
+        if dem is None and seq.dem_path is not None:
+            dem = load_elevation(seq.dem_path, geo_map)  # once, for every method
         renderer = make_renderer(method, cameras, model_path, geometry)
-        dem = load_elevation(seq.dem_path, geo_map) if seq.dem_path is not None else None
         localizers[method] = Localizer(geo_map, renderer, matcher_config, filter_config,
                                        terrain=dem)
     runs = {m: MethodRun(m, localizers[m].geometry if m in localizers else None)

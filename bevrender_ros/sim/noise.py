@@ -95,26 +95,3 @@ def tileable_noise(rng: np.random.Generator, size: int, cells: tuple[int, ...] =
 def noise_1d(rng: np.random.Generator, n: int, cell: float, octaves: int = 3) -> np.ndarray:
     """Smooth 1-D noise of length ``n`` (float64, unit std), features ``cell`` samples apart."""
     return fbm(rng, (1, n), cell, octaves=octaves, smallest_cell_px=2.0)[0].astype(np.float64)
-
-
-def remap_points(src: np.ndarray, u: np.ndarray, v: np.ndarray,
-                 interpolation: int = cv2.INTER_LINEAR,
-                 border: int = cv2.BORDER_REPLICATE, cols: int = 1024) -> np.ndarray:
-    """``cv2.remap`` at ``N`` scattered pixel coordinates: ``(N,)`` or ``(N, C)`` samples.
-
-    OpenCV limits map sizes to 32767 rows, so the points are laid out ``cols`` per row (pass
-    the image width for whole image rows: no padding copy).
-    """
-    u = np.asarray(u, np.float32).reshape(-1)
-    v = np.asarray(v, np.float32).reshape(-1)
-    n = u.shape[0]
-    cols = cols if n > cols else max(n, 1)
-    rows = -(-n // cols)
-    pad = rows * cols - n
-    if pad:
-        u = np.concatenate([u, np.zeros(pad, np.float32)])
-        v = np.concatenate([v, np.zeros(pad, np.float32)])
-    out = cv2.remap(src, u.reshape(rows, cols), v.reshape(rows, cols), interpolation,
-                    borderMode=border)
-    channels = out.shape[2:] if out.ndim == 3 else ()
-    return out.reshape((rows * cols,) + channels)[:n]

@@ -19,7 +19,8 @@ import numpy as np
 from bevrender_ros.geometry import PinholeCamera
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.sim.appearance import season_shift, SequenceAppearance, vignetting_mask
-from bevrender_ros.sim.noise import remap_points, tileable_noise
+from bevrender_ros.point_sampling import remap_points
+from bevrender_ros.sim.noise import tileable_noise
 from bevrender_ros.sim.objects import BUSH, CROWN, Objects, TRUNK
 from bevrender_ros.sim.world import Terrain
 

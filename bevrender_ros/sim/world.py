@@ -22,7 +22,8 @@ import cv2
 import numpy as np
 
 from bevrender_ros.maps import GeoMap
-from bevrender_ros.sim.noise import fbm, remap_points
+from bevrender_ros.point_sampling import remap_points
+from bevrender_ros.sim.noise import fbm
 from bevrender_ros.sim.presets import WorldParams
 
 #: Ground height of the map's z = 0 above the WGS84 ellipsoid (m); Pittsburgh is ~300 m.
