@@ -16,7 +16,8 @@ NEES mean 2; then replays the ROS-free fix supervisor + correction filter
 and reports filtered APE against VIO alone and the filtered pose's NEES.
 
 ``closed-loop``: the localizer with its filter, as the node runs it: APE and NEES of the
-published fixes and of the filtered pose, and the integrity states.
+published fixes and of the filtered pose, and the integrity states; ``--start-offset-m 80``
+starts it 80 m off (the kidnapped robot) and reports the time to re-acquire.
 
 Usage (validation worlds only: offroad seeds 107 and 130-139)::
 
@@ -91,11 +92,12 @@ def _settings(params: Path, world: Path, matcher: dict[str, Any] | None = None,
     return settings
 
 
-def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None
-                     ) -> Iterator[tuple[Any, SE2, SE2]]:
+def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None,
+                     start_offset_m: float = 0.0) -> Iterator[tuple[Any, SE2, SE2]]:
     """``(frame, truth, vio)`` for the frames of ``world`` that have ground truth
     (:func:`~bevrender_ros.evaluation.runner.anchored_frames`); the localizer is set to the
-    truth at the first one."""
+    truth at the first one, or ``start_offset_m`` ahead of it along the heading (a kidnapped
+    start), with the operator's default sigmas either way."""
     from bevrender_ros.calibration import load_cameras
     from bevrender_ros.evaluation.runner import anchored_frames
     from bevrender_ros.recording import read_truth
@@ -105,7 +107,8 @@ def _anchored_frames(world: Path, loc: Any, max_frames: int | None = None
             folder.bag_path, load_cameras(folder.cameras_path), read_truth(folder.bag_path),
             max_frames):
         if first:
-            loc.set_pose(gt, frame.odom_pose, np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
+            loc.set_pose(gt @ SE2(start_offset_m, 0.0, 0.0), frame.odom_pose,
+                         np.diag(np.square(DEFAULT_INITIAL_SIGMAS)))
         yield frame, gt, vio
 
 
@@ -145,20 +148,37 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
     print(f'{out}: {len(rows["stamp_ns"])} frames in {time.perf_counter() - t0:.0f} s')
 
 
+#: A filtered pose farther than this from the truth while the state says 'localizing' (after
+#: the initial pose's own state has changed once) is an integrity failure (m).
+FALSE_LOCALIZING_M = 10.0
+
+
 def closed_loop(world: Path, params: Path, max_frames: int | None = None,
-                use_dem: bool = True) -> dict[str, Any]:
+                use_dem: bool = True, start_offset_m: float = 0.0) -> dict[str, Any]:
     """Run ``params``' localizer with its filter over ``world``: APE and NEES of the published
-    fixes and the filtered pose against ground truth, the states, VIO alone beside it."""
+    fixes and the filtered pose against ground truth, the states, VIO alone beside it.
+
+    With ``start_offset_m`` (a kidnapped start, e.g. 80 m ahead) also: the seconds from the
+    first frame to the first ``lost -> localizing`` (None: not recovered), the error then, and
+    the frames that claimed ``'localizing'`` with the filtered pose over
+    :data:`FALSE_LOCALIZING_M` off once the initial state had changed."""
     from bevrender_ros.pipeline import build_localizer
 
     loc, _ = build_localizer(_settings(params, world, use_filter=None, use_dem=use_dem))
     vio_e, filt_e, filt_n, fix_e, fix_n, states = [], [], [], [], [], []
-    for frame, gt, vio in _anchored_frames(world, loc, max_frames):
+    t0_ns, recovered_s, recovered_err, false_localizing, changed = None, None, None, 0, False
+    for frame, gt, vio in _anchored_frames(world, loc, max_frames, start_offset_m):
         res = loc.process_images([decode_any(m) for m in frame.images], frame.stamp_ns,
                                  frame.odom_pose, tilt=frame.odom_tilt)
         vio_e.append(vio.distance_to(gt))
         e = np.array([res.filtered.x - gt.x, res.filtered.y - gt.y])
         filt_e.append(float(np.hypot(*e)))
+        t0_ns = frame.stamp_ns if t0_ns is None else t0_ns
+        changed = changed or bool(states and res.state != states[-1])
+        if changed and res.state == 'localizing' and filt_e[-1] > FALSE_LOCALIZING_M:
+            false_localizing += 1
+        if recovered_s is None and res.state == 'localizing' and 'lost' in states:
+            recovered_s, recovered_err = (frame.stamp_ns - t0_ns) * 1e-9, filt_e[-1]
         filt_n.append(float(nees(e[None], res.filtered_covariance[None, :2, :2])[0]))
         if res.fix is not None:
             fe = np.array([res.fix.x - gt.x, res.fix.y - gt.y])
@@ -173,7 +193,10 @@ def closed_loop(world: Path, params: Path, max_frames: int | None = None,
             'filtered_max_m': float(fe_arr.max()), 'filtered_nees': nees_summary(filt_n),
             'fixes': len(fix_e), 'fix_ape_m': float(np.mean(fix_e)) if fix_e else None,
             'fix_nees': nees_summary(fix_n),
-            'states': {k: states.count(k) for k in sorted(set(states))}}
+            'states': {k: states.count(k) for k in sorted(set(states))},
+            'start_offset_m': start_offset_m, 'false_localizing_frames': false_localizing,
+            **({'recovered_s': recovered_s, 'error_at_recovery_m': recovered_err}
+               if start_offset_m else {})}
 
 
 # --- report ------------------------------------------------------------------------------------
@@ -309,6 +332,9 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument('--params', type=Path, required=True)
     c.add_argument('--max-frames', type=int)
     c.add_argument('--json', type=Path)
+    c.add_argument('--start-offset-m', type=float, default=0.0,
+                   help='start this far ahead of the truth along the heading (a kidnapped '
+                        'start: also reports the time to lost -> localizing)')
     for sub_parser in (r, c):
         sub_parser.add_argument('--no-dem', action='store_true',
                                 help="project onto the base_link plane although the world "
@@ -332,7 +358,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == 'closed-loop':
         runs = []
         for world in args.world:
-            runs.append(closed_loop(world, args.params, args.max_frames, not args.no_dem))
+            runs.append(closed_loop(world, args.params, args.max_frames, not args.no_dem,
+                                    args.start_offset_m))
             print(json.dumps(runs[-1]), flush=True)
         if args.json:
             args.json.write_text(json.dumps(runs, indent=1) + '\n')

@@ -22,29 +22,45 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   filter by itself.
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
+* **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
+  kidnapped robot). The estimate counts as *confirmed* once ``reacquire_fixes`` fixes spread
+  over ``reacquire_min_distance_m`` have been fused since the initial pose, or after a
+  re-acquisition (which needs as many agreeing fixes). Until then fused fixes do not turn
+  ``degraded`` into ``localizing`` (one wrong fix near a wrong initial pose must not claim
+  it), the VIO bound is off, and the rejected fixes that agree with each other declare the
+  state lost without the ``min_agree_share`` test: a correct initial pose is confirmed
+  within metres, a wrong one sees the true place among many scattered wrong peaks (on
+  validation world 131 with IPM, 8 of some 45 rejected fixes, 18 %).
 * **States.** ``localizing``: a fix was fused within the last ``degraded_after_m`` metres and
-  the filtered position's standard deviation is below ``degraded_sigma_m``. ``degraded``: no
-  recent fused fix, or an uncertain filter; the pose is VIO carried by the last correction.
+  the filtered position's standard deviation is below ``degraded_sigma_m`` (and the estimate
+  is confirmed, or is the initial pose). ``degraded``: no recent fused fix, an uncertain
+  filter or an unconfirmed estimate; the pose is VIO carried by the last correction.
   ``lost``: ``lost_after`` quality fixes rejected since the last fused one agree with each
-  other (:func:`consistent_cluster`, at least ``min_agree_share`` of the rejected ones,
-  spread over ``lost_min_distance_m``): the map consistently says the vehicle is elsewhere;
-  or ``lost_after_m`` without a fused fix; or the filtered position's standard deviation
-  exceeds ``lost_sigma_m``. While lost, no fix reaches the filter (a run of confident wrong
-  fixes cannot drag it), the localizer widens the search (``lost_search_m``) and restarts
-  the surface fusion, and ``reacquire_fixes`` mutually consistent fixes (a share of the
-  window as above), spread over ``reacquire_min_distance_m`` and each at least N / 2 frames
-  after the previous one (mostly independent evidence, not one fused peak repeated: the
-  exponential fusion weighs frames N / 2 back by about 0.6), reset the filter to their
-  correction: ``lost -> localizing``. Lost only for want of fixes, a fix that passes the
-  filter's gate also ends it.
+  other (:func:`consistent_cluster`, at least ``min_agree_share`` of the rejected ones once
+  the estimate is confirmed, spread over ``lost_min_distance_m``): the map consistently says
+  the vehicle is elsewhere; or ``lost_after_m`` without a fused fix; or the filtered
+  position's standard deviation exceeds ``lost_sigma_m``. While lost, no fix reaches the
+  filter (a run of confident wrong fixes cannot drag it), the localizer widens the search
+  (``lost_search_m``) and restarts the surface fusion, and ``reacquire_fixes`` mutually
+  consistent fixes (a share of the window as above), spread over
+  ``reacquire_min_distance_m`` and each at least N / 2 frames after the previous one (mostly
+  independent evidence, not one fused peak repeated: the exponential fusion weighs frames
+  N / 2 back by about 0.6), reset the filter to their correction: ``lost -> localizing``.
+  When agreeing rejected fixes declared the state lost, they stay in the window: the next
+  fix re-acquires where they say when they pass that test (starting the widened search from
+  nothing had, on validation world 135 with the network started 80 m off, lost the true
+  place that declared it and re-acquired a fused wrong peak 118 m off). Lost only for want
+  of fixes, a fix that passes the filter's gate also ends it.
 * **VIO bound.** VIO does not jump; a wrong match does. Once fixes have confirmed the estimate
-  (a fused or re-acquired fix since the initial pose), a fix that would move the vehicle
-  further than the filter's covariance allows (grown by the VIO drift model since the last
-  fused fix; chi-square ``vio_bound_probability``) counts neither among the rejected fixes
-  that declare the state lost nor among those that re-acquire it. On the long drive of seed 17
+  (as above), a fix that would move the vehicle further than the filter's covariance allows
+  (grown by the VIO drift model since the last fused fix; chi-square
+  ``vio_bound_probability``) counts neither among the rejected fixes that declare the state
+  lost nor among those that re-acquire it. On the long drive of seed 17
   IPM had declared itself lost on six wrong fixes that agreed, then re-acquired a place 167 m
-  off (over 20 times the filter's position sigma), and followed it for 2 km. Before any fix is
-  fused the bound is off: the initial pose may be the wrong one (a kidnapped start).
+  off (over 20 times the filter's position sigma), and followed it for 2 km. Before the
+  estimate is confirmed the bound is off: the initial pose may be the wrong one (a kidnapped
+  start; on validation world 131 one wrong fix 16 m from a pose 80 m off was fused, and the
+  bound it switched on then kept the true place from ever declaring the state lost).
 
 ROS-free; :class:`bevrender_ros.localizer.Localizer` uses one, ``bench/calibrate_covariance.py``
 replays one over recorded fixes. Poses: fixes ``T_map_base``, odometry ``T_odom_base``.
@@ -280,6 +296,12 @@ class FixSupervisor:
         self.n_gated = 0
         self.n_inconsistent = 0
         self.n_reacquired = 0
+        #: Fixes fused since the initial pose while it was unconfirmed, and the odometer at
+        #: the first of them (m).
+        self._confirming = 0
+        self._confirm_from_m = 0.0
+        #: Whether fixes have confirmed the estimate (module docstring, "Confirmation").
+        self.confirmed = False
         #: Inflation factor applied to the last fused fix (nan before).
         self.last_inflation = math.nan
         #: Why the last offered fix was not fused ('' when it was, or before any):
@@ -356,6 +378,8 @@ class FixSupervisor:
                 # Lost only for want of fixes, and this one agrees with the estimate.
                 self._used(inflation)
                 self._set('localizing', 'fix agrees with the estimate')
+                if not self.confirmed:
+                    self._set('degraded', self._confirm_reason())
                 fused = True
             elif not fused and self.last_rejection != 'reacquiring':
                 self.last_rejection = 'lost'  # agreed, but outside the filter's gate
@@ -404,6 +428,13 @@ class FixSupervisor:
         self.n_fused += 1
         self.last_inflation = inflation
         self.last_rejection = ''
+        if not self.confirmed:
+            if self._confirming == 0:
+                self._confirm_from_m = self._travel_m
+            self._confirming += 1
+            cfg = self.config
+            self.confirmed = (self._confirming >= cfg.reacquire_fixes and self._travel_m
+                              - self._confirm_from_m >= cfg.reacquire_min_distance_m)
 
     def _inflation(self) -> float:
         cfg = self.config
@@ -443,12 +474,12 @@ class FixSupervisor:
                 out.append(ev)
         return out
 
-    def _agreeing(self, evidence: list[_Evidence], count: int, spacing_m: float
-                  ) -> list[_Evidence]:
+    def _agreeing(self, evidence: list[_Evidence], count: int, spacing_m: float,
+                  share: bool = True) -> list[_Evidence]:
         """The newest ``count`` fixes of the largest mutually consistent cluster among the
-        independent, ``spacing_m``-spaced fixes of ``evidence`` (empty when there are fewer, or
-        when the cluster holds less than ``min_agree_share`` of them). Thinning first bounds
-        the pairwise test to ``window_m / spacing_m`` fixes."""
+        independent, ``spacing_m``-spaced fixes of ``evidence`` (empty when there are fewer, or,
+        with ``share``, when the cluster holds less than ``min_agree_share`` of them). Thinning
+        first bounds the pairwise test to ``window_m / spacing_m`` fixes."""
         cand = self._independent(spacing_m, evidence)  # newest first
         if len(cand) < count:
             return []
@@ -457,20 +488,21 @@ class FixSupervisor:
         travel = np.array([e.travel_m for e in cand])
         members = consistent_cluster(pts, covs, travel, self.filter.config.drift_xy_per_sqrt_m,
                                      self.config.consistency_probability)
-        if len(members) < max(count, self.config.min_agree_share * len(cand)):
+        if len(members) < max(count, self.config.min_agree_share * len(cand) if share else 0):
             return []
         return [cand[k] for k in members[:count]]
 
     def _within_vio_bound(self, evidence: list[_Evidence]) -> list[_Evidence]:
-        """The fixes of ``evidence`` that the VIO bound allows (all of them while no fix has
-        confirmed the estimate since the initial pose, which may be wrong: a kidnapped start).
+        """The fixes of ``evidence`` that the VIO bound allows (all of them while fixes have
+        not confirmed the estimate since the initial pose, which may be wrong: a kidnapped
+        start).
 
         A fix's implied correction minus the filter's is how far it would move the vehicle;
         under the vehicle's position covariance now (grown by the drift model since the last
         fused fix) plus the fix's own, its squared Mahalanobis distance must be within the
         chi-square(2) quantile of ``vio_bound_probability``.
         """
-        if not (self.n_fused or self.n_reacquired) or not evidence:
+        if not self.confirmed or not evidence:
             return evidence
         limit = chi2_quantile(self.config.vio_bound_probability, 2)
         here = np.array([self.filter.correction.x, self.filter.correction.y])
@@ -502,6 +534,7 @@ class FixSupervisor:
         self.filter.reset(SE2(float(mean[0]), float(mean[1]), yaw), p)
         self._window.clear()
         self._used(1.0)
+        self.confirmed = True  # as many agreeing fixes as confirmation needs
         self.n_reacquired += 1
         self._set('localizing', 're-acquired')
         return True
@@ -513,23 +546,36 @@ class FixSupervisor:
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(
             self.filter.pose_covariance(self._last_odom or SE2())[:2, :2]).max()), 0.0))
         rej = self._agreeing(self._within_vio_bound(list(self._rejected)), cfg.lost_after,
-                             cfg.lost_min_distance_m / (cfg.lost_after - 1))
+                             cfg.lost_min_distance_m / (cfg.lost_after - 1),
+                             share=self.confirmed)
         since = (math.inf if self._last_used_travel is None
                  else self._travel_m - self._last_used_travel)
         if sigma > cfg.lost_sigma_m:
             self.declare_lost(f'position uncertainty {sigma:.0f} m', silence=True)
         elif rej:
+            evidence = list(self._rejected)
             self.declare_lost(f'{len(rej)} agreeing fixes over '
                               f'{rej[0].travel_m - rej[-1].travel_m:.0f} m disagree with the '
                               'estimate')
+            # Those fixes say where the vehicle is: they stay in the window, so the next fix
+            # re-acquires there when they pass the re-acquisition test (share, VIO bound),
+            # rather than the widened search starting from nothing.
+            self._window.extend(evidence)
         elif since > cfg.lost_after_m:
             self.declare_lost(f'no fix for {since:.0f} m', silence=True)
         elif since > cfg.degraded_after_m:
             self._set('degraded', f'no fix for {since:.0f} m')
         elif sigma > cfg.degraded_sigma_m:
             self._set('degraded', f'position uncertainty {sigma:.1f} m')
-        elif self.n_fused or self.n_reacquired:
+        elif self.confirmed or (self.n_fused and self._state == 'localizing'):
+            # Unconfirmed fixes keep the initial pose's 'localizing' but cannot restore it.
             self._set('localizing', 'fixes agree with VIO')
+        elif self.n_fused:
+            self._set('degraded', self._confirm_reason())
+
+    def _confirm_reason(self) -> str:
+        return (f'{self._confirming} of {self.config.reacquire_fixes} fixes confirm the '
+                'estimate')
 
 
 __all__ = ['consistent_cluster', 'FixSupervisor', 'implied_correction', 'STATES',

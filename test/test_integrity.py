@@ -126,9 +126,18 @@ def test_silence_degrades_then_loses_and_an_agreeing_fix_recovers():
     states, *_ = drive(sup, 60, lambda k, t: None)
     assert states[10] == 'localizing' and states[30] == 'degraded' and states[-1] == 'lost'
     assert sup.search_m == cfg.lost_search_m
-    states, fused, *_ = drive(sup, 1, lambda k, t: t, odom=SE2(60.0, 0.0, 0.0),
-                              truth=SE2(60.0, 0.0, 0.0))
-    assert fused == [True] and states == ['localizing'] and sup.search_m is None
+    at = SE2(60.0, 0.0, 0.0)
+    states, fused, odom, truth = drive(sup, 1, lambda k, t: t, odom=at, truth=at)
+    # The fix agrees with the estimate, which no fix has confirmed yet: degraded, not lost.
+    assert fused == [True] and states == ['degraded'] and sup.search_m is None
+    assert sup.reason == '1 of 4 fixes confirm the estimate'
+    states, fused, odom, truth = drive(sup, 20, lambda k, t: t, odom=odom, truth=truth)
+    assert all(fused) and sup.confirmed and states[-1] == 'localizing'
+    # Once confirmed, silence and one agreeing fix are enough.
+    states, *_ = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
+    states, fused, *_ = drive(sup, 1, lambda k, t: t, odom=odom @ SE2(60.0, 0.0, 0.0),
+                              truth=truth @ SE2(60.0, 0.0, 0.0))
+    assert states == ['localizing'] and fused == [True]
 
 
 def test_disagreeing_fixes_lose_then_reacquire_the_truth():
@@ -139,8 +148,64 @@ def test_disagreeing_fixes_lose_then_reacquire_the_truth():
     states, fused, odom, truth = drive(
         sup, 60, lambda k, t: t @ SE2(*rng.normal(0, 0.7, 2), 0.0))
     assert 'lost' in states and states[-1] == 'localizing' and sup.n_reacquired == 1
-    assert states.index('lost') < len(states) - 1 - states[::-1].index('lost')  # lost first
+    # The agreeing fixes that declared it lost re-acquire at the next fix, where they say.
+    lost = states.index('lost')
+    assert states[lost + 1] == 'localizing' and 'lost' not in states[lost + 1:]
     assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
+
+
+def _kidnapped(true_every: int, seed: int):
+    """A supervisor started 80 m off, and a fix source: nothing for 62 frames (1 m each: the
+    state degrades), then three frames of a wrong place 8 m from the (wrong) estimate, which
+    the filter's gate passes; from frame 65 every ``true_every``-th frame the truth (0.5 m
+    noise), the others a wrong peak anywhere in the 200 m search."""
+    rng = np.random.default_rng(seed)
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    start = SE2(80.0, 0.0, 0.0)
+    sup.set_pose(start, SE2(), np.diag([9.0, 9.0, 0.0025]))
+
+    def fix_of(k, truth):
+        if k < 65:
+            return start @ truth @ SE2(8.0, 0.0, 0.0) if k >= 62 else None
+        if k % true_every == 0:
+            return truth @ SE2(*rng.normal(0, 0.5, 2), 0.0)
+        return truth @ SE2(*rng.uniform(-100.0, 100.0, 2), 0.0)
+    return sup, fix_of
+
+
+def test_a_wrong_fix_near_a_wrong_initial_pose_neither_confirms_nor_blinds_it():
+    """Validation world 131 (IPM), started 80 m off: one wrong fix 16 m from the estimate was
+    fused, the state went back to 'localizing' 70 m off, and the VIO bound that the fused
+    fix switched on kept the true place from declaring the state lost. Fused fixes that have
+    not confirmed the estimate do neither."""
+    sup, fix_of = _kidnapped(2, seed=3)
+    states, fused, odom, truth = drive(sup, 220, fix_of)
+    assert states[61] == 'degraded' and any(fused[62:65])  # wrong fixes are fused ...
+    assert not sup.confirmed or sup.n_reacquired
+    first_lost = states.index('lost')
+    back = first_lost + states[first_lost:].index('localizing')
+    # ... but claims nothing: from then on, no 'localizing' before the re-acquisition.
+    assert 'localizing' not in states[62:first_lost], states[62:first_lost]
+    assert sup.n_reacquired >= 1 and back < 200
+    assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
+
+
+def test_an_unconfirmed_estimate_is_lost_on_a_minority_that_agrees():
+    """Of the rejected fixes only a fifth agree (the true place among scattered wrong peaks):
+    enough to declare an unconfirmed estimate lost, not a confirmed one (min_agree_share)."""
+    sup, fix_of = _kidnapped(5, seed=4)
+    states, *_ = drive(sup, 180, fix_of)
+    assert 'lost' in states[65:]
+    confirmed = FixSupervisor(FilterConfig(), SupervisorConfig())
+    confirmed.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    states, _, odom, truth = drive(confirmed, 30, lambda k, t: t)
+    assert confirmed.confirmed
+    rng = np.random.default_rng(5)
+    wrong = SE2(20.0, 10.0, 0.0)  # inside the VIO bound of a drifting filter over 100 m
+    states, *_ = drive(confirmed, 100, lambda k, t: (
+        wrong @ t if k % 5 == 0 else t @ SE2(*rng.uniform(-100.0, 100.0, 2), 0.0)),
+        odom=odom, truth=truth)
+    assert 'lost' not in states
 
 
 def test_a_confirmed_estimate_is_not_dragged_to_a_far_place_that_agrees_with_itself():
