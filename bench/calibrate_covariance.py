@@ -44,7 +44,8 @@ import numpy as np
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.geometry import SE2
 from bevrender_ros.images import decode_any
-from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS, PRIOR_GATES
+from bevrender_ros.gates import passes_quality
+from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.world_folder import WorldFolder
 
 #: 95 % quantile of the chi-square distribution with 2 degrees of freedom.
@@ -137,7 +138,7 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
         rows['score'].append(m.score if m is not None else np.nan)
         rows['psr'].append(m.psr if m is not None else np.nan)
         rows['peak_ratio'].append(m.peak_ratio if m is not None else np.nan)
-        rows['peak_ok'].append(bool(computed and not (set(m.reasons) - set(PRIOR_GATES))))
+        rows['peak_ok'].append(bool(computed and passes_quality(m.reasons)))
         rows['computed'].append(bool(computed))
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, **{k: np.asarray(v) for k, v in rows.items()},

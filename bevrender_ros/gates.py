@@ -14,6 +14,16 @@ import numpy as np
 
 from bevrender_ros.geometry import SE2
 
+#: The gates that judge a fix against the prior, not the peak's quality: a fix failing only
+#: these is still evidence of where the vehicle is (the integrity supervisor's "quality fix").
+PRIOR_GATES = ('jump', 'inconsistent_with_prior')
+
+
+def passes_quality(reasons: tuple[str, ...] | list[str], also: tuple[str, ...] = ()) -> bool:
+    """Whether a match that failed ``reasons`` passed every gate but the prior's (and those
+    named in ``also``)."""
+    return not set(reasons) - set(PRIOR_GATES) - set(also)
+
 
 def template_reasons(valid_share: float, valid_std: float, min_valid_fraction: float,
                      min_template_std: float) -> tuple[str, ...]:
@@ -50,6 +60,14 @@ def mahalanobis_sq(delta: np.ndarray, cov: np.ndarray) -> float:
         return math.inf
 
 
+def cross_check_reasons(fix: SE2, check: SE2 | None, max_distance_m: float) -> list[str]:
+    """``'cross_check'`` when the second cue's peak ``check`` (None: it could not be
+    computed) lies farther than ``max_distance_m`` from ``fix``."""
+    if check is None or not fix.distance_to(check) <= max_distance_m:
+        return ['cross_check']
+    return []
+
+
 def prior_reasons(fix: SE2, prior: SE2, fix_cov: np.ndarray, prior_cov: np.ndarray | None,
                   max_jump_m: float, max_mahalanobis_sq: float) -> list[str]:
     """``'jump'`` (fix farther than ``max_jump_m`` from the prior) and
@@ -66,4 +84,5 @@ def prior_reasons(fix: SE2, prior: SE2, fix_cov: np.ndarray, prior_cov: np.ndarr
     return reasons
 
 
-__all__ = ['mahalanobis_sq', 'peak_reasons', 'prior_reasons', 'template_reasons']
+__all__ = ['cross_check_reasons', 'mahalanobis_sq', 'passes_quality', 'peak_reasons',
+           'PRIOR_GATES', 'prior_reasons', 'template_reasons']

@@ -362,8 +362,9 @@ class FixSupervisor:
             cov: ``(2, 2)`` honest position covariance of the fix (m^2).
             odom_pose: ``T_odom_base`` at the fix.
             prior_ok: False when the matcher's prior gates (jump, Mahalanobis against the
-                prior) rejected it: it still counts as evidence that the estimate is wrong
-                (towards lost) and joins the window, but is not fused.
+                prior; or the cross-check, while the estimate is unconfirmed or lost) rejected
+                it: it still counts as evidence that the estimate is wrong (towards lost) and
+                joins the window, but is not fused.
         """
         cov = np.asarray(cov, float)[:2, :2]
         yaw = self.filter.correction.yaw
@@ -373,7 +374,7 @@ class FixSupervisor:
         if self._state == 'lost':
             fused = self._try_reacquire()
             inflation = self._inflation()
-            if not fused and self._lost_by_silence and self.filter.update(
+            if not fused and self._lost_by_silence and prior_ok and self.filter.update(
                     fix, cov, odom_pose, inflation=inflation):
                 # Lost only for want of fixes, and this one agrees with the estimate.
                 self._used(inflation)

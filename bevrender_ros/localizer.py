@@ -27,6 +27,7 @@ from bevrender_ros.errors import NotInitialized
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.frames import Frame
 from bevrender_ros.fusion import SurfaceFusion
+from bevrender_ros.gates import passes_quality
 from bevrender_ros.geometry import BevGeometry, SE2, Tilt
 from bevrender_ros.images import decode_any
 from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
@@ -36,8 +37,6 @@ from bevrender_ros.registration import MapMatcher, MatchResult, PreparedSearch
 from bevrender_ros.terrain import ElevationModel, TerrainGround
 
 
-#: Matcher gates that judge the fix against the prior, not the peak's quality.
-PRIOR_GATES = ('jump', 'inconsistent_with_prior')
 #: Default standard deviations of an initial pose: x, y (m), yaw (rad).
 DEFAULT_INITIAL_SIGMAS = (3.0, 3.0, 0.05)
 
@@ -168,7 +167,8 @@ class Localizer:
         self.fusion = SurfaceFusion(fusion_frames) if fusion_frames > 1 else None
 
     #: Matcher settings baked into the map copy made at start-up: they cannot change later.
-    FIXED_MATCHER_FIELDS = ('gray_weights', 'gray_chromaticity', 'map_blur_m')
+    FIXED_MATCHER_FIELDS = ('gray_weights', 'gray_chromaticity', 'map_blur_m',
+                            'cross_check_gray_weights')
 
     def check_matcher_update(self, config: MatcherConfig) -> None:
         """Raise ValueError if ``config`` changes a setting that :meth:`update_matcher` cannot."""
@@ -328,7 +328,13 @@ class Localizer:
             timings['search_prep'] = 1e3 * prepared.elapsed_s
         fix, fix_cov = None, None
         if self.use_filter:
-            quality = bool(match.reasons) and not (set(match.reasons) - set(PRIOR_GATES))
+            # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
+            # or lost, the cross-check) is not fused but is evidence of where the vehicle is:
+            # a wrong initial pose is found by the luma peaks that the cross-check would veto.
+            sup = self.supervisor
+            finding = not sup.confirmed or sup.state == 'lost'
+            quality = bool(match.reasons) and passes_quality(
+                match.reasons, ('cross_check',) if finding else ())
             if match.accepted or quality:
                 cov = self._fix_covariance(match, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.

@@ -99,6 +99,22 @@ class MatcherConfig:
         False, 'Match the weighted channel divided by the brightness (R + G + B): a '
         'chromaticity that shadows and exposure do not change (map and BEV alike; e.g. '
         'gray_weights [0, 1, 0]: the green share).')
+    # Luma and the green share fail differently: shadows of another sun than the map's pull a
+    # luma peak off by metres over long stretches, the green share scatters where the ground
+    # has no colour contrast. On the validation worlds 131-136 (IPM on the terrain) no luma fix
+    # whose green-share peak lay within 1.5 m was more than 2 m off (15-42 % of the others
+    # were), and the closed loop (replayed) went from 1.32 m (max 7.0) to 0.70 m (max 2.6):
+    # README "Cross-check". 1.0-2.0 m gave the same; 3.0 m let one biased run through.
+    cross_check_m: float = setting(
+        0.0, "Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, "
+        "and reject a fix whose peak there lies farther than this from the matched one (m; "
+        "gate 'cross_check'); 0 = off. It compares per-frame peaks: not applied to surfaces fused "
+        "over frames (fusion_frames > 1).",
+        min_value=0.0, max_value=100.0, live=True, param='matcher.cross_check_m')
+    cross_check_gray_weights: tuple[float, float, float] = setting(
+        (0.0, 1.0, 0.0), 'Weights of red, green, blue of the cross-check cue (matched as a '
+        'chromaticity, see gray_chromaticity; default the green share).',
+        param='matcher.cross_check_gray_weights')
     # A smooth render against map content of its own bandwidth: fine texture the render cannot
     # show otherwise raises the NCC's window variance where it is and biases the peak towards
     # featureless ground.
@@ -173,19 +189,10 @@ class MatcherConfig:
         _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
         _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
-        weights = tuple(self.gray_weights) if isinstance(self.gray_weights, (list, tuple)) else ()
-        try:
-            weights = tuple(float(w) for w in weights)
-        except (TypeError, ValueError):
-            weights = ()
-        if not (len(weights) == 3 and all(w >= 0 and math.isfinite(w) for w in weights)
-                and sum(weights) > 0):
-            raise ValueError(f'MatcherConfig.gray_weights: expected three non-negative numbers '
-                             f'(R, G, B) with a positive sum, got {self.gray_weights!r}')
-        total = sum(weights)
-        if abs(total - 1.0) > 1e-9:  # weights that already sum to 1 are kept as written
-            weights = tuple(w / total for w in weights)
-        object.__setattr__(self, 'gray_weights', weights)
+        for name in ('gray_weights', 'cross_check_gray_weights'):
+            object.__setattr__(self, name, _channel_weights(self, name))
+        _check(self, 'cross_check_m', lambda v: v >= 0 and math.isfinite(v),
+               'a non-negative number')
         _check(self, 'map_blur_m', lambda v: 0 <= v <= 50, 'a number in [0, 50]')
         _check(self, 'fusion_frames', lambda v: 1 <= v <= 1000, 'a number in [1, 1000]')
         if not isinstance(self.fft_workers, int) or not (self.fft_workers == -1
@@ -208,6 +215,25 @@ class MatcherConfig:
     def from_dict(values: dict[str, Any]) -> MatcherConfig:
         """Build from a plain dict (YAML, ROS parameters); unknown keys raise ``ValueError``."""
         return from_known_keys(MatcherConfig, values, 'matcher')
+
+
+def _channel_weights(cfg: Any, name: str) -> tuple[float, float, float]:
+    """The R, G, B weights of field ``name``, normalised to sum 1 (kept as written when they
+    already do); ValueError unless three non-negative numbers with a positive sum."""
+    value = getattr(cfg, name)
+    weights: tuple[float, ...] = tuple(value) if isinstance(value, (list, tuple)) else ()
+    try:
+        weights = tuple(float(w) for w in weights)
+    except (TypeError, ValueError):
+        weights = ()
+    if not (len(weights) == 3 and all(w >= 0 and math.isfinite(w) for w in weights)
+            and sum(weights) > 0):
+        raise ValueError(f'{type(cfg).__name__}.{name}: expected three non-negative numbers '
+                         f'(R, G, B) with a positive sum, got {value!r}')
+    total = sum(weights)
+    if abs(total - 1.0) > 1e-9:
+        weights = tuple(w / total for w in weights)
+    return (weights[0], weights[1], weights[2])
 
 
 def _check(cfg: Any, name: str, ok: Any, expected: str) -> None:

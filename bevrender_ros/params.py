@@ -129,6 +129,12 @@ SPECS = {spec.name: spec for spec in PARAMS}
 #: in red and are smooth. ``config/localizer.yaml`` is generated with them.
 NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0,
                                     'fusion_frames': 20.0}
+#: Matcher settings of the IPM renderer (validation worlds 131-136, README "Cross-check"):
+#: its luma fixes are kept only where the green share's peak agrees within 1.5 m; the fixes
+#: that pass are right within ~0.2 m, and their covariance is calibrated on them (pooled NEES
+#: 1.14, 99 % inside the 95 % bound; bench/calibrate_covariance.py).
+IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 1.5, 'matcher.cov_scale': 0.5,
+                                'matcher.min_sigma_m': 0.1}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:
@@ -137,7 +143,8 @@ SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: matching chosen for it, not the network with IPM's matching; ``ncc_method: ccorr_normed``
 #: alone gets that method's score threshold.
 DEPENDENT_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING}},
+    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING},
+                 'ipm': IPM_MATCHING},
     'ncc_method': {'ccorr_normed': {'min_score': DEFAULT_MIN_SCORE['ccorr_normed']}},
 }
 #: The parameters whose values pick other defaults; they are read (and declared) first.

@@ -43,6 +43,14 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
   ``min_sigma_m``.
 * Gates: template (valid share, texture), score, PSR, peak ratio, peak on the search border,
   jump from the prior, Mahalanobis distance to the prior given its covariance.
+* Optional cross-check (``cross_check_m``): a fix that passed the quality gates is matched
+  again on a second cue (the chromaticity of ``cross_check_gray_weights``, by a second
+  matcher on its own copy of the map), searched :data:`CROSS_CHECK_RADIUS_M` around the fix,
+  and rejected (``'cross_check'``) unless that peak lies within ``cross_check_m`` of it: luma
+  and a chromaticity fail in different places. The search is local because the question is
+  whether the second cue puts the vehicle where the first does, not where else the second
+  cue's best place in the whole region lies (a second cue that is weaker over 200 m would
+  otherwise veto right fixes: on a kidnapped start it vetoed the true place).
 """
 
 from __future__ import annotations
@@ -56,7 +64,8 @@ import cv2
 import numpy as np
 
 from bevrender_ros.fusion import SurfaceFusion
-from bevrender_ros.gates import peak_reasons, prior_reasons, template_reasons
+from bevrender_ros.gates import (cross_check_reasons, peak_reasons, prior_reasons,
+                                 template_reasons)
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import to_gray
 from bevrender_ros.maps import crop_heading_up, decimated_map, GeoMap, MapError, matching_map
@@ -85,7 +94,11 @@ class MatchResult:
         yaw_sigma: standard deviation of the heading (rad), or ``None`` without yaw search.
         reasons: names of the failed gates, empty when accepted: ``'outside_map'``,
             ``'too_few_valid'``, ``'featureless'``, ``'low_score'``, ``'not_sharp'``,
-            ``'ambiguous'``, ``'peak_on_border'``, ``'jump'``, ``'inconsistent_with_prior'``.
+            ``'ambiguous'``, ``'peak_on_border'``, ``'cross_check'``, ``'jump'``,
+            ``'inconsistent_with_prior'``.
+        cross_check_m: distance of the cross-check cue's peak from ``pose`` (m); nan when
+            the cross-check did not run (off, or an earlier quality gate failed), inf when
+            its peak could not be computed.
         surface: the NCC surface (float32, rows = search rows) of the best yaw candidate when
             ``keep_surface``; cell ``[r, c]`` places the template centre ``surface_offset_px``
             + (c, r) pixels into the search crop.
@@ -105,6 +118,7 @@ class MatchResult:
     surface: np.ndarray | None = field(default=None, repr=False)
     surface_offset_px: tuple[float, float] = (0.0, 0.0)
     elapsed_s: float = 0.0
+    cross_check_m: float = math.nan
 
     @property
     def position(self) -> tuple[float, float]:
@@ -132,6 +146,13 @@ class MatchResult:
         cov[:2, :2] = self.covariance
         cov[2, 2] = UNMEASURED_VARIANCE if self.yaw_sigma is None else self.yaw_sigma ** 2
         return cov
+
+
+#: Half-width of the margin around the BEV that the cross-check cue is searched in, centred
+#: on the fix (m): a shadow-pulled luma peak lies 2-5 m from where the chromaticity puts the
+#: ground, and a chance peak within ``cross_check_m`` of the fix in it is rare (validation
+#: world 135: 10 m let a biased run through, 2.44 m filtered; 30 m 0.67 m).
+CROSS_CHECK_RADIUS_M = 30.0
 
 
 class MapMatcher:
@@ -164,6 +185,21 @@ class MapMatcher:
                          self.config.gray_chromaticity), decimation)
         # BEV masks rarely change; the yaw candidates share one.
         self._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
+        self._check: MapMatcher | None = None
+        if self.config.cross_check_m > 0:
+            self._cross_checker()
+
+    def _cross_checker(self) -> MapMatcher:
+        """The matcher of the cross-check cue (made on first use): these settings on the
+        chromaticity of ``cross_check_gray_weights``, without prior gates, on a search region
+        :data:`CROSS_CHECK_RADIUS_M` wider than the BEV on every side."""
+        if self._check is None:
+            g = self.geometry
+            cfg = replace(self.config, gray_weights=self.config.cross_check_gray_weights,
+                          gray_chromaticity=True, cross_check_m=0.0, max_jump_m=math.inf,
+                          search_m=g.render_size * g.map_resolution + 2 * CROSS_CHECK_RADIUS_M)
+            self._check = MapMatcher(self.geo_map, cfg, self.geometry, self.decimation)
+        return self._check
 
     def widened(self, search_m: float) -> MapMatcher:
         """A matcher for a larger search region (re-acquisition when lost): the same settings
@@ -319,6 +355,13 @@ class MapMatcher:
         reasons = list(peak.reasons)
         reasons += peak_reasons(best.score, peak.psr, peak.peak_ratio, cfg.score_threshold,
                                 cfg.min_sharpness, cfg.min_peak_ratio)
+        check_m = math.nan
+        if cfg.cross_check_m > 0 and fusion is None and not reasons:
+            check = self._cross_checker().register(bev, valid, pose, bev_res)
+            computed = math.isfinite(check.score)
+            check_m = pose.distance_to(check.pose) if computed else math.inf
+            reasons += cross_check_reasons(pose, check.pose if computed else None,
+                                           cfg.cross_check_m)
         reasons += prior_reasons(pose, prior, cov, prior_cov, cfg.max_jump_m,
                                  cfg.max_mahalanobis_sq)
         surf = best.surface if cfg.keep_surface else None
@@ -326,7 +369,7 @@ class MapMatcher:
         offset_px = (best.offset[0] + c_t, best.offset[1] + c_t)
         return MatchResult(not reasons, pose, prior, best.score, peak.psr, peak.peak_ratio,
                            cov, yaw_sigma, tuple(reasons), surf, offset_px,
-                           time.perf_counter() - t0)
+                           time.perf_counter() - t0, check_m)
 
     def _cell_pose(self, cell: tuple[float, float], offset: tuple[float, float], dyaw: float,
                    prior: SE2, size_t: int) -> SE2:

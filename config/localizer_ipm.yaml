@@ -3,7 +3,8 @@
 # under any node name and namespace. The map and calibration paths point at the demo
 # world that `make demo` creates, relative to the repository; set your own map and
 # calibration (absolute, package://PKG/PATH, or relative; see README "Parameters").
-# The classical baseline: inverse perspective mapping, per-frame luma matching.
+# The classical baseline: inverse perspective mapping, per-frame luma matching, each fix
+# cross-checked on the green share (matcher.cross_check_m).
 #   ros2 run bevrender_ros localizer --ros-args --params-file config/localizer_ipm.yaml
 /**:
   ros__parameters:
@@ -95,15 +96,19 @@
       # Softmax temperature of the fix covariance, in NCC units.
       temperature: 0.02
       # Floor of the standard deviation along each principal axis of the fix position covariance (m).
-      min_sigma_m: 0.5
+      min_sigma_m: 0.1
       # Reject BEV templates with a smaller share of valid pixels.
       min_valid_fraction: 0.2
       # Reject BEV templates whose valid gray values have a smaller standard deviation (gray levels, 0..255): nothing to match on.
       min_template_std: 2.0
+      # Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, and reject a fix whose peak there lies farther than this from the matched one (m; gate 'cross_check'); 0 = off. It compares per-frame peaks: not applied to surfaces fused over frames (fusion_frames > 1).
+      cross_check_m: 1.5
+      # Weights of red, green, blue of the cross-check cue (matched as a chromaticity, see gray_chromaticity; default the green share).
+      cross_check_gray_weights: [0.0, 1.0, 0.0]
       # Threads for the FFTs of the NCC (-1 = all cores).
       fft_workers: 1
       # Factor on the standard deviations of the softmax covariance, before the min_sigma_m floor (calibrated: bench/calibrate_covariance.py).
-      cov_scale: 1.5
+      cov_scale: 0.5
       # Half-side of the square around the peak over which the softmax covariance is taken (m); 0 = the whole surface.
       cov_window_m: 5.0
       # A further factor on the standard deviations when the surface was fused over frames (fusion_frames > 1): the mean of the surfaces locates the peak better than its width says.

@@ -33,7 +33,8 @@ NETWORK_HEADER = HEADER.replace(
     '# the matcher settings chosen for it (models/bevrender_offroad.md).\n#   ros2 run')
 IPM_HEADER = HEADER.replace('localizer.yaml', 'localizer_ipm.yaml').replace(
     '#   ros2 run',
-    '# The classical baseline: inverse perspective mapping, per-frame luma matching.\n'
+    '# The classical baseline: inverse perspective mapping, per-frame luma matching, each fix\n'
+    '# cross-checked on the green share (matcher.cross_check_m).\n'
     '#   ros2 run')
 
 

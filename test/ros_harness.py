@@ -57,21 +57,28 @@ def _ros_arg(value: Any) -> str:
     return str(value)
 
 
+#: What a params file written by :func:`start_node` holds unless the test says otherwise: the
+#: IPM renderer (fast), without its cross-check on the green share, which on the tiny world's
+#: 12 s leaves too few fixes for tests of the node's ROS behaviour (test_node runs it on).
+ROS_TEST_PARAMS: dict[str, Any] = {'renderer': 'ipm', 'matcher.cross_check_m': 0.0}
+
+
 def start_node(params_dir: Path, executable: Path | None = None, params_file: Path | None = None,
                env: dict[str, str] | None = None, ros_args: tuple[str, ...] = (),
                **overrides: Any) -> subprocess.Popen[str]:
     """Start the localizer; output goes to ``params_dir/node.log``.
 
-    Without ``params_file`` a params file holding ``overrides`` is written, with the IPM
-    renderer unless they name one (the tests of the node's ROS behaviour need a fast renderer;
-    the default network runs in the tests that use the shipped file); with one, the overrides
+    Without ``params_file`` a params file holding ``overrides`` is written, on
+    :data:`ROS_TEST_PARAMS` unless they say otherwise (the tests of the node's ROS behaviour
+    need a fast renderer; the default network runs in the tests that use the shipped file);
+    with one, the overrides
     go on the command line (``-p name:=value``) on top of it, as a user would.
     ``ros_args`` go after ``--ros-args`` first (e.g. ``-r __ns:=/ugv``).
     """
     args = list(ros_args)
     if params_file is None:
         params_file = params_dir / 'localizer.yaml'
-        params_file.write_text(yaml_template({'renderer': 'ipm', **overrides}))
+        params_file.write_text(yaml_template({**ROS_TEST_PARAMS, **overrides}))
     else:
         for name, value in overrides.items():
             args += ['-p', f'{name}:={_ros_arg(value)}']

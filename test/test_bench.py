@@ -46,12 +46,14 @@ def test_the_bench_is_a_script_of_the_source_tree_not_a_subcommand(tmp_path: Pat
 def test_quick_bench_writes_stages_and_sane_numbers(tiny_world: Path, tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / 'bench.json'
-    # --param reaches every case (here IPM's own defaults, written out): on the tiny world's
-    # first frames the green share (gray_chromaticity) would find no fix for the check below.
+    # --param reaches every case (here luma, IPM's own default, written out): on the tiny
+    # world's first frames the green share finds no fix for the check below, neither matched
+    # (gray_chromaticity) nor as IPM's cross-check, which then rejects every fix.
     code = bench_pipeline.main(['--world', str(tiny_world), '--quick', '--no-network',
                                 '--no-results', '--json', str(out), '--warmup', '1',
                                 '--rounds', '3', '--param', 'gray_chromaticity=false',
-                                '--param', 'gray_weights=[0.299, 0.587, 0.114]'])
+                                '--param', 'gray_weights=[0.299, 0.587, 0.114]',
+                                '--param', 'matcher.cross_check_m=0'])
     assert code == 0
     printed = capsys.readouterr().out
     record = json.loads(out.read_text())

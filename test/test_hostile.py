@@ -33,7 +33,7 @@ import pytest
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
-from test.ros_harness import bag_messages, DOMAIN_ID
+from test.ros_harness import bag_messages, DOMAIN_ID, ROS_TEST_PARAMS
 from test.test_faults import Session, settled, stamp_of
 
 rclpy = pytest.importorskip('rclpy')
@@ -202,9 +202,11 @@ def finite(msg: Any) -> bool:
 def run_attack(world: dict[str, Any], tmp_path: Path, rate: float,
                seed: int = SEED) -> dict[str, Any]:
     """Replay ``world`` at ``rate`` under attack; compare with the clean (offline) fixes."""
-    # The node runs IPM on the plane of base_link (no dem_path), on luma: the same offline.
+    # The node runs IPM on the plane of base_link (no dem_path), on the harness's parameters:
+    # the same offline.
     plane = replace(EvalSequence.from_world(world['path']), dem_path=None)
-    clean = evaluate_sequence(plane, ['ipm'], progress=False)['ipm'].records
+    clean = evaluate_sequence(plane, ['ipm'], progress=False,
+                              node_values=dict(ROS_TEST_PARAMS))['ipm'].records
     clean_fixes = {r.stamp_ns: r for r in clean if r.fix is not None}
     hostile = Hostile(world['cameras'], seed)
     try:

@@ -16,6 +16,7 @@ import pytest
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence
 from bevrender_ros.images import decode_image, jpeg_bytes
+from bevrender_ros.params import IPM_MATCHING
 from bevrender_ros.pipeline import localizer_status
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
 from test.conftest import installed_env
@@ -118,8 +119,9 @@ def test_fixes_on_every_topic_match_offline_evaluation(world: dict[str, Any],
     # loaded the machine); the default newest-wins hand-over is tested below. On the world's
     # DEM, as evaluate runs a world: the VIO tilt reaches the renderer from the odometry
     # messages as from the bag.
+    # And with the IPM's own matching (its cross-check on the green share).
     peer, diag, _ = _run(world, tmp_path, frame_queue_size=2 * len(world['frames']),
-                         dem_path=str(world['path'] / 'dem.tif'))
+                         dem_path=str(world['path'] / 'dem.tif'), **IPM_MATCHING)
     fixes = peer.received[OUT + 'pose_fix']
     covs = peer.received[OUT + 'pose_fix_cov']
     scores = peer.received[OUT + 'match_score']
@@ -135,7 +137,8 @@ def test_fixes_on_every_topic_match_offline_evaluation(world: dict[str, Any],
     assert all(m.header.frame_id == 'map' for m in fixes + covs + filtered)
     assert all(np.isfinite(m.pose.covariance).all() and m.pose.covariance[0] > 0 for m in covs)
     # Same core, same frames: the node's fixes are what `bevrender evaluate` computes.
-    runs = evaluate_sequence(EvalSequence.from_world(world['path']), ['ipm'], progress=False)
+    runs = evaluate_sequence(EvalSequence.from_world(world['path']), ['ipm'], progress=False,
+                             node_values={})  # the node's defaults for renderer ipm
     offline = {r.stamp_ns: r for r in runs['ipm'].records}
     offline_fixes = {s: r.fix for s, r in offline.items() if r.fix is not None}
     assert sorted(offline_fixes) == [_stamp(m) for m in fixes]

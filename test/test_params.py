@@ -59,11 +59,15 @@ def test_every_parameter_has_a_description() -> None:
 def test_live_parameters_are_the_safe_ones_and_others_are_refused_while_running() -> None:
     from bevrender_ros.params import apply_changes
     live = sorted(p.name for p in PARAMS if p.live)
-    assert live == ['fusion_frames', 'max_jump_m', 'min_score', 'min_sharpness', 'search_m']
+    assert live == ['fusion_frames', 'matcher.cross_check_m', 'max_jump_m', 'min_score',
+                    'min_sharpness', 'search_m']
     settings = settings_from_values(dict(REQUIRED))
     changed = apply_changes(settings, {'search_m': 150.0, 'min_score': 0.5})
     assert (changed.matcher.search_m, changed.matcher.min_score) == (150.0, 0.5)
     assert settings.matcher.search_m == 200.0  # the old settings are untouched
+    ipm = settings_from_values({**REQUIRED, 'renderer': 'ipm'})  # the IPM's own cross-check
+    assert ipm.matcher.cross_check_m == 1.5 and settings.matcher.cross_check_m == 0.0
+    assert apply_changes(ipm, {'matcher.cross_check_m': 0.0}).matcher.cross_check_m == 0.0
     with pytest.raises(ConfigError, match='parameter renderer is read-only'):
         apply_changes(settings, {'renderer': 'ipm'})
     with pytest.raises(ConfigError, match='parameter search_m: must be >= 10'):
@@ -114,10 +118,13 @@ def test_config_dataclasses_are_the_parameters_source() -> None:
     from bevrender_ros.filtering import FilterConfig
     from bevrender_ros.integrity import SupervisorConfig
     from bevrender_ros.matcher_config import MatcherConfig
+    from bevrender_ros.params import IPM_MATCHING
     settings = settings_from_values({**REQUIRED, 'renderer': 'ipm'})
     assert settings.filter == FilterConfig()
     assert settings.supervisor == SupervisorConfig()
-    assert settings.matcher == replace(MatcherConfig(), min_score=0.3)  # the method's default
+    # The method's default score; the IPM's own matching (cross-check, its covariance).
+    ipm_matching = {k.removeprefix('matcher.'): v for k, v in IPM_MATCHING.items()}
+    assert settings.matcher == replace(MatcherConfig(), min_score=0.3, **ipm_matching)
     for cls, prefix in ((FilterConfig, 'filter.'), (SupervisorConfig, 'supervisor.')):
         names = {f.name for f in fields(cls)} - {'fusion_frames'}
         assert {n for n in SPECS if n.startswith(prefix)} == {prefix + n for n in names}

@@ -1,5 +1,6 @@
 """NCC registration against the aerial map: accuracy, frames, masking, gates, covariance."""
 
+from dataclasses import replace
 import math
 
 import cv2
@@ -468,3 +469,43 @@ def test_a_chromaticity_match_is_not_pulled_by_shadows_of_another_sun():
         match = MapMatcher(aerial, config).register(bev, valid, true)
         errors[chroma] = match.pose.distance_to(true)
     assert errors[True] < 0.5 and errors[False] > 2.0, errors
+
+
+def test_the_cross_check_rejects_a_luma_peak_that_shadows_pulled_off():
+    """The scene above: matched on the green channel the peak follows the shadows, 4.6 m off;
+    the cross-check on the green share puts the ground elsewhere and rejects the fix. Where
+    the shadows agree, both cues agree and the fix passes."""
+    ground = 150.0 + 0.2 * (texture(900, seed=4).astype(np.float32) - 128.0)
+    tint = 1.0 + 0.004 * (texture(900, seed=6).astype(np.float32) - 128.0)
+    rgb = np.clip(np.stack([ground * 0.8, ground * tint, ground * 0.5], -1), 0, 255)
+    aerial = GeoMap.create(_shadowed(rgb, 5), RES, (589000.0, 4477000.0), 'EPSG:32617')
+    true = SE2(100.0, 100.0, 0.3)
+    config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0), cross_check_m=1.5)
+    matcher = MapMatcher(aerial, config)
+    for shift, ok in (((20, 0), False), ((0, 0), True)):
+        seen = GeoMap.create(_shadowed(rgb, 5, shift), RES, (589000.0, 4477000.0),
+                             'EPSG:32617')
+        bev, valid = bev_at(seen, true)
+        prepared = matcher.prepare(true, full_template=True)
+        match = matcher.register(bev, valid, true, prepared=prepared)
+        assert match.accepted is ok, (shift, match.reasons, match.cross_check_m)
+        if ok:
+            assert match.cross_check_m < 0.5
+        else:
+            assert match.reasons == ('cross_check',) and match.cross_check_m > 2.0
+            assert match.pose.distance_to(true) > 2.0
+    # Off, the shadowed fix is accepted as before; the widened matcher keeps the cross-check.
+    off = MapMatcher(aerial, replace(config, cross_check_m=0.0))
+    seen = GeoMap.create(_shadowed(rgb, 5, (20, 0)), RES, (589000.0, 4477000.0), 'EPSG:32617')
+    bev, valid = bev_at(seen, true)
+    assert off.register(bev, valid, true).accepted
+    assert matcher.widened(160.0).register(bev, valid, true).reasons == ('cross_check',)
+
+
+def test_cross_check_config():
+    with pytest.raises(ValueError, match='cross_check_m'):
+        MatcherConfig(cross_check_m=-1.0)
+    with pytest.raises(ValueError, match='cross_check_gray_weights'):
+        MatcherConfig(cross_check_gray_weights=(0.0, 0.0, 0.0))
+    assert MatcherConfig(cross_check_gray_weights=[0, 2, 2]).cross_check_gray_weights == (
+        0.0, 0.5, 0.5)
