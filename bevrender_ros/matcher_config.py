@@ -93,8 +93,8 @@ class MatcherConfig:
         'network, whose renders carry the terrain in red.')
     # The aerial map's shadows were cast by another sun than the one the cameras see: under
     # trees the shadow pattern, displaced by metres, pulls a luma match off together over long
-    # stretches (README "Terrain and shadows"); an option, not the default (a kidnapped start
-    # re-acquired worse with it).
+    # stretches (README "Terrain and shadows"); an option, not the default: IPM matches luma
+    # and uses the green share as its cross-check (cross_check_m) instead.
     gray_chromaticity: bool = setting(
         False, 'Match the weighted channel divided by the brightness (R + G + B): a '
         'chromaticity that shadows and exposure do not change (map and BEV alike; e.g. '
@@ -102,9 +102,10 @@ class MatcherConfig:
     # Luma and the green share fail differently: shadows of another sun than the map's pull a
     # luma peak off by metres over long stretches, the green share scatters where the ground
     # has no colour contrast. On the validation worlds 131-136 (IPM on the terrain) no luma fix
-    # whose green-share peak lay within 1.5 m was more than 2 m off (15-42 % of the others
-    # were), and the closed loop (replayed) went from 1.32 m (max 7.0) to 0.70 m (max 2.6):
-    # README "Cross-check". 1.0-2.0 m gave the same; 3.0 m let one biased run through.
+    # whose green-share peak lay within 1.5 m was more than 2 m off (15-65 % of all luma fixes
+    # were), and the closed loop (replayed) went from 1.32 m (max 7.0) to 0.70 m (max 2.6);
+    # 1.0-2.0 m gave the same, 3.0 m let one biased run through. The second cue is searched
+    # around the fix (registration.CROSS_CHECK_RADIUS_M): README "Cross-check".
     cross_check_m: float = setting(
         0.0, "Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, "
         "and reject a fix whose peak there lies farther than this from the matched one (m; "
