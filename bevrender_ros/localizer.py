@@ -338,12 +338,11 @@ class Localizer:
             if match.accepted or quality:
                 cov = self._fix_covariance(match, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
-                if self.supervisor.offer(match.pose, cov[:2, :2], odom_pose,
-                                         prior_ok=match.accepted):
+                if sup.offer(match.pose, cov[:2, :2], odom_pose, prior_ok=match.accepted):
                     fix, fix_cov = match.pose, cov
             else:
-                self.supervisor.no_fix()
-            if (self.supervisor.search_m is not None) != lost and self.fusion is not None:
+                sup.no_fix()
+            if (sup.search_m is not None) != lost and self.fusion is not None:
                 self.fusion.reset()  # the search grid changes size: start the fusion afresh
         elif match.accepted:
             fix, fix_cov = match.pose, self._fix_covariance(match, prior_cov)
