@@ -27,7 +27,7 @@ from bevrender_ros.errors import NotInitialized
 from bevrender_ros.filtering import FilterConfig
 from bevrender_ros.frames import Frame
 from bevrender_ros.fusion import SurfaceFusion
-from bevrender_ros.gates import passes_quality
+from bevrender_ros.gates import passes_quality, PRIOR_GATES
 from bevrender_ros.geometry import BevGeometry, SE2, Tilt
 from bevrender_ros.images import decode_any
 from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
@@ -135,6 +135,9 @@ class Localizer:
         terrain: the DEM of the map area (:mod:`bevrender_ros.terrain`): renderers that use it
             (``renderer.uses_ground``) project onto the terrain under the search centre, with
             the frame's VIO tilt; None = the plane of ``base_link``.
+        check_renderer: a second renderer of the same geometry whose BEV of each frame the
+            cross-check matches (``cross_check_cue: ipm``; used while ``cross_check_m`` > 0);
+            None: the cross-check matches the renderer's own BEV.
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
@@ -142,12 +145,16 @@ class Localizer:
                  filter_config: FilterConfig | None = None,
                  overlap_search: bool = True,
                  supervisor_config: SupervisorConfig | None = None,
-                 terrain: ElevationModel | None = None) -> None:
+                 terrain: ElevationModel | None = None,
+                 check_renderer: BevRenderer | None = None) -> None:
         self.geo_map = geo_map
         self.geometry = renderer.geometry
         self.renderer = renderer
-        self.terrain = (TerrainGround(self.geometry, terrain) if terrain is not None
-                        and getattr(renderer, 'uses_ground', False) else None)
+        if check_renderer is not None and check_renderer.geometry != self.geometry:
+            raise ValueError('check_renderer must render the geometry of the renderer')
+        self.check_renderer = check_renderer
+        self.terrain = (TerrainGround(self.geometry, terrain) if terrain is not None and any(
+            getattr(r, 'uses_ground', False) for r in (renderer, check_renderer)) else None)
         #: Frames rendered on the terrain, and frames that had to use the plane of
         #: ``base_link`` although a DEM is loaded (no VIO tilt, or off the DEM).
         self.terrain_frames = 0
@@ -256,6 +263,8 @@ class Localizer:
 
     def _forget_history(self) -> None:
         self.renderer.reset()
+        if self.check_renderer is not None:
+            self.check_renderer.reset()
         if self.fusion is not None:
             self.fusion.reset()
 
@@ -309,11 +318,13 @@ class Localizer:
         if self._search_pool is not None:
             pending = self._search_pool.submit(matcher.prepare, prior, self._full_bev)
         ground = self._ground(prior, tilt)
+        check_bev = None
         try:
-            if ground is None:
-                bev, valid = self.renderer.render(images, odom_pose, stamp_ns)
-            else:
-                bev, valid = self.renderer.render(images, odom_pose, stamp_ns, ground=ground)
+            bev, valid = _render(self.renderer, images, odom_pose, stamp_ns, ground)
+            if self.check_renderer is not None and matcher.config.cross_check_m > 0:
+                t_check = time.perf_counter()
+                check_bev = _render(self.check_renderer, images, odom_pose, stamp_ns, ground)
+                timings['check_render'] = 1e3 * (time.perf_counter() - t_check)
         finally:
             # Never leave the search running into the next frame, whatever the renderer did.
             prepared = pending.result() if pending is not None else None
@@ -322,17 +333,20 @@ class Localizer:
         gate_cov = None if (prior_cov is None or lost) else prior_cov[:2, :2]
         match = matcher.register(bev, valid, prior, self.geometry.map_resolution,
                                  prior_cov=gate_cov, prepared=prepared, fusion=self.fusion,
-                                 odom_pose=odom_pose)
+                                 odom_pose=odom_pose, check_bev=check_bev)
         t2 = time.perf_counter()
         if prepared is not None:
             timings['search_prep'] = 1e3 * prepared.elapsed_s
         fix, fix_cov = None, None
         if self.use_filter:
             # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
-            # or lost, the cross-check) is not fused but is evidence of where the vehicle is:
-            # a wrong initial pose is found by the luma peaks that the cross-check would veto.
+            # or lost, the cross-check too) is not fused but is evidence of where the vehicle
+            # is: a wrong initial pose is found by the luma peaks that the cross-check would
+            # veto. A vetoed fix that the prior's gates let through is no evidence against the
+            # estimate (the network's biased fused peaks near a right one declared it lost).
             sup = self.supervisor
-            finding = not sup.confirmed or sup.state == 'lost'
+            finding = sup.state == 'lost' or (not sup.confirmed and any(
+                r in PRIOR_GATES for r in match.reasons))
             quality = bool(match.reasons) and passes_quality(
                 match.reasons, ('cross_check',) if finding else ())
             if match.accepted or quality:
@@ -379,3 +393,11 @@ class Localizer:
         else:
             cov[2, 2] = math.radians(1.0) ** 2  # VIO heading, which the paper takes as exact
         return cov
+
+
+def _render(renderer: BevRenderer, images: list[np.ndarray], odom_pose: SE2, stamp_ns: int,
+            ground: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """``renderer``'s BEV of the frame, on the terrain ``ground`` where it uses one."""
+    if ground is None or not getattr(renderer, 'uses_ground', False):
+        return renderer.render(images, odom_pose, stamp_ns)
+    return renderer.render(images, odom_pose, stamp_ns, ground=ground)

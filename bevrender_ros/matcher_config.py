@@ -22,6 +22,8 @@ from bevrender_ros.ncc import BACKENDS, METHODS
 
 #: Default ``min_score`` per method: ``ccorr_normed`` of non-negative images is rarely below 0.9.
 DEFAULT_MIN_SCORE = {'ccoeff_normed': 0.3, 'ccorr_normed': 0.95}
+#: What the cross-check matches (``cross_check_cue``): the renderer's BEV or an IPM one.
+CROSS_CHECK_CUES = ('render', 'ipm')
 
 
 @dataclass(frozen=True)
@@ -109,13 +111,21 @@ class MatcherConfig:
     cross_check_m: float = setting(
         0.0, "Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, "
         "and reject a fix whose peak there lies farther than this from the matched one (m; "
-        "gate 'cross_check'); 0 = off. It compares per-frame peaks: not applied to surfaces fused "
-        "over frames (fusion_frames > 1).",
+        "gate 'cross_check'); 0 = off. Per-frame peaks: with fusion_frames > 1 only with "
+        "cross_check_cue 'ipm'.",
         min_value=0.0, max_value=100.0, live=True, param='matcher.cross_check_m')
     cross_check_gray_weights: tuple[float, float, float] = setting(
         (0.0, 1.0, 0.0), 'Weights of red, green, blue of the cross-check cue (matched as a '
         'chromaticity, see gray_chromaticity; default the green share).',
         param='matcher.cross_check_gray_weights')
+    # The network's fused peaks carry region-wise biases of 2-4 m that its own renders share
+    # in every channel; an IPM projection of the same images fails differently. Validation
+    # worlds 131-136, README "Cross-check".
+    cross_check_cue: str = setting(
+        'render', "The BEV that the cross-check matches: 'render', the renderer's own (its "
+        "per-frame peaks, so not with fusion_frames > 1); 'ipm', a ground-plane projection "
+        "of the same frame's images, which also checks the fixes of fused surfaces frame by "
+        "frame (the network's).", choices=CROSS_CHECK_CUES, param='matcher.cross_check_cue')
     # A smooth render against map content of its own bandwidth: fine texture the render cannot
     # show otherwise raises the NCC's window variance where it is and biases the peak towards
     # featureless ground.
@@ -169,6 +179,9 @@ class MatcherConfig:
         if self.backend not in BACKENDS:
             raise ValueError(f'MatcherConfig.backend: expected one of {list(BACKENDS)}, '
                              f'got {self.backend!r}')
+        if self.cross_check_cue not in CROSS_CHECK_CUES:
+            raise ValueError(f'MatcherConfig.cross_check_cue: expected one of '
+                             f'{list(CROSS_CHECK_CUES)}, got {self.cross_check_cue!r}')
         _check(self, 'search_m', lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'yaw_search_deg', lambda v: 0 <= v <= 45, 'a number in [0, 45]')
         _check(self, 'yaw_step_deg', lambda v: 0 < v <= 45, 'a number in (0, 45]')

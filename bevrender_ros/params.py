@@ -135,6 +135,11 @@ NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m
 #: 1.14, 99 % inside the 95 % bound; bench/calibrate_covariance.py).
 IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 1.5, 'matcher.cov_scale': 0.5,
                                 'matcher.min_sigma_m': 0.1}
+#: The network's fused fixes carry region-wise biases of 2-4 m: each is kept only where an
+#: IPM projection of the same frame, matched on the green share 30 m around it, puts the
+#: vehicle within 2 m (validation worlds 131-136, README "Cross-check").
+NETWORK_CROSS_CHECK: dict[str, Any] = {'matcher.cross_check_m': 2.0,
+                                       'matcher.cross_check_cue': 'ipm'}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:
@@ -143,7 +148,8 @@ SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: matching chosen for it, not the network with IPM's matching; ``ncc_method: ccorr_normed``
 #: alone gets that method's score threshold.
 DEPENDENT_DEFAULTS: dict[str, dict[str, dict[str, Any]]] = {
-    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING},
+    'renderer': {'bevrender': {'model_path': SHIPPED_MODEL, **NETWORK_MATCHING,
+                               **NETWORK_CROSS_CHECK},
                  'ipm': IPM_MATCHING},
     'ncc_method': {'ccorr_normed': {'min_score': DEFAULT_MIN_SCORE['ccorr_normed']}},
 }

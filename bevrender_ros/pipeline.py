@@ -22,7 +22,7 @@ from bevrender_ros.maps import GeoMap
 from bevrender_ros.match_covariance import UNMEASURED_VARIANCE
 from bevrender_ros.params import NodeSettings
 from bevrender_ros.paths import resolve_resource
-from bevrender_ros.renderers import make_renderer
+from bevrender_ros.renderers import make_check_renderer, make_renderer
 from bevrender_ros.terrain import ElevationModel, load_elevation
 from bevrender_ros.time_policy import JUMP_NS
 
@@ -135,18 +135,22 @@ def build_localizer(settings: NodeSettings) -> tuple[Localizer, list[PinholeCame
                        cache_tiles=settings['map_cache_tiles'])
     dem = (load_elevation(resolve_resource(settings['dem_path']), geo_map)
            if settings['dem_path'] else None)
-    return localizer_from_parts(settings, geo_map, renderer, terrain=dem), cameras
+    return localizer_from_parts(settings, geo_map, renderer, terrain=dem,
+                                cameras=cameras), cameras
 
 
 def localizer_from_parts(settings: NodeSettings, geo_map: GeoMap, renderer: BevRenderer,
-                         overlap_search: bool = True, terrain: ElevationModel | None = None
-                         ) -> Localizer:
+                         overlap_search: bool = True, terrain: ElevationModel | None = None,
+                         cameras: list[PinholeCamera] | None = None) -> Localizer:
     """The localizer of ``settings`` (matcher, filter, supervisor) on a loaded map, DEM and
     renderer: :func:`build_localizer`'s last step, and the benchmarks' way to time their own
-    renderers in the node's localizer."""
+    renderers in the node's localizer. ``cameras``: the rig, needed by ``cross_check_cue:
+    ipm``."""
     return Localizer(geo_map, renderer, settings.matcher, settings.filter,
                      overlap_search=overlap_search, supervisor_config=settings.supervisor,
-                     terrain=terrain)
+                     terrain=terrain,
+                     check_renderer=make_check_renderer(settings.matcher, renderer, cameras))
+
 
 
 def terrain_description(settings: NodeSettings, localizer: Localizer) -> str:
@@ -157,8 +161,10 @@ def terrain_description(settings: NodeSettings, localizer: Localizer) -> str:
         return (f'the plane of base_link (renderer {settings["renderer"]} does not use '
                 f'dem_path {settings["dem_path"]})')
     dem = localizer.terrain.dem
+    who = ('' if getattr(localizer.renderer, 'uses_ground', False)
+           else f' (for the cross-check\'s IPM; renderer {settings["renderer"]} does not use it)')
     return (f'the terrain of {settings["dem_path"]} ({dem.heights.shape[1]}x'
-            f'{dem.heights.shape[0]} px at {dem.resolution:g} m) with the VIO tilt')
+            f'{dem.heights.shape[0]} px at {dem.resolution:g} m) with the VIO tilt{who}')
 
 
 def pose_msg_fields(pose: SE2) -> tuple[tuple[float, float, float], tuple[float, ...]]:

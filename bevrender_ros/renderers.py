@@ -8,6 +8,7 @@ from bevrender_ros.errors import ConfigError
 from bevrender_ros.geometry import BevGeometry, PinholeCamera
 from bevrender_ros.ipm import AccumulatingIpm, IpmRenderer
 from bevrender_ros.localizer import BevRenderer
+from bevrender_ros.matcher_config import MatcherConfig
 
 #: Renderer names.
 RENDERERS = ('bevrender', 'ipm', 'ipm-accum')
@@ -46,3 +47,19 @@ def make_renderer(method: str, cameras: list[PinholeCamera], model_path: Path | 
             raise ConfigError('method bevrender needs --model PATH (an exported TorchScript file)')
         return ModelRenderer.load(model_path, cameras, window_seconds=window_seconds)
     raise ValueError(f'unknown method {method!r}; expected one of {", ".join(RENDERERS)}')
+
+
+def make_check_renderer(config: MatcherConfig, renderer: BevRenderer,
+                        cameras: list[PinholeCamera] | None) -> IpmRenderer | None:
+    """The cross-check's own renderer for ``config.cross_check_cue`` ``'ipm'``: an IPM
+    projection of the frame at ``renderer``'s geometry (made whatever ``cross_check_m`` is, so
+    that the live parameter can switch the cross-check on); None for ``'render'``.
+
+    Raises:
+        ValueError: ``'ipm'`` without the rig (``cameras``).
+    """
+    if config.cross_check_cue != 'ipm':
+        return None
+    if cameras is None:
+        raise ValueError("cross_check_cue 'ipm' needs the camera rig")
+    return IpmRenderer(renderer.geometry, cameras)

@@ -101,10 +101,12 @@
       min_valid_fraction: 0.2
       # Reject BEV templates whose valid gray values have a smaller standard deviation (gray levels, 0..255): nothing to match on.
       min_template_std: 2.0
-      # Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, and reject a fix whose peak there lies farther than this from the matched one (m; gate 'cross_check'); 0 = off. It compares per-frame peaks: not applied to surfaces fused over frames (fusion_frames > 1).
-      cross_check_m: 0.0
+      # Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, and reject a fix whose peak there lies farther than this from the matched one (m; gate 'cross_check'); 0 = off. Per-frame peaks: with fusion_frames > 1 only with cross_check_cue 'ipm'.
+      cross_check_m: 2.0
       # Weights of red, green, blue of the cross-check cue (matched as a chromaticity, see gray_chromaticity; default the green share).
       cross_check_gray_weights: [0.0, 1.0, 0.0]
+      # The BEV that the cross-check matches: 'render', the renderer's own (its per-frame peaks, so not with fusion_frames > 1); 'ipm', a ground-plane projection of the same frame's images, which also checks the fixes of fused surfaces frame by frame (the network's).
+      cross_check_cue: 'ipm'
       # Threads for the FFTs of the NCC (-1 = all cores).
       fft_workers: 1
       # Factor on the standard deviations of the softmax covariance, before the min_sigma_m floor (calibrated: bench/calibrate_covariance.py).

@@ -21,42 +21,26 @@ data:
   worlds_dir: .cache/worlds
   orthophotos_dir: .cache/orthophotos
   worlds:
-    - {preset: offroad, seed: 101, frames: 450}
-    - {preset: offroad, seed: 102, frames: 450}
-    - {preset: offroad, seed: 103, frames: 450}
-    - {preset: offroad, seed: 104, frames: 450}
-    - {preset: offroad, seed: 105, frames: 450}
-    - {preset: offroad, seed: 106, frames: 450}
-    - {preset: offroad, seed: 108, frames: 450}
-    - {preset: offroad, seed: 109, frames: 450}
-    - {preset: offroad, seed: 110, frames: 450}
-    - {preset: offroad, seed: 111, frames: 450}
-    - {preset: offroad, seed: 112, frames: 450}
-    - {preset: offroad, seed: 113, frames: 450}
-    - {preset: offroad, seed: 114, frames: 450}
-    - {preset: offroad, seed: 115, frames: 450}
-    - {preset: offroad, seed: 116, frames: 450}
-    - {preset: offroad, seed: 117, frames: 450}
-    - {preset: offroad-varied, seed: 201, frames: 450}
-    - {preset: offroad-varied, seed: 202, frames: 450}
-    - {preset: offroad-varied, seed: 203, frames: 450}
-    - {preset: offroad-varied, seed: 204, frames: 450}
-    - {preset: offroad-varied, seed: 205, frames: 450}
-    - {preset: offroad-varied, seed: 206, frames: 450}
-    - {preset: offroad-varied, seed: 207, frames: 450}
-    - {preset: offroad-varied, seed: 208, frames: 450}
-    - {preset: offroad-varied, seed: 209, frames: 450}
-    - {preset: offroad-varied, seed: 210, frames: 450}
-    - {preset: offroad-varied, seed: 211, frames: 450}
-    - {preset: offroad-varied, seed: 212, frames: 450}
-    - {preset: offroad-varied, seed: 213, frames: 450}
-    - {preset: offroad-varied, seed: 214, frames: 450}
-    - {preset: offroad-varied, seed: 215, frames: 450}
-    - {preset: offroad-varied, seed: 216, frames: 450}
+    - {preset: offroad, seed: 101, frames: 300}
+    - {preset: offroad, seed: 102, frames: 300}
+    - {preset: offroad, seed: 103, frames: 300}
+    - {preset: offroad, seed: 104, frames: 300}
+    - {preset: offroad, seed: 105, frames: 300}
+    - {preset: offroad, seed: 106, frames: 300}
+    - {preset: offroad-varied, seed: 201, frames: 300}
+    - {preset: offroad-varied, seed: 202, frames: 300}
+    - {preset: offroad-varied, seed: 203, frames: 300}
+    - {preset: offroad-varied, seed: 204, frames: 300}
+    - {preset: offroad-varied, seed: 205, frames: 300}
+    - {preset: offroad-varied, seed: 206, frames: 300}
+    - {preset: offroad-varied, seed: 207, frames: 300}
+    - {preset: offroad-varied, seed: 208, frames: 300}
+    - {preset: offroad-varied, seed: 209, frames: 300}
+    - {preset: offroad-varied, seed: 210, frames: 300}
+    - {preset: offroad-varied, seed: 211, frames: 300}
+    - {preset: offroad-varied, seed: 212, frames: 300}
     - {map_image: yell-541000-4977000, seed: 301, frames: 300}
     - {map_image: yell-541000-4977000, seed: 302, frames: 300}
-    - {map_image: yell-541000-4977000, seed: 303, frames: 300}
-    - {map_image: yell-541000-4977000, seed: 304, frames: 300}
   val_worlds:
     - {preset: offroad, seed: 107, frames: 300}
     - {preset: offroad-varied, seed: 130, frames: 300}
@@ -74,7 +58,7 @@ model:
 train:
   init_from: models/bevrender_offroad.pt   # the shipped model (exported weights)
   batch_size: 4            # per rank (x 6 supervised renders)
-  max_steps: 1200
+  max_steps: 900
   max_minutes: 100.0       # safety cap per process start; resume continues the run
   lr: 4.0e-4
   min_lr: 2.0e-5
@@ -88,7 +72,7 @@ train:
   checkpoint_minutes: 4.0
   log_every: 10
 val:
-  every_minutes: 12.0
+  every_minutes: 15.0
   loss_samples: 48
   max_frames: 150
   match_every: 2

@@ -98,3 +98,51 @@ def test_every_frame_without_a_fix_says_why(small_map: GeoMap) -> None:
     renderer.truth = SE2(0.0, 0.0, 0.0)  # a blank corner: the matcher's gates say why
     result = loc.process_images([], 9_000_000_000, odom)
     assert result.fix is None and result.rejection == result.match.reason != ''
+
+
+class OffsetCropRenderer(MapCropRenderer):
+    """A renderer whose BEV is the map crop ``offset`` away from the truth (a biased render)."""
+
+    def __init__(self, geo_map: GeoMap, truth_of: MapCropRenderer, offset: SE2) -> None:
+        super().__init__(geo_map)
+        self.truth_of, self.offset = truth_of, offset
+
+    def render(self, images, odom_pose=None, stamp_ns=None):
+        self.truth = self.truth_of.truth @ self.offset
+        return super().render(images, odom_pose, stamp_ns)
+
+
+def test_a_second_renderer_vetoes_biased_fused_fixes_without_declaring_lost(
+        small_map: GeoMap) -> None:
+    """``check_renderer``: fused fixes of a render biased 3 m are cross-checked against a
+    second renderer's BEV of each frame and rejected; being near the estimate (they pass the
+    prior's gates), they are no evidence that it is wrong: the state is never 'lost' and the
+    filtered pose stays with VIO. Without the second renderer they are fused."""
+    from bevrender_ros.filtering import FilterConfig
+    truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    config = MatcherConfig(search_m=120.0, fusion_frames=5, cross_check_m=1.5,
+                           gray_weights=(0.0, 1.0, 0.0))
+    runs = {}
+    for checked in (True, False):
+        check = MapCropRenderer(small_map)
+        biased = OffsetCropRenderer(small_map, check, SE2(3.0, 0.0, 0.0))
+        loc = Localizer(small_map, biased, config, FilterConfig(),
+                        check_renderer=check if checked else None)
+        loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
+        results = list(_drive(loc, check, truth0, odom0, 40))
+        runs[checked] = results
+    checked_run = runs[True]
+    assert {r.state for _, _, r in checked_run} <= {'localizing', 'degraded'}
+    assert all(r.fix is None for _, _, r in checked_run)
+    assert sum(r.match.reasons == ('cross_check',) for _, _, r in checked_run) >= 35
+    assert max(r.filtered.distance_to(t) for t, _, r in checked_run) < 0.5  # VIO is exact
+    assert sum(r.fix is not None for _, _, r in runs[False]) >= 20
+    assert runs[False][-1][2].filtered.distance_to(runs[False][-1][0]) > 1.5
+
+
+def test_the_check_renderer_must_render_the_same_geometry(small_map: GeoMap) -> None:
+    other = MapCropRenderer(small_map)
+    other.geometry = BevGeometry(render_size=64, map_resolution=small_map.resolution)
+    with pytest.raises(ValueError, match='geometry'):
+        Localizer(small_map, MapCropRenderer(small_map), MatcherConfig(), None,
+                  check_renderer=other)

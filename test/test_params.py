@@ -65,8 +65,9 @@ def test_live_parameters_are_the_safe_ones_and_others_are_refused_while_running(
     changed = apply_changes(settings, {'search_m': 150.0, 'min_score': 0.5})
     assert (changed.matcher.search_m, changed.matcher.min_score) == (150.0, 0.5)
     assert settings.matcher.search_m == 200.0  # the old settings are untouched
-    ipm = settings_from_values({**REQUIRED, 'renderer': 'ipm'})  # the IPM's own cross-check
-    assert ipm.matcher.cross_check_m == 1.5 and settings.matcher.cross_check_m == 0.0
+    ipm = settings_from_values({**REQUIRED, 'renderer': 'ipm'})  # each renderer's own check
+    assert ipm.matcher.cross_check_m == 1.5 and settings.matcher.cross_check_m == 2.0
+    assert (ipm.matcher.cross_check_cue, settings.matcher.cross_check_cue) == ('render', 'ipm')
     assert apply_changes(ipm, {'matcher.cross_check_m': 0.0}).matcher.cross_check_m == 0.0
     with pytest.raises(ConfigError, match='parameter renderer is read-only'):
         apply_changes(settings, {'renderer': 'ipm'})
@@ -92,13 +93,15 @@ def test_constraints_are_spelled_for_the_descriptors() -> None:
 
 
 def test_defaults_follow_the_renderer_unless_given() -> None:
-    from bevrender_ros.params import default_for, NETWORK_MATCHING, SHIPPED_MODEL
+    from bevrender_ros.params import (default_for, NETWORK_CROSS_CHECK, NETWORK_MATCHING,
+                                      SHIPPED_MODEL)
     paths = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
     net = settings_from_values({**paths, 'renderer': 'bevrender'})
     assert net['model_path'] == SHIPPED_MODEL
     assert settings_from_values(paths).values == net.values  # the network is the default
     assert {k: net[k] for k in NETWORK_MATCHING} == NETWORK_MATCHING
     assert net.matcher.fusion_frames == NETWORK_MATCHING['fusion_frames']
+    assert {k: net[k] for k in NETWORK_CROSS_CHECK} == NETWORK_CROSS_CHECK
     ipm = settings_from_values({**paths, 'renderer': 'ipm'})
     assert ipm['gray_weights'] == SPECS['gray_weights'].default and ipm['model_path'] == ''
     assert not ipm.matcher.gray_chromaticity and not net.matcher.gray_chromaticity

@@ -502,9 +502,43 @@ def test_the_cross_check_rejects_a_luma_peak_that_shadows_pulled_off():
     assert matcher.widened(160.0).register(bev, valid, true).reasons == ('cross_check',)
 
 
+def test_a_second_renderers_bev_cross_checks_a_fused_fix():
+    """``check_bev``: the cross-check matches another renderer's BEV of the frame, and so
+    also checks the fix of a fused surface; without it a fused fix is not cross-checked. The
+    shadow scene above: the BEV matched is the shadowed one (4.6 m off on green), the second
+    cue sees the ground where it is (accepted) or shadowed again (rejected)."""
+    from bevrender_ros.fusion import SurfaceFusion
+    ground = 150.0 + 0.2 * (texture(900, seed=4).astype(np.float32) - 128.0)
+    tint = 1.0 + 0.004 * (texture(900, seed=6).astype(np.float32) - 128.0)
+    rgb = np.clip(np.stack([ground * 0.8, ground * tint, ground * 0.5], -1), 0, 255)
+    aerial = GeoMap.create(_shadowed(rgb, 5), RES, (589000.0, 4477000.0), 'EPSG:32617')
+    true = SE2(100.0, 100.0, 0.3)
+    shadowed = GeoMap.create(_shadowed(rgb, 5, (20, 0)), RES, (589000.0, 4477000.0),
+                             'EPSG:32617')
+    bev, valid = bev_at(shadowed, true)
+    right = bev_at(aerial, true)
+    config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0), cross_check_m=1.5,
+                           fusion_frames=5)
+    matcher = MapMatcher(aerial, config)
+    odom = SE2(1.0, 2.0, 0.3)
+    unchecked = matcher.register(bev, valid, true, fusion=SurfaceFusion(5), odom_pose=odom)
+    assert unchecked.accepted and unchecked.pose.distance_to(true) > 2.0
+    assert math.isnan(unchecked.cross_check_m)
+    # The second renderer puts the ground 4.6 m from the fused fix: rejected.
+    vetoed = matcher.register(bev, valid, true, fusion=SurfaceFusion(5), odom_pose=odom,
+                              check_bev=right)
+    assert vetoed.reasons == ('cross_check',) and vetoed.cross_check_m > 2.0
+    # Where both see the same ground, the fused fix passes.
+    agreed = matcher.register(*right, true, fusion=SurfaceFusion(5), odom_pose=odom,
+                              check_bev=right)
+    assert agreed.accepted and agreed.cross_check_m < 0.5
+
+
 def test_cross_check_config():
     with pytest.raises(ValueError, match='cross_check_m'):
         MatcherConfig(cross_check_m=-1.0)
+    with pytest.raises(ValueError, match='cross_check_cue'):
+        MatcherConfig(cross_check_cue='network')
     with pytest.raises(ValueError, match='cross_check_gray_weights'):
         MatcherConfig(cross_check_gray_weights=(0.0, 0.0, 0.0))
     assert MatcherConfig(cross_check_gray_weights=[0, 2, 2]).cross_check_gray_weights == (

@@ -44,6 +44,21 @@ def test_window_seconds_reaches_the_network_renderer(inputs: dict[str, str]) -> 
     assert localizer.renderer.window_seconds == pytest.approx(0.2)
 
 
+def test_the_networks_cross_check_renders_ipm_at_its_geometry(inputs: dict[str, str]) -> None:
+    """The network's default cross-check (``matcher.cross_check_cue: ipm``) gets an IPM
+    renderer of the network's geometry; IPM's own cross-check matches its render."""
+    from bevrender_ros.ipm import IpmRenderer
+    from bevrender_ros.matcher_config import MatcherConfig
+    from bevrender_ros.renderers import make_check_renderer
+    net, _ = build_localizer(settings_from_values({**inputs, 'renderer': 'bevrender'}))
+    assert isinstance(net.check_renderer, IpmRenderer)
+    assert net.check_renderer.geometry == net.renderer.geometry
+    ipm, _ = build_localizer(settings_from_values({**inputs, 'renderer': 'ipm'}))
+    assert ipm.check_renderer is None and ipm.matcher.config.cross_check_m > 0
+    with pytest.raises(ValueError, match='camera rig'):
+        make_check_renderer(MatcherConfig(cross_check_cue='ipm'), net.renderer, None)
+
+
 def test_the_network_renderer_defaults_to_the_parameter_default(inputs: dict[str, str]) -> None:
     from bevrender_ros.calibration import load_cameras
     renderer: Any = make_renderer('bevrender', load_cameras(inputs['cameras_file']),

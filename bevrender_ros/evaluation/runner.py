@@ -27,7 +27,7 @@ from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.params import NodeSettings, settings_from_values
 from bevrender_ros.pipeline import build_localizer
 from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
-from bevrender_ros.renderers import make_renderer, RENDERERS
+from bevrender_ros.renderers import make_check_renderer, make_renderer, RENDERERS
 from bevrender_ros.sync import PoseBuffer
 from bevrender_ros.terrain import ElevationModel, load_elevation
 from bevrender_ros.world_folder import WorldFolder
@@ -222,8 +222,9 @@ def evaluate_sequence(seq: EvalSequence, methods: Sequence[str], *,
         if dem is None and seq.dem_path is not None:
             dem = load_elevation(seq.dem_path, geo_map)  # once, for every method
         renderer = make_renderer(method, cameras, model_path, geometry)
+        check = make_check_renderer(matcher_config or MatcherConfig(), renderer, cameras)
         localizers[method] = Localizer(geo_map, renderer, matcher_config, filter_config,
-                                       terrain=dem)
+                                       terrain=dem, check_renderer=check)
     runs = {m: MethodRun(m, localizers[m].geometry if m in localizers else None)
             for m in methods}
     cov0 = np.diag(np.square(sigmas))
