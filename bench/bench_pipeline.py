@@ -24,7 +24,9 @@ hits them alike and ratios between cases hold on a loaded machine:
   2.3 s per window, not with a re-run of this network);
 * ``bevrender 3cam 200m fused``: the network with its matcher settings
   (:data:`~bevrender_ros.params.NETWORK_MATCHING`: red channel, NCC surfaces fused over 20
-  frames), what ``config/localizer.yaml`` runs;
+  frames); ``bevrender 3cam 200m checked``: the network's node defaults, its fused fixes also
+  cross-checked by an IPM render of the frame (``NETWORK_CROSS_CHECK``), what
+  ``config/localizer.yaml`` runs;
 * ``... serial``: the 200 m cases with the map side of the search run in line after the
   render instead of in a second thread during it (``Localizer(overlap_search=False)``), the
   before/after of that optimisation; ``search_prep`` is the overlapped part's own time;
@@ -86,8 +88,8 @@ RESULTS_DIR = ROOT / 'bench' / 'results'
 #: Columns of the timing table, in order (ms): wall time per stage, the total wall time of
 #: ``Localizer.process``, and ``cpu``: the process's CPU time (all threads) during it, which a
 #: loaded machine inflates far less than the wall time (it does not count waiting for a core).
-STAGES = ('decode', 'preprocess', 'network', 'render', 'search_prep', 'match', 'filter', 'total',
-          'cpu')
+STAGES = ('decode', 'preprocess', 'network', 'render', 'check_render', 'search_prep', 'match',
+          'filter', 'total', 'cpu')
 #: Targets of issue 6 (2 cores, 3 cameras, 200 m).
 TARGET_TOTAL_MS = 50.0
 TARGET_NAIVE_RATIO = 20.0

@@ -185,11 +185,12 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     dem_file = WorldFolder(world).dem_path
     dem = load_elevation(dem_file, geo_map) if dem_file.is_file() else None
 
-    def localizer(renderer: Any, search_m: float, overlap: bool = True,
+    def localizer(bev_renderer: Any, search_m: float, overlap: bool = True,
                   **overrides: Any) -> Localizer:
         return localizer_from_parts(node_settings(world, search_m, **{**(params or {}),
                                                                       **overrides}),
-                                    geo_map, renderer, overlap_search=overlap, terrain=dem)
+                                    geo_map, bev_renderer, overlap_search=overlap, terrain=dem,
+                                    cameras=cameras)
 
     ipm_geometry = BevGeometry()
     for search in (100.0, 200.0) if quick else (100.0, 200.0, 400.0):
@@ -229,6 +230,11 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     cases.append(Case('bevrender 3cam 200m fused', 'bevrender', CAMERA_SUBSETS[3], 200.0,
                       weights, localizer(TimedModelRenderer(full_rig()), 200.0,
                                          **NETWORK_MATCHING)))
+    # What config/localizer.yaml runs: the network's own defaults, its fused fixes
+    # cross-checked by an IPM render of the frame (NETWORK_CROSS_CHECK).
+    cases.append(Case('bevrender 3cam 200m checked', 'bevrender', CAMERA_SUBSETS[3],
+                      200.0, weights, localizer(TimedModelRenderer(full_rig()), 200.0,
+                                                renderer='bevrender')))
     if not quick:
         cases.append(Case('bevrender 3cam 200m serial', 'bevrender', CAMERA_SUBSETS[3], 200.0,
                           weights, localizer(TimedModelRenderer(full_rig()), 200.0,

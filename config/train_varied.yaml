@@ -58,7 +58,7 @@ model:
 train:
   init_from: models/bevrender_offroad.pt   # the shipped model (exported weights)
   batch_size: 4            # per rank (x 6 supervised renders)
-  max_steps: 900
+  max_steps: 700
   max_minutes: 100.0       # safety cap per process start; resume continues the run
   lr: 4.0e-4
   min_lr: 2.0e-5
@@ -72,7 +72,7 @@ train:
   checkpoint_minutes: 4.0
   log_every: 10
 val:
-  every_minutes: 15.0
+  every_minutes: 20.0
   loss_samples: 48
   max_frames: 150
   match_every: 2
