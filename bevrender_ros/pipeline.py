@@ -152,7 +152,6 @@ def localizer_from_parts(settings: NodeSettings, geo_map: GeoMap, renderer: BevR
                      check_renderer=make_check_renderer(settings.matcher, renderer, cameras))
 
 
-
 def terrain_description(settings: NodeSettings, localizer: Localizer) -> str:
     """What the renderer takes as the ground, for the node's start-up line."""
     if not settings['dem_path']:
