@@ -1,13 +1,12 @@
-# Fine-tune of the shipped offroad model on varied procedural styles + real orthophotos (issue
-# 16: the network generalizes beyond its procedural worlds). NOT RUN YET: its training worlds
-# (16 x 450 frames of offroad-varied, 4 on the corpus's training orthophoto) take several hours
-# to simulate on 2 CPU cores, so this session left the config for the retrain to come.
-# World mix, all disjoint from every held-out world:
-#   - offroad seeds 101-106, 108-117 (the shipped model's own training worlds: keep their look);
-#   - offroad-varied seeds 201-216 (a random map style per seed: palette, season, texture,
+# Fine-tune of the shipped offroad model on varied procedural styles + a real orthophoto (issue
+# 16: the network generalizes beyond its procedural worlds), sized for one 3-hour session on 2
+# CPU cores: 20 worlds of 300 frames (simulated in about 35 min, ~1.5 min each) and 700 steps
+# (about 45 min). World mix, all disjoint from every held-out world:
+#   - offroad seeds 101-106 (the shipped model's own training worlds: keep their look);
+#   - offroad-varied seeds 201-212 (a random map style per seed: palette, season, texture,
 #     vegetation, trails, soil, water, relief; bevrender_ros/sim/styles.py);
 #   - the corpus orthophoto yell-541000-4977000 (role train in data/orthophotos/SOURCES.yaml;
-#     fetched with `bevrender orthophotos fetch` when missing), seeds 301-304, with its trees and
+#     fetched with `bevrender orthophotos fetch` when missing), seeds 301-302, with its trees and
 #     bushes in 3D. Held-out real map yell-528000-4978000 is refused by training.
 # Validation (checkpoint selection): offroad 107 and offroad-varied 130 (validation seeds
 # 130-139 are for new tuning). Held-out results: offroad seeds 1-10 and the held-out
