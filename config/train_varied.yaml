@@ -1,7 +1,7 @@
 # Fine-tune of the shipped offroad model on varied procedural styles + a real orthophoto (issue
 # 16: the network generalizes beyond its procedural worlds), sized for one 3-hour session on 2
-# CPU cores: 20 worlds of 300 frames (simulated in about 35 min, ~1.5 min each) and 700 steps
-# (about 45 min). World mix, all disjoint from every held-out world:
+# CPU cores: 20 worlds of 300 frames (simulated in about 35 min, ~1.5 min each) and 400 steps
+# (about 25 min alone on the machine). World mix, all disjoint from every held-out world:
 #   - offroad seeds 101-106 (the shipped model's own training worlds: keep their look);
 #   - offroad-varied seeds 201-212 (a random map style per seed: palette, season, texture,
 #     vegetation, trails, soil, water, relief; bevrender_ros/sim/styles.py);
@@ -57,7 +57,7 @@ model:
 train:
   init_from: models/bevrender_offroad.pt   # the shipped model (exported weights)
   batch_size: 4            # per rank (x 6 supervised renders)
-  max_steps: 700
+  max_steps: 400
   max_minutes: 100.0       # safety cap per process start; resume continues the run
   lr: 4.0e-4
   min_lr: 2.0e-5
@@ -71,7 +71,7 @@ train:
   checkpoint_minutes: 4.0
   log_every: 10
 val:
-  every_minutes: 20.0
+  every_minutes: 18.0
   loss_samples: 48
   max_frames: 150
   match_every: 2
