@@ -38,6 +38,8 @@ EVAL := $(VENV)/bin/bevrender evaluate $(foreach w,$(EVAL_WORLDS),--world $(w)) 
 MODEL := --model models/bevrender_offroad.pt
 RESULTS := bench/results/evaluate
 IPM_MATCHING := --gray-weights 1,0,0 --fusion-frames 40
+# Single frames: the network's own defaults fuse 20 frames on red, so say both (images.LUMA_WEIGHTS).
+LUMA := 0.299,0.587,0.114
 EVAL_JSON := $(RESULTS)-offroad-11-14.json
 SHIPPED_CKPT := checkpoints/offroad-stage3/last.pt
 TORCHRUN := $(VENV)/bin/torchrun --standalone --nproc-per-node 2 -m bevrender_ros.training.train
@@ -77,9 +79,9 @@ evaluate: eval-worlds
 		--json $(RESULTS)-offroad-11-14-filtered.json
 	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 --fusion-frames 10 \
 		--json $(RESULTS)-offroad-11-14-fusion-10.json
-	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 \
+	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 --fusion-frames 1 \
 		--json $(RESULTS)-offroad-11-14-single-frame-red.json
-	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter \
+	$(EVAL) --method bevrender,ipm $(MODEL) --no-filter --gray-weights $(LUMA) --fusion-frames 1 \
 		--json $(RESULTS)-offroad-11-14-single-frame-luma.json
 	$(VENV)/bin/bevrender evaluate --world $(LONG_WORLD) --quiet --method ipm,vio \
 		--json $(RESULTS)-ipm-offroad-15-long.json
@@ -121,8 +123,8 @@ eval-ortho: venv
 	$(VENV)/bin/bevrender orthophotos worlds --folder $(ORTHO_DIR) --role heldout --seeds 1,2,3 \
 		--frames 150 --out .cache/worlds
 	$(VENV)/bin/bevrender evaluate $(foreach w,$(ORTHO_WORLDS),--world $(w)) --quiet \
-		--method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 --search-m 100 \
-		--json $(RESULTS)-ortho-heldout-single-frame-red.json
+		--method bevrender,ipm $(MODEL) --no-filter --gray-weights 1,0,0 --fusion-frames 1 \
+		--search-m 100 --json $(RESULTS)-ortho-heldout-single-frame-red.json
 	$(VENV)/bin/bevrender evaluate $(foreach w,$(ORTHO_WORLDS),--world $(w)) --quiet \
 		--method bevrender,ipm $(MODEL) --no-filter --network-matching --search-m 100 \
 		--json $(RESULTS)-ortho-heldout-network-matching.json
