@@ -228,12 +228,16 @@ def test_installed_localizer_with_the_shipped_config_localizes(
     # frame_queue_size: every frame waits for the worker. The shipped network takes about
     # 160 ms a frame here and more on a loaded CI machine: with the newest-wins hand-over of
     # the shipped file most frames were dropped busy there, and the fused surface with them.
+    # With the world's DEM, as its benchmark runs: the network's fused fixes are cross-checked
+    # against an IPM render of the frame, which needs the terrain on this hilly world; on this
+    # 12 s drive they start after the first ~20 frames (fusion and the estimate's confirmation).
     peer, diag, code = _run(world, tmp_path, executable=exe, params_file=shipped,
                             env=installed_env(colcon_install),
-                            frame_queue_size=2 * len(world['frames']))
+                            frame_queue_size=2 * len(world['frames']),
+                            dem_path=str(world['path'] / 'dem.tif'))
     fixes = peer.received[OUT + 'pose_fix']
     assert int(diag['frames_processed']) == int(diag['frames_received']) == len(world['frames'])
-    assert len(fixes) > len(world['frames']) // 3
+    assert len(fixes) >= 3, str(diag)
     # Every frame without a fix is counted under a named reason (the supervisor's included).
     reasons = dict(item.split(': ') for item in diag['rejection_reasons'].split(', ') if item)
     assert all(reasons) and sum(map(int, reasons.values())) == int(diag['fixes_rejected'])

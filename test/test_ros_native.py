@@ -80,8 +80,11 @@ def _set(peer: Peer, name: str, value: Any) -> Any:
 def test_namespaced_node_with_the_shipped_params_file_localizes(world: dict[str, Any],
                                                                 tmp_path: Path) -> None:
     """``-r __ns:=/ugv --params-file config/localizer.yaml``: the file applies, topics move."""
+    # With the world's DEM, as its benchmark runs: the network's fused fixes are cross-checked
+    # against an IPM render of the frame, which needs the terrain on this hilly world.
     node = start_node(tmp_path, params_file=ROOT / 'config' / 'localizer.yaml',
-                      ros_args=('-r', '__ns:=/ugv'), **_paths(world))
+                      ros_args=('-r', '__ns:=/ugv'), dem_path=str(world['path'] / 'dem.tif'),
+                      **_paths(world))
     peer = Peer()
     try:
         peer.listen('/ugv/localizer/pose_fix', PoseStamped)
@@ -99,8 +102,9 @@ def test_namespaced_node_with_the_shipped_params_file_localizes(world: dict[str,
         code = stop_node(node)
     fixes = peer.received['/ugv/localizer/pose_fix']
     assert int(diag['frames_processed']) + int(diag['dropped_busy']) == len(world['frames'])
-    # Under load the worker skips frames (dropped_busy); of those it processes, most fix.
-    assert len(fixes) >= max(3, int(diag['frames_processed']) // 3), str(diag)
+    # Under load the worker skips frames (dropped_busy). On this 12 s drive the cross-checked
+    # fused fixes start after the first ~20 frames (fusion and the estimate's confirmation).
+    assert len(fixes) >= 3, str(diag)
     truth = world['truth']
     errors = [math.hypot(m.pose.position.x - truth.lookup(_stamp(m)).x,
                          m.pose.position.y - truth.lookup(_stamp(m)).y) for m in fixes]
