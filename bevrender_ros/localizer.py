@@ -318,22 +318,28 @@ class Localizer:
         if self._search_pool is not None:
             pending = self._search_pool.submit(matcher.prepare, prior, self._full_bev)
         ground = self._ground(prior, tilt)
-        check_bev = None
         try:
             bev, valid = _render(self.renderer, images, odom_pose, stamp_ns, ground)
-            if self.check_renderer is not None and matcher.config.cross_check_m > 0:
-                t_check = time.perf_counter()
-                check_bev = _render(self.check_renderer, images, odom_pose, stamp_ns, ground)
-                timings['check_render'] = 1e3 * (time.perf_counter() - t_check)
         finally:
             # Never leave the search running into the next frame, whatever the renderer did.
             prepared = pending.result() if pending is not None else None
         t1 = time.perf_counter()
         self._full_bev = bool(np.all(valid))
         gate_cov = None if (prior_cov is None or lost) else prior_cov[:2, :2]
+        check = self.check_renderer
+
+        def check_view() -> tuple[np.ndarray, np.ndarray]:
+            # Rendered only when the cross-check runs (the match passed the quality gates).
+            assert check is not None
+            t_check = time.perf_counter()
+            view = _render(check, images, odom_pose, stamp_ns, ground)
+            timings['check_render'] = 1e3 * (time.perf_counter() - t_check)
+            return view
+
         match = matcher.register(bev, valid, prior, self.geometry.map_resolution,
                                  prior_cov=gate_cov, prepared=prepared, fusion=self.fusion,
-                                 odom_pose=odom_pose, check_bev=check_bev)
+                                 odom_pose=odom_pose,
+                                 check_view=check_view if check is not None else None)
         t2 = time.perf_counter()
         if prepared is not None:
             timings['search_prep'] = 1e3 * prepared.elapsed_s

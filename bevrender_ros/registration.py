@@ -51,12 +51,13 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
   whether the second cue puts the vehicle where the first does, not where else the second
   cue's best place in the whole region lies (a second cue that is weaker over 200 m would
   otherwise veto right fixes: on a kidnapped start it vetoed the true place). The cue is the
-  same BEV, or (``check_bev``, ``cross_check_cue: ipm``) another renderer's BEV of the same
+  same BEV, or (``check_view``, ``cross_check_cue: ipm``) another renderer's BEV of the same
   frame, which also checks a fused surface's fix frame by frame.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import copy
 from dataclasses import dataclass, field, replace
 import math
@@ -263,7 +264,8 @@ class MapMatcher:
                  bev_res: float | None = None, prior_cov: np.ndarray | None = None,
                  prepared: PreparedSearch | None = None, fusion: SurfaceFusion | None = None,
                  odom_pose: SE2 | None = None,
-                 check_bev: tuple[np.ndarray, np.ndarray | None] | None = None) -> MatchResult:
+                 check_view: Callable[[], tuple[np.ndarray, np.ndarray | None]] | None = None
+                 ) -> MatchResult:
         """Match one BEV image around ``prior`` and return the fix with its quality.
 
         Args:
@@ -279,9 +281,10 @@ class MapMatcher:
                 earlier frames' (moved by the VIO motion) before the peak is analysed, so the
                 score, sharpness and covariance are the fused surface's.
             odom_pose: ``T_odom_base`` of this frame; required with ``fusion``.
-            check_bev: ``(bev, valid)`` of this frame from another renderer, of the same
-                geometry, for the cross-check (``cross_check_m``; with ``fusion`` too); None:
-                the cross-check matches ``bev`` itself, and only without ``fusion``.
+            check_view: returns ``(bev, valid)`` of this frame from another renderer, of the
+                same geometry, for the cross-check (``cross_check_m``; with ``fusion`` too);
+                called only when the cross-check runs (a fix that passed the quality gates).
+                None: the cross-check matches ``bev`` itself, and only without ``fusion``.
 
         Raises:
             ValueError: malformed inputs (shapes, non-finite prior) or a search region not
@@ -362,8 +365,8 @@ class MapMatcher:
         reasons += peak_reasons(best.score, peak.psr, peak.peak_ratio, cfg.score_threshold,
                                 cfg.min_sharpness, cfg.min_peak_ratio)
         check_m = math.nan
-        if cfg.cross_check_m > 0 and (fusion is None or check_bev is not None) and not reasons:
-            cue, cue_valid = check_bev if check_bev is not None else (bev, valid)
+        if cfg.cross_check_m > 0 and (fusion is None or check_view is not None) and not reasons:
+            cue, cue_valid = check_view() if check_view is not None else (bev, valid)
             check = self._cross_checker().register(cue, cue_valid, pose, bev_res)
             computed = math.isfinite(check.score)
             check_m = pose.distance_to(check.pose) if computed else math.inf

@@ -503,7 +503,7 @@ def test_the_cross_check_rejects_a_luma_peak_that_shadows_pulled_off():
 
 
 def test_a_second_renderers_bev_cross_checks_a_fused_fix():
-    """``check_bev``: the cross-check matches another renderer's BEV of the frame, and so
+    """``check_view``: the cross-check matches another renderer's BEV of the frame, and so
     also checks the fix of a fused surface; without it a fused fix is not cross-checked. The
     shadow scene above: the BEV matched is the shadowed one (4.6 m off on green), the second
     cue sees the ground where it is (accepted) or shadowed again (rejected)."""
@@ -526,11 +526,11 @@ def test_a_second_renderers_bev_cross_checks_a_fused_fix():
     assert math.isnan(unchecked.cross_check_m)
     # The second renderer puts the ground 4.6 m from the fused fix: rejected.
     vetoed = matcher.register(bev, valid, true, fusion=SurfaceFusion(5), odom_pose=odom,
-                              check_bev=right)
+                              check_view=lambda: right)
     assert vetoed.reasons == ('cross_check',) and vetoed.cross_check_m > 2.0
     # Where both see the same ground, the fused fix passes.
     agreed = matcher.register(*right, true, fusion=SurfaceFusion(5), odom_pose=odom,
-                              check_bev=right)
+                              check_view=lambda: right)
     assert agreed.accepted and agreed.cross_check_m < 0.5
 
 
