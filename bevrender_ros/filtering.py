@@ -140,6 +140,10 @@ class CorrectionFilter:
         """Whether the correction has been set (by :meth:`reset` or a first fix)."""
         return self._initialized
 
+    def gate(self, dof: int) -> float:
+        """The Mahalanobis gate (squared) for a ``dof``-dimensional fix (2 or 3)."""
+        return self._gate[dof]
+
     @property
     def correction(self) -> SE2:
         """The estimate of ``T_map_odom`` (identity before initialisation)."""

@@ -19,7 +19,12 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   when the window holds at least ``confirm_fixes`` independent fixes (as below) once it has
   passed: the first fix after a cleared window or a stretch without fixes waits for one that
   agrees with it (reason ``'unconfirmed'``), so a single confident wrong fix cannot move the
-  filter by itself.
+  filter by itself. A fix that would move the estimate further than its own covariance
+  allows (its innovation outside the filter's gate under that covariance alone) is confirmed
+  only by fixes offered since the last fused one: after a stretch without fixes the drift
+  model widens an old fused fix until it agrees with almost anything (validation long drive
+  143: one fused peak 8.7 m off, after 60 frames of vetoed fixes, moved the estimate from
+  3 to 8 m off, and IPM's single fix 12 m off put it 16 m off, beyond VIO alone).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
@@ -392,7 +397,8 @@ class FixSupervisor:
             self._window.clear()
             self.n_inconsistent += 1
             return self._reject(ev, 'inconsistent_sequence')
-        if len(self._independent()) < self.config.confirm_fixes:
+        if len(self._independent(evidence=self._confirming_evidence(fix, cov, odom_pose))
+               ) < self.config.confirm_fixes:
             return self._reject(ev, 'unconfirmed')  # stays in the window, to be confirmed
         # Gate with the honest covariance, update with the inflated one.
         inflation = self._inflation()
@@ -450,6 +456,21 @@ class FixSupervisor:
     def _drift_var(self, travel_from: float) -> float:
         fc = self.filter.config
         return fc.drift_xy_per_sqrt_m ** 2 * max(0.0, self._travel_m - travel_from)
+
+    def _confirming_evidence(self, fix: SE2, cov: np.ndarray, odom_pose: SE2
+                             ) -> list[_Evidence]:
+        """The window's fixes that may confirm ``fix`` (module docstring, "Sequence
+        consistency"): all of them, unless ``fix`` would move the estimate further than its
+        own covariance allows (its innovation outside the filter's gate under ``cov`` alone):
+        then only those offered since the last fused fix. An older fused fix agrees with
+        almost anything once the drift model has widened it over a stretch without fixes."""
+        if self._last_used_frame is None or not self.filter.initialized:
+            return list(self._window)
+        pred = self.filter.map_pose(odom_pose)
+        d = np.array([fix.x - pred.x, fix.y - pred.y])
+        if float(d @ np.linalg.solve(cov, d)) <= self.filter.gate(2):
+            return list(self._window)
+        return [e for e in self._window if e.frame > self._last_used_frame]
 
     def _window_consistent(self) -> bool:
         if len(self._window) < 2:

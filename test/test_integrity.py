@@ -95,6 +95,33 @@ def test_a_lone_fix_waits_for_an_independent_one_that_agrees_with_it():
         SupervisorConfig(confirm_fixes=1.5)
 
 
+def test_after_a_stretch_without_fixes_a_jump_needs_a_fresh_fix_to_confirm_it():
+    """An old fused fix, widened by the drift model over 60 m without fixes, agrees with a
+    fix 7 m off; it must not confirm it alone: a second, fresh fix must."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    _, fused, odom, truth = drive(sup, 30, lambda k, t: t)
+    assert sum(fused) >= 28
+    _, _, odom, truth = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
+    before = sup.filter.map_pose(odom)
+    _, fused, odom, truth = drive(sup, 1, lambda k, t: t @ SE2(7.0, 0.0, 0.0), odom=odom,
+                                  truth=truth)
+    assert fused == [False] and sup.last_rejection == 'unconfirmed'
+    assert sup.filter.map_pose(odom).distance_to(before @ SE2(1.0, 0.0, 0.0)) < 1e-6
+    # A second fix that says the same, offered since the last fused one, confirms it.
+    _, fused, *_ = drive(sup, 1, lambda k, t: t @ SE2(7.0, 0.0, 0.0), odom=odom, truth=truth)
+    assert fused == [True]
+
+
+def test_a_fix_within_its_own_covariance_of_the_estimate_is_confirmed_by_the_window():
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+    _, _, odom, truth = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
+    _, fused, *_ = drive(sup, 1, lambda k, t: t @ SE2(1.5, 0.0, 0.0), odom=odom, truth=truth)
+    assert fused == [True]
+
+
 def test_fixes_that_disagree_with_vio_motion_are_rejected_as_a_whole():
     sup = FixSupervisor(FilterConfig(), SupervisorConfig(confirm_fixes=1))
     sup.set_pose(SE2(), SE2(), np.diag([400.0, 400.0, 0.01]))  # a vague prior: no gate help
