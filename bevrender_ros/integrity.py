@@ -23,8 +23,8 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   allows (its innovation outside the filter's gate under that covariance alone) is confirmed
   only by fixes offered since the last fused one: after a stretch without fixes the drift
   model widens an old fused fix until it agrees with almost anything (validation long drive
-  143: one fused peak 8.7 m off, after 60 frames of vetoed fixes, moved the estimate from
-  3 to 8 m off, and IPM's single fix 12 m off put it 16 m off, beyond VIO alone).
+  143, the network: one fused peak 8.7 m off, after 60 frames of vetoed fixes, moved the
+  estimate from 3 to 8 m off; it drifted on to 18.6 m, beyond VIO alone's 13 m).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
