@@ -326,6 +326,12 @@ class FixSupervisor:
         return self._reason
 
     @property
+    def lost_by_silence(self) -> bool:
+        """Whether the state is lost for want of fixes (travel, uncertainty), not because
+        agreeing fixes contradicted the estimate."""
+        return self._state == 'lost' and self._lost_by_silence
+
+    @property
     def search_m(self) -> float | None:
         """The search side the localizer should use now: ``lost_search_m`` while lost, else
         None (the matcher's own)."""

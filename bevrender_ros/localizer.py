@@ -346,13 +346,16 @@ class Localizer:
         fix, fix_cov = None, None
         if self.use_filter:
             # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
-            # or lost, the cross-check too) is not fused but is evidence of where the vehicle
-            # is: a wrong initial pose is found by the luma peaks that the cross-check would
-            # veto. A vetoed fix that the prior's gates let through is no evidence against the
-            # estimate (the network's biased fused peaks near a right one declared it lost).
+            # or contradicted, the cross-check too) is not fused but is evidence of where the
+            # vehicle is: a wrong initial pose is found by the luma peaks that the cross-check
+            # would veto. A vetoed fix that the prior's gates let through is no evidence
+            # against the estimate (the network's biased fused peaks near a right one declared
+            # it lost), nor is one while the state is lost only for want of fixes (validation
+            # long drive 143, IPM: lost after 200 m without a fix 1.3 m off, it re-acquired a
+            # run of vetoed peaks 11-13 m off).
             sup = self.supervisor
-            finding = sup.state == 'lost' or (not sup.confirmed and any(
-                r in PRIOR_GATES for r in match.reasons))
+            finding = (sup.state == 'lost' and not sup.lost_by_silence) or (
+                not sup.confirmed and any(r in PRIOR_GATES for r in match.reasons))
             quality = bool(match.reasons) and passes_quality(
                 match.reasons, ('cross_check',) if finding else ())
             if match.accepted or quality:

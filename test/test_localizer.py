@@ -140,6 +140,30 @@ def test_a_second_renderer_vetoes_biased_fused_fixes_without_declaring_lost(
     assert runs[False][-1][2].filtered.distance_to(runs[False][-1][0]) > 1.5
 
 
+def test_vetoed_fixes_re_acquire_only_when_fixes_declared_the_state_lost(
+        small_map: GeoMap) -> None:
+    """While lost because agreeing fixes contradicted the estimate, fixes that fail only the
+    cross-check are evidence and re-acquire where they agree (a kidnapped start); while lost
+    only for want of fixes they are not: the estimate was never contradicted, and a run of
+    vetoed peaks 8 m off must not replace it."""
+    from bevrender_ros.filtering import FilterConfig
+    truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    config = MatcherConfig(search_m=120.0, fusion_frames=5, cross_check_m=1.5,
+                           gray_weights=(0.0, 1.0, 0.0))
+    runs = {}
+    for silence in (True, False):
+        check = MapCropRenderer(small_map)
+        biased = OffsetCropRenderer(small_map, check, SE2(8.0, 0.0, 0.0))
+        loc = Localizer(small_map, biased, config, FilterConfig(), check_renderer=check)
+        loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
+        loc.supervisor.declare_lost('test', silence=silence)
+        runs[silence] = list(_drive(loc, check, truth0, odom0, 40))
+    assert {r.state for _, _, r in runs[True]} == {'lost'}
+    assert max(r.filtered.distance_to(t) for t, _, r in runs[True]) < 0.5  # VIO is exact
+    assert runs[False][-1][2].state == 'localizing'
+    assert runs[False][-1][2].filtered.distance_to(runs[False][-1][0]) > 5.0
+
+
 def test_the_check_renderer_must_render_the_same_geometry(small_map: GeoMap) -> None:
     other = MapCropRenderer(small_map)
     other.geometry = BevGeometry(render_size=64, map_resolution=small_map.resolution)
