@@ -373,9 +373,9 @@ class FixSupervisor:
             cov: ``(2, 2)`` honest position covariance of the fix (m^2).
             odom_pose: ``T_odom_base`` at the fix.
             prior_ok: False when the matcher's prior gates (jump, Mahalanobis against the
-                prior; or the cross-check, while the estimate is unconfirmed or lost) rejected
-                it: it still counts as evidence that the estimate is wrong (towards lost) and
-                joins the window, but is not fused.
+                prior; or the cross-check, while the estimate is unconfirmed or lost by
+                disagreeing fixes) rejected it: it still counts as evidence that the estimate
+                is wrong (towards lost) and joins the window, but is not fused.
         """
         cov = np.asarray(cov, float)[:2, :2]
         yaw = self.filter.correction.yaw
