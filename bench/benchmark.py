@@ -167,6 +167,7 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
         world = spec.path or worlds_dir / spec.name
         info = ensure_world(spec, world)
         t0 = time.perf_counter()
+        started = provenance()  # of this world's evaluation (--resume adds worlds)
         seq = EvalSequence.from_world(world)
         if not use_dem:
             seq = replace(seq, dem_path=None)
@@ -174,7 +175,7 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
         runs = evaluate_sequence(seq, [renderer, 'vio'],
                                  max_frames=frames, progress=False, node_values=values)
         info['evaluate_s'] = round(time.perf_counter() - t0, 1)
-        info['provenance'] = provenance()  # of this world's evaluation (--resume adds worlds)
+        info['provenance'] = started
         info['methods'] = {m: r.summary() for m, r in runs.items()}
         record['worlds'][spec.name] = info
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -229,6 +229,7 @@ def evaluation_values(params: Path | None = None,
 def run(args: argparse.Namespace) -> int:
     """Execute ``bevrender evaluate``."""
     results: dict[str, dict[str, MethodRun]] = {}
+    started = provenance()  # the code that runs: the tree may change while it does
     try:
         node_values = node_values_for(args)
         if args.method is not None:
@@ -266,7 +267,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json and settings is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         record = {
-            'provenance': provenance(), 'search_m': settings.matcher.search_m,
+            'provenance': started, 'search_m': settings.matcher.search_m,
             'ncc': settings.matcher.method, 'matcher': _config_record(settings.matcher),
             'filter': None if settings.filter is None else _config_record(settings.filter),
             'supervisor': _config_record(settings.supervisor),
