@@ -114,6 +114,7 @@ def test_after_a_stretch_without_fixes_a_jump_needs_a_fresh_fix_to_confirm_it():
 
 
 def test_a_fix_within_its_own_covariance_of_the_estimate_is_confirmed_by_the_window():
+    """After the same stretch, a fix 1.5 m off (inside its own gate) needs no fresh one."""
     sup = FixSupervisor(FilterConfig(), SupervisorConfig())
     sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
     _, _, odom, truth = drive(sup, 30, lambda k, t: t)
