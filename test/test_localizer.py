@@ -112,25 +112,32 @@ class OffsetCropRenderer(MapCropRenderer):
         return super().render(images, odom_pose, stamp_ns)
 
 
+def _biased_run(geo_map: GeoMap, offset_m: float, checked: bool = True,
+                lost_by_silence: bool | None = None) -> list:
+    """40 frames of a render biased ``offset_m`` ahead, its fused fixes cross-checked (with
+    ``checked``) against an exact second renderer; ``lost_by_silence`` (True / False):
+    declared lost first, for want of fixes / by disagreeing fixes."""
+    from bevrender_ros.filtering import FilterConfig
+    truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    config = MatcherConfig(search_m=120.0, fusion_frames=5, cross_check_m=1.5,
+                           gray_weights=(0.0, 1.0, 0.0))
+    check = MapCropRenderer(geo_map)
+    biased = OffsetCropRenderer(geo_map, check, SE2(offset_m, 0.0, 0.0))
+    loc = Localizer(geo_map, biased, config, FilterConfig(),
+                    check_renderer=check if checked else None)
+    loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
+    if lost_by_silence is not None:
+        loc.supervisor.declare_lost('test', silence=lost_by_silence)
+    return list(_drive(loc, check, truth0, odom0, 40))
+
+
 def test_a_second_renderer_vetoes_biased_fused_fixes_without_declaring_lost(
         small_map: GeoMap) -> None:
     """``check_renderer``: fused fixes of a render biased 3 m are cross-checked against a
     second renderer's BEV of each frame and rejected; being near the estimate (they pass the
     prior's gates), they are no evidence that it is wrong: the state is never 'lost' and the
     filtered pose stays with VIO. Without the second renderer they are fused."""
-    from bevrender_ros.filtering import FilterConfig
-    truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
-    config = MatcherConfig(search_m=120.0, fusion_frames=5, cross_check_m=1.5,
-                           gray_weights=(0.0, 1.0, 0.0))
-    runs = {}
-    for checked in (True, False):
-        check = MapCropRenderer(small_map)
-        biased = OffsetCropRenderer(small_map, check, SE2(3.0, 0.0, 0.0))
-        loc = Localizer(small_map, biased, config, FilterConfig(),
-                        check_renderer=check if checked else None)
-        loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
-        results = list(_drive(loc, check, truth0, odom0, 40))
-        runs[checked] = results
+    runs = {checked: _biased_run(small_map, 3.0, checked) for checked in (True, False)}
     checked_run = runs[True]
     assert {r.state for _, _, r in checked_run} <= {'localizing', 'degraded'}
     assert all(r.fix is None for _, _, r in checked_run)
@@ -146,18 +153,8 @@ def test_vetoed_fixes_re_acquire_only_when_fixes_declared_the_state_lost(
     cross-check are evidence and re-acquire where they agree (a kidnapped start); while lost
     only for want of fixes they are not: the estimate was never contradicted, and a run of
     vetoed peaks 8 m off must not replace it."""
-    from bevrender_ros.filtering import FilterConfig
-    truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
-    config = MatcherConfig(search_m=120.0, fusion_frames=5, cross_check_m=1.5,
-                           gray_weights=(0.0, 1.0, 0.0))
-    runs = {}
-    for silence in (True, False):
-        check = MapCropRenderer(small_map)
-        biased = OffsetCropRenderer(small_map, check, SE2(8.0, 0.0, 0.0))
-        loc = Localizer(small_map, biased, config, FilterConfig(), check_renderer=check)
-        loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
-        loc.supervisor.declare_lost('test', silence=silence)
-        runs[silence] = list(_drive(loc, check, truth0, odom0, 40))
+    runs = {silence: _biased_run(small_map, 8.0, lost_by_silence=silence)
+            for silence in (True, False)}
     assert {r.state for _, _, r in runs[True]} == {'lost'}
     assert max(r.filtered.distance_to(t) for t, _, r in runs[True]) < 0.5  # VIO is exact
     assert runs[False][-1][2].state == 'localizing'
