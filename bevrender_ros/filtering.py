@@ -4,19 +4,26 @@ VIO gives ``T_odom_base`` (smooth, drifting); registration gives occasional fixe
 ``T_map_base`` with a covariance (noisy, sometimes wrong). The filter estimates the correction
 ``C = T_map_odom`` so that ``T_map_base = C @ T_odom_base`` (REP-105: map -> odom -> base_link).
 
-State ``c = (x, y, yaw)`` of ``C`` (m, m, rad; ROS yaw), covariance ``P`` (3, 3) in that order.
-The correction is modelled as a random walk driven by VIO drift:
+State ``c = (x, y, yaw, scale)``: ``C``'s translation and heading (m, m, rad; ROS yaw) and the
+factor ``lam`` that turns odometry distances into map distances (``1 / (1 + s)`` for a VIO whose
+displacements are ``1 + s`` too long), covariance ``P`` (4, 4) in that order. A vehicle at odom
+position ``p_o`` is at ``c_xy + lam R(yaw_c) p_o`` in ``map``; with ``scale_sigma`` 0 (the default)
+``lam`` stays 1 with zero variance and ``C`` is the rigid ``T_map_odom``. The correction is
+modelled as a random walk driven by VIO drift:
 
 * ``predict``: the drift of the VIO since the last call, ``eps`` in ``base_link`` (forward,
   left, yaw) with variances growing with distance travelled and with time, enters as
   ``C <- C @ (O eps O^-1)`` (the error happens at the vehicle, not at the odom origin), i.e.
   ``P += L Q L^T`` with ``L = [[R(yaw_c) R(yaw_o), -R(yaw_c) J p_o], [0, 0, 1]]``, ``J`` the 90 deg
   rotation, ``p_o`` the odom position. A yaw drift thus turns the correction about the vehicle's
-  current position and leaves the current map position's uncertainty unchanged.
-* ``update``: the fix measures ``h(c) = c_xy + R(yaw_c) p_o`` (and ``yaw_c + yaw_o`` when the fix
-  has a heading covariance): an EKF update with the Jacobian
-  ``H = [[1, 0, (J R(yaw_c) p_o)_x], [0, 1, (J R(yaw_c) p_o)_y], [0, 0, 1]]``: the correction's yaw
-  rotates the odom position, so position fixes far from the odom origin also observe the yaw.
+  current position and leaves the current map position's uncertainty unchanged; a scale drift
+  (``scale_per_sqrt_m``) likewise stretches the odometry about the current position
+  (``dc_xy = -R(yaw_c) p_o dlam``): it changes where future motion takes the vehicle, not where
+  it is.
+* ``update``: the fix measures ``h(c) = c_xy + lam R(yaw_c) p_o`` (and ``yaw_c + yaw_o`` when
+  the fix has a heading covariance): an EKF update with the Jacobian
+  ``H = [[I2, lam J R(yaw_c) p_o, R(yaw_c) p_o], [0, 0, 1, 0]]``: the correction's yaw rotates
+  and its scale stretches the odom position, so position fixes far apart observe both.
   Outliers: squared Mahalanobis distance of the innovation against a chi-square gate; accepted
   fixes are optionally down-weighted (Huber or Cauchy) by inflating their covariance. Joseph-form
   covariance update.
@@ -90,6 +97,14 @@ class FilterConfig:
     drift_yaw_per_sqrt_s: float = setting(
         0.0005, 'VIO heading random walk per second (rad / sqrt(s)).', min_value=0.0,
         max_value=1.0)
+    # Off by default; see bench/results/ for the closed loops with it on.
+    scale_sigma: float = setting(
+        0.0, "Standard deviation of the VIO's scale error when the filter starts (fraction of "
+        'the distance: 0.02 = 2 %); the filter then estimates the scale from fixes far apart. '
+        '0 takes odometry distances as exact.', min_value=0.0, max_value=0.5)
+    scale_per_sqrt_m: float = setting(
+        0.0, "Random walk of the VIO's scale error per metre travelled (1 / sqrt(m)); used "
+        'only with scale_sigma > 0.', min_value=0.0, max_value=0.1)
     init_sigma_yaw_rad: float = setting(
         0.1, 'Heading standard deviation assumed when the filter starts from a fix without '
         'heading covariance (rad).', min_value=0.001, max_value=3.2)
@@ -106,7 +121,7 @@ class FilterConfig:
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f'FilterConfig.{name}: expected a positive number, got {value!r}')
         for name in ('drift_xy_per_sqrt_m', 'drift_yaw_per_sqrt_m', 'drift_xy_per_sqrt_s',
-                     'drift_yaw_per_sqrt_s'):
+                     'drift_yaw_per_sqrt_s', 'scale_sigma', 'scale_per_sqrt_m'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value >= 0 and math.isfinite(value)):
                 raise ValueError(f'FilterConfig.{name}: expected a non-negative number, '
@@ -119,13 +134,15 @@ class FilterConfig:
 
 
 class CorrectionFilter:
-    """EKF of ``T_map_odom`` with outlier gating; see the module docstring for the model."""
+    """EKF of ``T_map_odom`` (and the VIO's scale) with outlier gating; see the module
+    docstring for the model."""
 
     def __init__(self, config: FilterConfig | None = None) -> None:
         self.config = config or FilterConfig()
         self._gate = {dof: chi2_quantile(self.config.gate_probability, dof) for dof in (2, 3)}
-        self._c = np.zeros(3)
-        self._p = np.eye(3)
+        self._c = np.array([0.0, 0.0, 0.0, 1.0])
+        self._p = np.eye(4)
+        self._p[3, 3] = self.config.scale_sigma ** 2
         self._initialized = False
         self._last_odom: SE2 | None = None
         #: Accepted / rejected fix counts since construction or the last reset.
@@ -146,16 +163,37 @@ class CorrectionFilter:
 
     @property
     def correction(self) -> SE2:
-        """The estimate of ``T_map_odom`` (identity before initialisation)."""
+        """The estimate of ``T_map_odom``'s translation and heading (identity before
+        initialisation); with a scale estimate, odom positions are scaled by :attr:`scale`
+        before it applies."""
         return SE2(float(self._c[0]), float(self._c[1]), float(self._c[2]))
 
     @property
+    def scale(self) -> float:
+        """The factor from odometry to map distances (1 without a scale estimate)."""
+        return float(self._c[3])
+
+    @property
+    def scale_sigma(self) -> float:
+        """Standard deviation of :attr:`scale` (0 without a scale estimate)."""
+        return math.sqrt(max(float(self._p[3, 3]), 0.0))
+
+    @property
     def covariance(self) -> np.ndarray:
-        """``(3, 3)`` covariance of the correction (x, y in m; yaw in rad); a copy."""
-        return self._p.copy()
+        """``(3, 3)`` covariance of :attr:`correction` (x, y in m; yaw in rad); a copy."""
+        return self._p[:3, :3].copy()
+
+    def implied_correction(self, fix: SE2, odom_pose: SE2) -> np.ndarray:
+        """``(2,)`` translation of the correction that puts ``odom_pose`` at ``fix``'s position
+        with the filter's heading and scale: ``fix_xy - lam R(yaw_c) odom_xy`` (m)."""
+        return (np.array([fix.x, fix.y])
+                - self._c[3] * _rot(self._c[2]) @ np.array([odom_pose.x, odom_pose.y]))
 
     def map_pose(self, odom_pose: SE2) -> SE2:
         """Return the filtered ``T_map_base`` for an odometry pose ``T_odom_base``."""
+        lam = float(self._c[3])
+        if lam != 1.0:
+            odom_pose = SE2(lam * odom_pose.x, lam * odom_pose.y, odom_pose.yaw)
         return self.correction @ odom_pose
 
     def pose_covariance(self, odom_pose: SE2) -> np.ndarray:
@@ -165,7 +203,9 @@ class CorrectionFilter:
 
     # --- initialisation ----------------------------------------------------------------------
     def reset(self, correction: SE2, covariance: np.ndarray) -> None:
-        """Set the correction ``T_map_odom`` and its ``(3, 3)`` covariance; clears the counts."""
+        """Set the correction's translation and heading and their ``(3, 3)`` covariance; the
+        scale estimate and its variance are kept (a property of the VIO, not of where the
+        vehicle is), uncorrelated with the new correction. Clears the counts."""
         cov = np.asarray(covariance, float)
         if cov.shape != (3, 3):
             raise ValueError(f'correction covariance must be a (3, 3) array, got shape '
@@ -173,8 +213,11 @@ class CorrectionFilter:
         if not np.all(np.isfinite(cov)) or not all(map(math.isfinite, correction.as_tuple())):
             raise ValueError(f'correction {correction.as_tuple()} or its covariance has '
                              f'non-finite values (diagonal {np.diag(cov).tolist()})')
-        self._c = np.array(correction.as_tuple(), float)
-        self._p = 0.5 * (cov + cov.T)
+        self._c[:3] = correction.as_tuple()
+        p = np.zeros((4, 4))
+        p[:3, :3] = 0.5 * (cov + cov.T)
+        p[3, 3] = self._p[3, 3]
+        self._p = p
         self._initialized = True
         self.n_accepted = 0
         self.n_rejected = 0
@@ -188,13 +231,27 @@ class CorrectionFilter:
             pose_cov: ``(2, 2)`` position or ``(3, 3)`` (x, y, yaw) covariance of ``map_pose``;
                 a 2x2 (or an unmeasured heading) gets ``init_sigma_yaw_rad`` for the heading.
             odom_pose: ``T_odom_base`` at the same time.
+
+        The scale estimate is kept; the new correction is correlated with it so that the pose
+        covariance at ``odom_pose`` is ``pose_cov`` exactly.
         """
         cov = self._pose_cov3(pose_cov)
-        c = map_pose @ odom_pose.inverse()
-        # c_xy = f_xy - R(c_yaw) p_o, c_yaw = f_yaw - o_yaw: Jacobian w.r.t. the pose (f).
-        g = np.eye(3)
-        g[:2, 2] = -_J @ _rot(c.yaw) @ np.array([odom_pose.x, odom_pose.y])
-        self.reset(c, g @ cov @ g.T)
+        yaw = wrap_angle(map_pose.yaw - odom_pose.yaw)
+        lam = float(self._c[3])
+        p_o = np.array([odom_pose.x, odom_pose.y])
+        # c_xy = f_xy - lam R(c_yaw) p_o, c_yaw = f_yaw - o_yaw: Jacobian w.r.t. (f, lam).
+        g = np.zeros((4, 4))
+        g[:3, :3] = np.eye(3)
+        g[:2, 2] = -lam * _J @ _rot(yaw) @ p_o
+        g[:2, 3] = -_rot(yaw) @ p_o
+        g[3, 3] = 1.0
+        joint = np.zeros((4, 4))
+        joint[:3, :3] = cov
+        joint[3, 3] = self._p[3, 3]
+        xy = np.array([map_pose.x, map_pose.y]) - lam * _rot(yaw) @ p_o
+        p = g @ joint @ g.T
+        self.reset(SE2(float(xy[0]), float(xy[1]), yaw), p[:3, :3])
+        self._p = 0.5 * (p + p.T)
         self._last_odom = odom_pose
 
     # --- filter steps ------------------------------------------------------------------------
@@ -218,14 +275,18 @@ class CorrectionFilter:
         var_xy = cfg.drift_xy_per_sqrt_m ** 2 * distance_m + cfg.drift_xy_per_sqrt_s ** 2 * dt
         var_yaw = (cfg.drift_yaw_per_sqrt_m ** 2 * distance_m
                    + cfg.drift_yaw_per_sqrt_s ** 2 * dt)
-        if var_xy == 0.0 and var_yaw == 0.0:
+        var_scale = (cfg.scale_per_sqrt_m ** 2 * distance_m if cfg.scale_sigma > 0.0 else 0.0)
+        if var_xy == 0.0 and var_yaw == 0.0 and var_scale == 0.0:
             return
         rc = _rot(self._c[2])
-        lmat = np.zeros((3, 3))
+        p_o = np.array([odom_pose.x, odom_pose.y])
+        lmat = np.zeros((4, 4))  # columns: forward, left, yaw and scale noise at the vehicle
         lmat[:2, :2] = rc @ _rot(odom_pose.yaw)
-        lmat[:2, 2] = -rc @ _J @ np.array([odom_pose.x, odom_pose.y])
+        lmat[:2, 2] = -self._c[3] * rc @ _J @ p_o
         lmat[2, 2] = 1.0
-        q = np.diag([var_xy, var_xy, var_yaw])
+        lmat[:2, 3] = -rc @ p_o
+        lmat[3, 3] = 1.0
+        q = np.diag([var_xy, var_xy, var_yaw, var_scale])
         self._p = self._p + lmat @ q @ lmat.T
 
     def update(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2,
@@ -274,7 +335,7 @@ class CorrectionFilter:
         k = np.linalg.solve(s, h @ self._p).T  # P H^T S^-1 (S, P symmetric)
         self._c = self._c + k @ innov
         self._c[2] = wrap_angle(self._c[2])
-        a = np.eye(3) - k @ h
+        a = np.eye(4) - k @ h
         p = a @ self._p @ a.T + k @ r @ k.T  # Joseph form: stays symmetric positive definite
         self._p = 0.5 * (p + p.T)
         self.n_accepted += 1
@@ -282,9 +343,12 @@ class CorrectionFilter:
 
     # --- helpers -----------------------------------------------------------------------------
     def _jacobian(self, odom_pose: SE2) -> np.ndarray:
-        """d(C @ O)/dc: (3, 3), rows (x, y, yaw) of the map pose, columns (x, y, yaw) of c."""
-        h = np.eye(3)
-        h[:2, 2] = _J @ _rot(self._c[2]) @ np.array([odom_pose.x, odom_pose.y])
+        """d(C @ O)/dc: (3, 4), rows (x, y, yaw) of the map pose, columns (x, y, yaw, scale)."""
+        rp = _rot(self._c[2]) @ np.array([odom_pose.x, odom_pose.y])
+        h = np.zeros((3, 4))
+        h[:3, :3] = np.eye(3)
+        h[:2, 2] = self._c[3] * _J @ rp
+        h[:2, 3] = rp
         return h
 
     def _robust_weight(self, d: float) -> float:

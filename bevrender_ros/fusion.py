@@ -50,6 +50,11 @@ class SurfaceFusion:
             raise ValueError(f'SurfaceFusion.frames: expected a number >= 1, got {frames!r}')
         self.frames = float(frames)
         self.decay = 1.0 - 1.0 / self.frames
+        #: Factor from odometry to map distances applied to the transport (the correction
+        #: filter's VIO scale estimate; 1 = the odometry's distances as they are). A VIO whose
+        #: distances are ``1 + s`` too long otherwise carries old evidence too far, and the
+        #: fused peak sits ahead of the truth by ``s`` times the evidence's mean age (m).
+        self.scale = 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -124,7 +129,7 @@ class SurfaceFusion:
         assert self._odom is not None and self._cell_to_map is not None
         back = (self._odom.inverse() @ odom_pose).inverse()
         c, s = np.cos(heading), np.sin(heading)
-        shift = np.array([c * back.x - s * back.y, s * back.x + c * back.y])
+        shift = self.scale * np.array([c * back.x - s * back.y, s * back.x + c * back.y])
         now = np.vstack([cell_to_map, [0.0, 0.0, 1.0]])
         before = np.vstack([self._cell_to_map, [0.0, 0.0, 1.0]])
         move = np.eye(3)

@@ -188,17 +188,10 @@ class SupervisorConfig:
 class _Evidence:
     """One quality fix in the consistency window."""
 
-    correction_xy: np.ndarray   # (2,) implied T_map_odom translation at the filter's yaw (m)
+    correction_xy: np.ndarray   # (2,) implied correction at the filter's yaw and scale (m)
     cov: np.ndarray             # (2, 2) honest fix covariance (m^2)
     travel_m: float             # odometer reading at the fix (m)
     frame: int                  # frame counter at the fix
-
-
-def implied_correction(fix: SE2, odom: SE2, yaw: float) -> np.ndarray:
-    """Translation of the ``T_map_odom`` that puts ``odom`` at ``fix``'s position, with the
-    correction's heading ``yaw`` (rad): ``fix_xy - R(yaw) odom_xy`` (m)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([fix.x - (c * odom.x - s * odom.y), fix.y - (s * odom.x + c * odom.y)])
 
 
 def window_consistency(points: np.ndarray, covs: np.ndarray, drift_var: np.ndarray
@@ -378,8 +371,8 @@ class FixSupervisor:
                 is wrong (towards lost) and joins the window, but is not fused.
         """
         cov = np.asarray(cov, float)[:2, :2]
-        yaw = self.filter.correction.yaw
-        ev = _Evidence(implied_correction(fix, odom_pose, yaw), cov, self._travel_m, self._frame)
+        ev = _Evidence(self.filter.implied_correction(fix, odom_pose), cov, self._travel_m,
+                       self._frame)
         self._window.append(ev)
         self._trim(self._window)
         if self._state == 'lost':
@@ -606,5 +599,5 @@ class FixSupervisor:
                 'estimate')
 
 
-__all__ = ['consistent_cluster', 'FixSupervisor', 'implied_correction', 'STATES',
+__all__ = ['consistent_cluster', 'FixSupervisor', 'STATES',
            'SupervisorConfig', 'window_consistency']

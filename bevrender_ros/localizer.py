@@ -231,7 +231,10 @@ class Localizer:
                 'reacquisitions': str(sup.n_reacquired),
                 **({'terrain_frames': str(self.terrain_frames),
                     'flat_ground_frames': str(self.flat_frames)}
-                   if self.terrain is not None else {})}
+                   if self.terrain is not None else {}),
+                **({'vio_scale': f'{self.filter.scale:.4f}',
+                    'vio_scale_sigma': f'{self.filter.scale_sigma:.4f}'}
+                   if self.use_filter and self.filter.config.scale_sigma > 0 else {})}
 
     def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
         """Initialise (or re-initialise) with ``T_map_base`` known at ``T_odom_base``.
@@ -336,6 +339,8 @@ class Localizer:
             timings['check_render'] = 1e3 * (time.perf_counter() - t_check)
             return view
 
+        if self.fusion is not None and self.use_filter:
+            self.fusion.scale = self.filter.scale  # carry old evidence by map distances
         match = matcher.register(bev, valid, prior, self.geometry.map_resolution,
                                  prior_cov=gate_cov, prepared=prepared, fusion=self.fusion,
                                  odom_pose=odom_pose,

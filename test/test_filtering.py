@@ -126,27 +126,34 @@ def test_unmeasured_heading_counts_as_position_only():
     assert c.pose_covariance(odom)[2, 2] == pytest.approx(0.1 ** 2)
 
 
-def test_jacobians_match_finite_differences():
-    f = CorrectionFilter()
+@pytest.mark.parametrize('scale_sigma', [0.0, 0.02])
+def test_jacobians_match_finite_differences(scale_sigma):
+    f = CorrectionFilter(FilterConfig(scale_sigma=scale_sigma))
     c = SE2(12.0, -7.0, 0.4)
     f.reset(c, np.eye(3))
+    f._c[3] = 1.0 + 0.5 * scale_sigma  # a scale estimate away from 1 (when there is one)
     odom = SE2(300.0, 150.0, -1.1)
     h = f._jacobian(odom)
-    num = np.zeros((3, 3))
+    num = np.zeros((3, 4))
     eps = 1e-6
-    for i in range(3):
-        d = np.zeros(3)
-        d[i] = eps
-        cp = SE2(*(np.array(c.as_tuple()) + d))
-        cm = SE2(*(np.array(c.as_tuple()) - d))
-        diff = np.array((cp @ odom).as_tuple()) - np.array((cm @ odom).as_tuple())
-        num[:, i] = diff / (2 * eps)
+    state = f._c.copy()
+    for i in range(4):
+        poses = []
+        for sign in (1.0, -1.0):
+            f._c = state.copy()
+            f._c[i] += sign * eps
+            poses.append(np.array(f.map_pose(odom).as_tuple()))
+        num[:, i] = (poses[0] - poses[1]) / (2 * eps)
+    f._c = state
     np.testing.assert_allclose(h, num, atol=1e-5)
+    c = f.map_pose(odom) @ odom.inverse()  # the rigid transform that puts odom there now
     # reset_from_pose propagates the pose covariance through the inverse of that map.
     pose_cov = np.diag([2.0, 3.0, 0.01])
     f.reset_from_pose(c @ odom, pose_cov, odom)
     np.testing.assert_allclose(f.pose_covariance(odom), pose_cov, atol=1e-9)
     assert f.map_pose(odom).as_tuple() == pytest.approx((c @ odom).as_tuple())
+    assert f.scale == pytest.approx(1.0 + 0.5 * scale_sigma)  # kept: it belongs to the VIO
+    assert f.scale_sigma == pytest.approx(scale_sigma)
 
 
 def test_yaw_drift_turns_the_correction_about_the_vehicle():
@@ -163,12 +170,64 @@ def test_yaw_drift_turns_the_correction_about_the_vehicle():
     np.testing.assert_allclose(after[:2, :2], before[:2, :2], atol=1e-9)
     assert after[2, 2] == pytest.approx(before[2, 2] + 0.01 ** 2 * 100.0)
     # Position drift grows with distance travelled.
-    g = CorrectionFilter()
+    g = CorrectionFilter(FilterConfig(scale_sigma=0.0))  # the scale state adds its own
     g.reset(SE2(), np.eye(3) * 1e-6)
     g.predict(SE2(0.0, 0.0, 0.0))
     g.predict(SE2(100.0, 0.0, 0.0))
     assert g.pose_covariance(SE2(100.0, 0.0, 0.0))[0, 0] == pytest.approx(
         1e-6 + FilterConfig().drift_xy_per_sqrt_m ** 2 * 100.0, rel=1e-3)
+
+
+def test_scale_drift_stretches_the_odometry_about_the_vehicle():
+    # Like heading drift: a scale random walk leaves the current position's uncertainty as it is.
+    f = CorrectionFilter(FilterConfig(drift_xy_per_sqrt_m=0.0, drift_xy_per_sqrt_s=0.0,
+                                      drift_yaw_per_sqrt_m=0.0, drift_yaw_per_sqrt_s=0.0,
+                                      scale_sigma=0.02, scale_per_sqrt_m=1e-3))
+    odom0 = SE2(800.0, 300.0, 0.3)
+    f.reset_from_pose(SE2(10.0, 20.0, 0.5), np.diag([1.0, 1.0, 1e-4]), odom0)
+    before = f.pose_covariance(odom0)
+    f.predict(odom0, distance_m=400.0)
+    np.testing.assert_allclose(f.pose_covariance(odom0), before, atol=1e-9)
+    assert f.scale_sigma ** 2 == pytest.approx(0.02 ** 2 + 1e-3 ** 2 * 400.0)
+    # ... but makes the motion ahead less certain, by the scale's share of its length.
+    ahead = odom0 @ SE2(100.0, 0.0, 0.0)
+    grown = f.pose_covariance(ahead)[:2, :2]
+    assert np.trace(grown) - np.trace(before[:2, :2]) == pytest.approx(
+        100.0 ** 2 * f.scale_sigma ** 2 + 100.0 ** 2 * 1e-4, rel=1e-6)
+
+
+def test_scale_estimate_bridges_a_gap_in_the_fixes():
+    """A VIO 1.5 % too long: fixes along 1.5 km teach the scale, so that across the 600 m that
+    follow without a fix the filtered pose stays far closer than the rigid correction's."""
+    rng = np.random.default_rng(3)
+    truth = [SE2(0.0, 0.0, 0.0)]
+    odom = [SE2(0.0, 0.0, 0.0)]
+    for k in range(1, 700):
+        step = SE2(3.0, 0.0, 0.02 * math.sin(k / 40.0))
+        truth.append(truth[-1] @ step)
+        odom.append(odom[-1] @ SE2(1.015 * step.x, 0.0, step.yaw))
+    errors = {}
+    for sigma in (0.0, 0.03):
+        # A position random walk the size of this VIO's (the default's 0.25 m / sqrt(m) would
+        # explain the scale error as a random walk and learn the scale slowly).
+        f = CorrectionFilter(FilterConfig(scale_sigma=sigma, scale_per_sqrt_m=2e-5,
+                                          drift_xy_per_sqrt_m=0.05))
+        f.reset_from_pose(truth[0], np.diag([1.0, 1.0, 1e-4]), odom[0])
+        err = []
+        for k, (t, o) in enumerate(zip(truth, odom)):
+            f.predict(o, dt=1.0)
+            if k < 500:  # fixes along the first 1.5 km, none for the last 600 m
+                fix = SE2(t.x + rng.normal(0, 1.0), t.y + rng.normal(0, 1.0), t.yaw)
+                f.update(fix, np.eye(2), o)
+            err.append(f.map_pose(o).distance_to(t))
+        errors[sigma] = np.array(err)
+        assert f.n_accepted >= 495
+        if sigma > 0:
+            assert f.scale == pytest.approx(1 / 1.015, abs=0.001)
+            assert f.scale_sigma < 0.002
+    assert errors[0.0][-1] > 7.0   # 1.5 % of 600 m
+    assert errors[0.03][-1] < 2.0
+    assert np.mean(errors[0.03][:500]) <= np.mean(errors[0.0][:500]) + 0.1
 
 
 def test_first_fix_initialises():

@@ -89,6 +89,27 @@ def test_transport_follows_the_vio_motion_exactly(turn):
     np.testing.assert_allclose(fused[inner, inner], surface[inner, inner], atol=0.02)
 
 
+def test_a_vio_scale_estimate_removes_the_fused_peaks_lead():
+    """A VIO 5 % too long carries old evidence too far ahead; with the scale the filter
+    estimated (1 / 1.05) the fused peak is back on the truth."""
+    leads = {}
+    for scale in (1.0, 1 / 1.05):
+        fusion = SurfaceFusion(20)
+        fusion.scale = scale
+        truth, odom = SE2(20.0, -10.0, 0.3), SE2(0.0, 0.0, 0.0)
+        for k in range(30):
+            if k:
+                step = SE2(2.0, 0.0, 0.0)
+                truth, odom = truth @ step, odom @ SE2(1.05 * step.x, 0.0, 0.0)
+            cells = grid(truth)
+            fused = fusion.fuse(blob(cells, (truth.x, truth.y)), cells, truth.yaw, odom)
+        peak = peak_in_map(fused, cells)
+        leads[scale] = float(np.dot(peak - [truth.x, truth.y],
+                                    [math.cos(truth.yaw), math.sin(truth.yaw)]))
+    assert leads[1.0] >= 2 * RES - 1e-6   # ahead: 5 % of the evidence's age, two cells
+    assert abs(leads[1 / 1.05]) <= RES
+
+
 def test_cells_without_a_placement_stay_empty_and_reset_forgets():
     fusion = SurfaceFusion(4)
     cells = grid(SE2(0, 0, 0))

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from bevrender_ros.filtering import FilterConfig
+from bevrender_ros.filtering import CorrectionFilter, FilterConfig
 from bevrender_ros.geometry import BevGeometry, SE2
-from bevrender_ros.integrity import (consistent_cluster, FixSupervisor, implied_correction,
+from bevrender_ros.integrity import (consistent_cluster, FixSupervisor,
                                      SupervisorConfig, window_consistency)
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap
@@ -41,7 +41,9 @@ def test_implied_correction_and_window_consistency():
     corr = SE2(5.0, -3.0, 0.2)
     odom = SE2(10.0, 4.0, 1.0)
     fix = corr @ odom
-    np.testing.assert_allclose(implied_correction(fix, odom, 0.2), [5.0, -3.0], atol=1e-12)
+    filt = CorrectionFilter()
+    filt.reset(SE2(0.0, 0.0, 0.2), np.eye(3))
+    np.testing.assert_allclose(filt.implied_correction(fix, odom), [5.0, -3.0], atol=1e-12)
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     covs = np.stack([np.eye(2)] * 3)
     chi2, dof, mean, mean_cov = window_consistency(pts, covs, np.zeros(3))
