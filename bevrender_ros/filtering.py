@@ -97,7 +97,8 @@ class FilterConfig:
     drift_yaw_per_sqrt_s: float = setting(
         0.0005, 'VIO heading random walk per second (rad / sqrt(s)).', min_value=0.0,
         max_value=1.0)
-    # Off by default; see bench/results/ for the closed loops with it on.
+    # Off by default: with 3 % and 1e-4 / sqrt(m) the validation closed loops were mixed
+    # (README "The VIO's scale").
     scale_sigma: float = setting(
         0.0, "Standard deviation of the VIO's scale error when the filter starts (fraction of "
         'the distance: 0.02 = 2 %); the filter then estimates the scale from fixes far apart. '

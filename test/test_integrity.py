@@ -226,7 +226,9 @@ def test_an_unconfirmed_estimate_is_lost_on_a_minority_that_agrees():
     sup, fix_of = _kidnapped(5, seed=4)
     states, *_ = drive(sup, 180, fix_of)
     assert 'lost' in states[65:]
-    confirmed = FixSupervisor(FilterConfig(), SupervisorConfig())
+    # Without the VIO scale state (filter.scale_sigma): 3 % of it over the 100 m after 30 m of
+    # fixes on a straight line widen the VIO bound past the wrong place, the majority inside.
+    confirmed = FixSupervisor(FilterConfig(scale_sigma=0.0), SupervisorConfig())
     confirmed.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
     states, _, odom, truth = drive(confirmed, 30, lambda k, t: t)
     assert confirmed.confirmed
