@@ -250,7 +250,8 @@ class CorrectionFilter:
         joint[:3, :3] = cov
         joint[3, 3] = self._p[3, 3]
         xy = np.array([map_pose.x, map_pose.y]) - lam * _rot(yaw) @ p_o
-        p = g @ joint @ g.T
+        with np.errstate(over='ignore', invalid='ignore'):  # reset refuses non-finite values
+            p = g @ joint @ g.T
         self.reset(SE2(float(xy[0]), float(xy[1]), yaw), p[:3, :3])
         self._p = 0.5 * (p + p.T)
         self._last_odom = odom_pose
