@@ -309,10 +309,13 @@ def wide_map() -> GeoMap:
                          'EPSG:32617')
 
 
-def test_kidnapped_start_recovers_within_60_s_and_reports_it(wide_map):
-    """Start 80 m off (along the heading, outside the 200 m search's reach), 3 Hz, 3 m/s."""
+@pytest.mark.parametrize('scale_sigma', [0.0, 0.03])
+def test_kidnapped_start_recovers_within_60_s_and_reports_it(wide_map, scale_sigma):
+    """Start 80 m off (along the heading, outside the 200 m search's reach), 3 Hz, 3 m/s;
+    without and with the VIO scale state."""
     renderer = NoisyCropRenderer(wide_map)
-    loc = Localizer(wide_map, renderer, MatcherConfig(search_m=200.0), FilterConfig(),
+    loc = Localizer(wide_map, renderer, MatcherConfig(search_m=200.0),
+                    FilterConfig(scale_sigma=scale_sigma, scale_per_sqrt_m=1e-4),
                     overlap_search=False)
     truth, odom = SE2(300.0, 400.0, 0.0), SE2()
     loc.set_pose(truth @ SE2(80.0, 0.0, 0.0), odom, np.diag([9.0, 9.0, 0.0025]))
@@ -332,4 +335,5 @@ def test_kidnapped_start_recovers_within_60_s_and_reports_it(wide_map):
     assert states[-1] == 'localizing', states
     assert result.filtered.distance_to(truth) < 3.0
     assert loc.diagnostics()['reacquisitions'] == '1'
+    assert ('vio_scale' in loc.diagnostics()) == (scale_sigma > 0)
     print(f'lost at frame {states.index("lost")}, localizing again at frame {len(states) - 1}')
