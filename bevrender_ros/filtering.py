@@ -277,7 +277,7 @@ class CorrectionFilter:
         var_xy = cfg.drift_xy_per_sqrt_m ** 2 * distance_m + cfg.drift_xy_per_sqrt_s ** 2 * dt
         var_yaw = (cfg.drift_yaw_per_sqrt_m ** 2 * distance_m
                    + cfg.drift_yaw_per_sqrt_s ** 2 * dt)
-        var_scale = (cfg.scale_per_sqrt_m ** 2 * distance_m if cfg.scale_sigma > 0.0 else 0.0)
+        var_scale = cfg.scale_per_sqrt_m ** 2 * distance_m if cfg.scale_sigma > 0.0 else 0.0
         if var_xy == 0.0 and var_yaw == 0.0 and var_scale == 0.0:
             return
         rc = _rot(self._c[2])
