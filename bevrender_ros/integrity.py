@@ -188,7 +188,8 @@ class SupervisorConfig:
 class _Evidence:
     """One quality fix in the consistency window."""
 
-    correction_xy: np.ndarray   # (2,) implied correction at the filter's yaw and scale (m)
+    fix: SE2                    # the fix, T_map_base
+    odom: SE2                   # T_odom_base at the fix
     cov: np.ndarray             # (2, 2) honest fix covariance (m^2)
     travel_m: float             # odometer reading at the fix (m)
     frame: int                  # frame counter at the fix
@@ -371,8 +372,7 @@ class FixSupervisor:
                 is wrong (towards lost) and joins the window, but is not fused.
         """
         cov = np.asarray(cov, float)[:2, :2]
-        ev = _Evidence(self.filter.implied_correction(fix, odom_pose), cov, self._travel_m,
-                       self._frame)
+        ev = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame)
         self._window.append(ev)
         self._trim(self._window)
         if self._state == 'lost':
@@ -456,6 +456,16 @@ class FixSupervisor:
         fc = self.filter.config
         return fc.drift_xy_per_sqrt_m ** 2 * max(0.0, self._travel_m - travel_from)
 
+    def _corrections(self, evidence: list[_Evidence]) -> np.ndarray:
+        """``(K, 2)`` translations of the corrections the fixes of ``evidence`` imply at the
+        filter's heading and scale now (m). Computed when tested, not when offered: a heading
+        or scale update between two fixes moves both implied corrections by the same amount
+        only when both are taken at the same heading and scale (a change of ``d lam`` shifts
+        one by ``d lam R p_o``, metres for an odom position ``p_o`` a kilometre out)."""
+        if not evidence:
+            return np.zeros((0, 2))
+        return np.array([self.filter.implied_correction(e.fix, e.odom) for e in evidence])
+
     def _confirming_evidence(self, fix: SE2, cov: np.ndarray, odom_pose: SE2
                              ) -> list[_Evidence]:
         """The window's fixes that may confirm ``fix`` (module docstring, "Sequence
@@ -477,7 +487,7 @@ class FixSupervisor:
         ind = self._independent()
         if len(ind) < 2:
             return True
-        pts = np.array([e.correction_xy for e in ind])
+        pts = self._corrections(ind)
         covs = np.array([e.cov for e in ind])
         drift = np.array([self._drift_var(e.travel_m) for e in ind])
         chi2, dof, _, _ = window_consistency(pts, covs, drift)
@@ -504,7 +514,7 @@ class FixSupervisor:
         cand = self._independent(spacing_m, evidence)  # newest first
         if len(cand) < count:
             return []
-        pts = np.array([e.correction_xy for e in cand])
+        pts = self._corrections(cand)
         covs = np.array([e.cov for e in cand])
         travel = np.array([e.travel_m for e in cand])
         members = consistent_cluster(pts, covs, travel, self.filter.config.drift_xy_per_sqrt_m,
@@ -529,8 +539,8 @@ class FixSupervisor:
         here = np.array([self.filter.correction.x, self.filter.correction.y])
         pose_cov = self.filter.pose_covariance(self._last_odom or SE2())[:2, :2]
         kept = []
-        for ev in evidence:
-            d = ev.correction_xy - here
+        for ev, correction in zip(evidence, self._corrections(evidence)):
+            d = correction - here
             if float(d @ np.linalg.solve(pose_cov + ev.cov, d)) <= limit:
                 kept.append(ev)
         return kept
@@ -542,17 +552,25 @@ class FixSupervisor:
         if not ind:
             self.last_rejection = 'reacquiring'
             return False
-        pts = np.array([e.correction_xy for e in ind])
+        pts = self._corrections(ind)
         covs = np.array([e.cov for e in ind])
         drift = np.array([self._drift_var(e.travel_m) for e in ind])
         _, _, mean, _ = window_consistency(pts, covs, drift)
-        # The new correction: the window's mean translation at the current heading; its
-        # covariance that of one fix (the fixes share the terrain's errors), heading kept.
-        p = self.filter.covariance
-        p[:2, :2] = covs[0] + drift[0] * np.eye(2)
-        p[:2, 2] = p[2, :2] = 0.0
-        yaw = self.filter.correction.yaw
-        self.filter.reset(SE2(float(mean[0]), float(mean[1]), yaw), p)
+        # The new correction: the window's mean translation at the current heading and scale.
+        # The vehicle's position gets the covariance of one fix (the fixes share the terrain's
+        # errors), its heading keeps its variance, uncorrelated with the position at the
+        # vehicle: set in the correction's own coordinates, the heading's variance would turn
+        # the vehicle about the odom origin, metres of position a kilometre out.
+        odom = self._last_odom or SE2()
+        filt = self.filter
+        now = filt.map_pose(odom)
+        pose_cov = np.zeros((3, 3))
+        pose_cov[:2, :2] = covs[0] + drift[0] * np.eye(2)
+        pose_cov[2, 2] = filt.pose_covariance(odom)[2, 2]
+        # The vehicle moves by the difference of the window's correction and the filter's.
+        shift = mean - np.array([filt.correction.x, filt.correction.y])
+        filt.reset_from_pose(SE2(now.x + float(shift[0]), now.y + float(shift[1]), now.yaw),
+                             pose_cov, odom)
         self._window.clear()
         self._used(1.0)
         self.confirmed = True  # as many agreeing fixes as confirmation needs

@@ -184,6 +184,53 @@ def test_disagreeing_fixes_lose_then_reacquire_the_truth():
     assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
 
 
+@pytest.mark.parametrize('odom_x', [0.0, 1000.0])
+def test_a_reacquired_pose_has_one_fixs_covariance_wherever_the_odom_origin_is(odom_x):
+    """Re-acquisition sets the vehicle's position covariance to one fix's and keeps the heading's
+    variance without turning it about the odom origin (it had: 52 m of position sigma for a
+    1 m fix, 1 km from the origin)."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    start = SE2(odom_x, 0.0, 0.0)
+    sup.set_pose(start @ SE2(80.0, 0.0, 0.0), start, np.diag([9.0, 9.0, 0.0025]))
+    rng = np.random.default_rng(2)
+    odom = truth = start
+    for _ in range(60):
+        odom, truth = odom @ SE2(1.0, 0.0, 0.0), truth @ SE2(1.0, 0.0, 0.0)
+        sup.predict(odom, 1.0 / 3.0)
+        yaw_var = sup.filter.pose_covariance(odom)[2, 2]
+        sup.offer(truth @ SE2(*rng.normal(0, 0.7, 2), 0.0), FIX_COV, odom)
+        if sup.n_reacquired:
+            break
+    assert sup.n_reacquired == 1 and sup.state == 'localizing'
+    cov = sup.filter.pose_covariance(odom)
+    np.testing.assert_allclose(cov[:2, :2], FIX_COV, atol=1e-6)
+    np.testing.assert_allclose(cov[:2, 2], 0.0, atol=1e-9)
+    assert cov[2, 2] == pytest.approx(yaw_var)
+    assert sup.filter.map_pose(odom).distance_to(truth) < 1.0
+
+
+def test_window_fixes_are_compared_at_the_filters_scale_now():
+    """A 5 % long VIO 2 km from the odom origin: as the filter learns the scale, fixes offered
+    before an update and after it imply corrections metres apart at the scales of their time
+    (15 of 60 windows were rejected so), the same one at today's."""
+    sup = FixSupervisor(FilterConfig(scale_sigma=0.03, scale_per_sqrt_m=1e-4),
+                        SupervisorConfig())
+    odom = truth = SE2(2000.0, 0.0, 0.0)
+    sup.set_pose(truth, odom, np.diag([0.25, 0.25, 1e-4]))
+    rng = np.random.default_rng(5)
+    fused = []
+    for k in range(600):
+        odom, truth = odom @ SE2(1.0, 0.0, 0.0), truth @ SE2(0.95, 0.0, 0.0)
+        sup.predict(odom, 1.0 / 3.0)
+        if k % 10:
+            sup.no_fix()
+            continue
+        fused.append(sup.offer(truth @ SE2(*rng.normal(0, 0.5, 2), 0.0), FIX_COV, odom))
+    assert sup.n_inconsistent == 0 and sum(fused) >= len(fused) - 1
+    assert sup.filter.scale == pytest.approx(0.95, abs=0.005)
+    assert sup.filter.map_pose(odom).distance_to(truth) < 0.5
+
+
 def _kidnapped(true_every: int, seed: int):
     """A supervisor started 80 m off, and a fix source: nothing for 62 frames (1 m each: the
     state degrades), then three frames of a wrong place 8 m from the (wrong) estimate, which
