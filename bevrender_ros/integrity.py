@@ -14,7 +14,9 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
 * **Sequence consistency.** Each fix that passed the per-frame gates implies a correction
   ``T_map_odom``; with a good VIO, the fixes of the last ``window_m`` metres imply the same one
   up to their covariance and the VIO drift between them. The window's chi-square spread about
-  its weighted mean is tested (probability ``consistency_probability``); a window that fails
+  its weighted mean is tested (probability ``consistency_probability``; each fix's implied
+  correction is taken at the filter's heading and scale at the time of the test, so that an
+  update of either between two fixes does not move them apart); a window that fails
   is rejected as a whole and cleared (reason ``'inconsistent_sequence'``). A fix is fused only
   when the window holds at least ``confirm_fixes`` independent fixes (as below) once it has
   passed: the first fix after a cleared window or a stretch without fixes waits for one that
