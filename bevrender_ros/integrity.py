@@ -22,11 +22,14 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   passed: the first fix after a cleared window or a stretch without fixes waits for one that
   agrees with it (reason ``'unconfirmed'``), so a single confident wrong fix cannot move the
   filter by itself. A fix that would move the estimate further than its own covariance
-  allows (its innovation outside the filter's gate under that covariance alone) is confirmed
-  only by fixes offered since the last fused one: after a stretch without fixes the drift
-  model widens an old fused fix until it agrees with almost anything (validation long drive
-  143, the network: one fused peak 8.7 m off, after 60 frames of vetoed fixes, moved the
-  estimate from 3 to 8 m off; it drifted on to 18.6 m, beyond VIO alone's 13 m).
+  allows (its innovation outside the filter's gate under that covariance alone; a *jump*) is
+  confirmed only by fixes offered since the last fused one, spread over ``confirm_span_m``:
+  after a stretch without fixes the drift model widens an old fused fix until it agrees with
+  almost anything (validation long drive 143, the network: one fused peak 8.7 m off, after
+  60 frames of vetoed fixes, moved the estimate from 3 to 8 m off; it drifted on to 18.6 m,
+  beyond VIO alone's 13 m), and two neighbouring frames see the same terrain and share its
+  error (validation long drive 142, IPM: after 88 m without a fix, two fixes 1 m apart, both
+  6.5 m off, moved the estimate from 0.3 to 6 m off; it stayed there for 55 m).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
@@ -117,6 +120,14 @@ class SupervisorConfig:
     confirm_fixes: int = setting(
         2, 'Independent, mutually consistent fixes the window must hold before its newest is '
         'fused (1: every fix that passes the tests alone).', min_value=1, max_value=100)
+    # Below lost_min_distance_m, so that fixes which agree on a true jump confirm it before
+    # they could declare the state lost; above the few metres over which a run of fixes stuck
+    # on one feature of the terrain agrees with itself.
+    confirm_span_m: float = setting(
+        10.0, 'Travel the fixes confirming a jump must span (m): a fix that would move the '
+        'estimate further than its own covariance allows is fused only when confirm_fixes '
+        'fixes offered since the last fused one, this far apart, agree with it.',
+        min_value=0.1, max_value=10_000.0)
     degraded_after_m: float = setting(
         60.0, 'Travel without a fused fix after which the state is degraded (m).',
         min_value=1.0, max_value=100_000.0)
@@ -398,8 +409,7 @@ class FixSupervisor:
             self._window.clear()
             self.n_inconsistent += 1
             return self._reject(ev, 'inconsistent_sequence')
-        if len(self._independent(evidence=self._confirming_evidence(fix, cov, odom_pose))
-               ) < self.config.confirm_fixes:
+        if not self._confirmed_by_window(fix, cov, odom_pose):
             return self._reject(ev, 'unconfirmed')  # stays in the window, to be confirmed
         # Gate with the honest covariance, update with the inflated one.
         inflation = self._inflation()
@@ -468,20 +478,21 @@ class FixSupervisor:
             return np.zeros((0, 2))
         return np.array([self.filter.implied_correction(e.fix, e.odom) for e in evidence])
 
-    def _confirming_evidence(self, fix: SE2, cov: np.ndarray, odom_pose: SE2
-                             ) -> list[_Evidence]:
-        """The window's fixes that may confirm ``fix`` (module docstring, "Sequence
-        consistency"): all of them, unless ``fix`` would move the estimate further than its
-        own covariance allows (its innovation outside the filter's gate under ``cov`` alone):
-        then only those offered since the last fused fix. An older fused fix agrees with
-        almost anything once the drift model has widened it over a stretch without fixes."""
-        if self._last_used_frame is None or not self.filter.initialized:
-            return list(self._window)
-        pred = self.filter.map_pose(odom_pose)
-        d = np.array([fix.x - pred.x, fix.y - pred.y])
-        if float(d @ np.linalg.solve(cov, d)) <= self.filter.gate(2):
-            return list(self._window)
-        return [e for e in self._window if e.frame > self._last_used_frame]
+    def _confirmed_by_window(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Whether the window holds ``confirm_fixes`` independent fixes that confirm ``fix``
+        (module docstring, "Sequence consistency"): any of them, unless ``fix`` would move the
+        estimate further than its own covariance allows (its innovation outside the filter's
+        gate under ``cov`` alone): then only those offered since the last fused fix, spread
+        over ``confirm_span_m``."""
+        cfg = self.config
+        evidence, spacing_m = list(self._window), 0.0
+        if self._last_used_frame is not None and self.filter.initialized:
+            pred = self.filter.map_pose(odom_pose)
+            d = np.array([fix.x - pred.x, fix.y - pred.y])
+            if float(d @ np.linalg.solve(cov, d)) > self.filter.gate(2):
+                evidence = [e for e in evidence if e.frame > self._last_used_frame]
+                spacing_m = cfg.confirm_span_m / max(1, cfg.confirm_fixes - 1)
+        return len(self._independent(spacing_m, evidence)) >= cfg.confirm_fixes
 
     def _window_consistent(self) -> bool:
         if len(self._window) < 2:

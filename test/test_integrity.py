@@ -97,9 +97,10 @@ def test_a_lone_fix_waits_for_an_independent_one_that_agrees_with_it():
         SupervisorConfig(confirm_fixes=1.5)
 
 
-def test_after_a_stretch_without_fixes_a_jump_needs_a_fresh_fix_to_confirm_it():
+def test_after_a_stretch_without_fixes_a_jump_needs_fresh_fixes_spread_out_to_confirm_it():
     """An old fused fix, widened by the drift model over 60 m without fixes, agrees with a
-    fix 7 m off; it must not confirm it alone: a second, fresh fix must."""
+    fix 7 m off; it must not confirm it alone, nor must the next frame's fix, which sees the
+    same terrain: fresh fixes spread over ``confirm_span_m`` must."""
     sup = FixSupervisor(FilterConfig(), SupervisorConfig())
     sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
     _, fused, odom, truth = drive(sup, 30, lambda k, t: t)
@@ -110,9 +111,32 @@ def test_after_a_stretch_without_fixes_a_jump_needs_a_fresh_fix_to_confirm_it():
                                   truth=truth)
     assert fused == [False] and sup.last_rejection == 'unconfirmed'
     assert sup.filter.map_pose(odom).distance_to(before @ SE2(1.0, 0.0, 0.0)) < 1e-6
-    # A second fix that says the same, offered since the last fused one, confirms it.
-    _, fused, *_ = drive(sup, 1, lambda k, t: t @ SE2(7.0, 0.0, 0.0), odom=odom, truth=truth)
-    assert fused == [True]
+    # The same offset frame after frame, 1 m apart: fused only once fresh fixes span 10 m
+    # (here the old fixes and the new ones disagree by the fifth and are cleared, so the
+    # span starts again from the sixth).
+    assert sup.config.confirm_span_m == 10.0
+    _, fused, odom, truth = drive(sup, 20, lambda k, t: t @ SE2(7.0, 0.0, 0.0), odom=odom,
+                                  truth=truth)
+    assert fused.index(True) >= 10 and sup.state == 'localizing'
+    assert sup.filter.map_pose(odom).distance_to(truth @ SE2(7.0, 0.0, 0.0)) < 1.0
+
+
+def test_neighbouring_fixes_stuck_on_one_feature_do_not_confirm_a_jump():
+    """Validation long drive 142 (IPM): after 88 m without a fix, two fixes 1 m apart, both
+    6.5 m off, moved the estimate from 0.3 to 6 m off; the run slid back towards the truth as
+    the vehicle moved on, as fixes stuck to one feature of the terrain do. None of such a run
+    may be fused; the true fixes after it are."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+    _, _, odom, truth = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
+    before = sup.filter.map_pose(odom)
+    _, fused, odom, truth = drive(sup, 10, lambda k, t: t @ SE2(7.0 - 0.25 * k, 0.0, 0.0),
+                                  odom=odom, truth=truth)
+    assert not any(fused)
+    assert sup.filter.map_pose(odom).distance_to(before @ SE2(10.0, 0.0, 0.0)) < 1e-6
+    _, fused, odom, truth = drive(sup, 30, lambda k, t: t, odom=odom, truth=truth)
+    assert any(fused) and sup.filter.map_pose(odom).distance_to(truth) < 0.5
 
 
 def test_a_fix_within_its_own_covariance_of_the_estimate_is_confirmed_by_the_window():
