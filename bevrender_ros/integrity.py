@@ -23,13 +23,17 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   agrees with it (reason ``'unconfirmed'``), so a single confident wrong fix cannot move the
   filter by itself. A fix that would move the estimate further than its own covariance
   allows (its innovation outside the filter's gate under that covariance alone; a *jump*) is
-  confirmed only by fixes offered since the last fused one, spread over ``confirm_span_m``:
+  confirmed only by fixes offered since the last fused one; one that would move it further
+  than that covariance plus the VIO drift over ``confirm_span_m`` allows, only by such fixes
+  spread over ``confirm_span_m``:
   after a stretch without fixes the drift model widens an old fused fix until it agrees with
   almost anything (validation long drive 143, the network: one fused peak 8.7 m off, after
   60 frames of vetoed fixes, moved the estimate from 3 to 8 m off; it drifted on to 18.6 m,
   beyond VIO alone's 13 m), and two neighbouring frames see the same terrain and share its
   error (validation long drive 142, IPM: after 88 m without a fix, two fixes 1 m apart, both
-  6.5 m off, moved the estimate from 0.3 to 6 m off; it stayed there for 55 m).
+  6.5 m off, moved the estimate from 0.3 to 6 m off; it stayed there for 55 m; validation
+  world 132, IPM: a span for every move outside the fix's covariance had kept eight right
+  fixes over 7 m, 0.7 m from the estimate, from being fused).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
@@ -125,8 +129,9 @@ class SupervisorConfig:
     # on one feature of the terrain agrees with itself.
     confirm_span_m: float = setting(
         10.0, 'Travel the fixes confirming a jump must span (m): a fix that would move the '
-        'estimate further than its own covariance allows is fused only when confirm_fixes '
-        'fixes offered since the last fused one, this far apart, agree with it.',
+        'estimate further than its own covariance and the VIO drift over this travel allow '
+        'is fused only when confirm_fixes fixes offered since the last fused one, this far '
+        'apart, agree with it.',
         min_value=0.1, max_value=10_000.0)
     degraded_after_m: float = setting(
         60.0, 'Travel without a fused fix after which the state is degraded (m).',
@@ -482,16 +487,22 @@ class FixSupervisor:
         """Whether the window holds ``confirm_fixes`` independent fixes that confirm ``fix``
         (module docstring, "Sequence consistency"): any of them, unless ``fix`` would move the
         estimate further than its own covariance allows (its innovation outside the filter's
-        gate under ``cov`` alone): then only those offered since the last fused fix, spread
-        over ``confirm_span_m``."""
+        gate under ``cov`` alone): then only those offered since the last fused fix, and, when
+        it is also outside the gate under ``cov`` plus the VIO drift over ``confirm_span_m``,
+        only those spread over ``confirm_span_m``."""
         cfg = self.config
         evidence, spacing_m = list(self._window), 0.0
         if self._last_used_frame is not None and self.filter.initialized:
             pred = self.filter.map_pose(odom_pose)
             d = np.array([fix.x - pred.x, fix.y - pred.y])
-            if float(d @ np.linalg.solve(cov, d)) > self.filter.gate(2):
+            gate = self.filter.gate(2)
+            if float(d @ np.linalg.solve(cov, d)) > gate:
                 evidence = [e for e in evidence if e.frame > self._last_used_frame]
-                spacing_m = cfg.confirm_span_m / max(1, cfg.confirm_fixes - 1)
+                # Beyond what the VIO may drift over the span too: a jump, to be confirmed
+                # by fixes of other terrain.
+                span_var = self.filter.config.drift_xy_per_sqrt_m ** 2 * cfg.confirm_span_m
+                if float(d @ np.linalg.solve(cov + span_var * np.eye(2), d)) > gate:
+                    spacing_m = cfg.confirm_span_m / max(1, cfg.confirm_fixes - 1)
         return len(self._independent(spacing_m, evidence)) >= cfg.confirm_fixes
 
     def _window_consistent(self) -> bool:

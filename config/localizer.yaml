@@ -149,7 +149,7 @@
       consistency_probability: 0.999
       # Independent, mutually consistent fixes the window must hold before its newest is fused (1: every fix that passes the tests alone).
       confirm_fixes: 2
-      # Travel the fixes confirming a jump must span (m): a fix that would move the estimate further than its own covariance allows is fused only when confirm_fixes fixes offered since the last fused one, this far apart, agree with it.
+      # Travel the fixes confirming a jump must span (m): a fix that would move the estimate further than its own covariance and the VIO drift over this travel allow is fused only when confirm_fixes fixes offered since the last fused one, this far apart, agree with it.
       confirm_span_m: 10.0
       # Travel without a fused fix after which the state is degraded (m).
       degraded_after_m: 60.0

@@ -131,12 +131,26 @@ def test_neighbouring_fixes_stuck_on_one_feature_do_not_confirm_a_jump():
     _, _, odom, truth = drive(sup, 30, lambda k, t: t)
     _, _, odom, truth = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
     before = sup.filter.map_pose(odom)
-    _, fused, odom, truth = drive(sup, 10, lambda k, t: t @ SE2(7.0 - 0.25 * k, 0.0, 0.0),
+    _, fused, odom, truth = drive(sup, 10, lambda k, t: t @ SE2(7.0 - 0.2 * k, 0.0, 0.0),
                                   odom=odom, truth=truth)
     assert not any(fused)
     assert sup.filter.map_pose(odom).distance_to(before @ SE2(10.0, 0.0, 0.0)) < 1e-6
     _, fused, odom, truth = drive(sup, 30, lambda k, t: t, odom=odom, truth=truth)
     assert any(fused) and sup.filter.map_pose(odom).distance_to(truth) < 0.5
+
+
+def test_a_jump_within_the_vio_drift_over_the_span_needs_no_span():
+    """Validation world 132 (IPM): right fixes 0.7 m from the estimate, outside their own
+    tight covariance, waited 7 m for a span and were lost to the cross-check. A move within
+    the fix's covariance plus the VIO drift over ``confirm_span_m`` (here 4.2 m: outside the
+    3.7 m gate of the fix's 1 m sigma, inside the 4.7 m of both) is confirmed by the next
+    fresh fix."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+    _, _, odom, truth = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
+    _, fused, *_ = drive(sup, 2, lambda k, t: t @ SE2(4.2, 0.0, 0.0), odom=odom, truth=truth)
+    assert fused == [False, True]
 
 
 def test_a_fix_within_its_own_covariance_of_the_estimate_is_confirmed_by_the_window():
