@@ -7,7 +7,7 @@ VIO gives ``T_odom_base`` (smooth, drifting); registration gives occasional fixe
 State ``c = (x, y, yaw, scale)``: ``C``'s translation and heading (m, m, rad; ROS yaw) and the
 factor ``lam`` that turns odometry distances into map distances (``1 / (1 + s)`` for a VIO whose
 displacements are ``1 + s`` too long), covariance ``P`` (4, 4) in that order. A vehicle at odom
-position ``p_o`` is at ``c_xy + lam R(yaw_c) p_o`` in ``map``; with ``scale_sigma`` 0 (the default)
+position ``p_o`` is at ``c_xy + lam R(yaw_c) p_o`` in ``map``; with ``scale_sigma`` 0 (the default is 3 %)
 ``lam`` stays 1 with zero variance and ``C`` is the rigid ``T_map_odom``. The correction is
 modelled as a random walk driven by VIO drift:
 
@@ -97,14 +97,15 @@ class FilterConfig:
     drift_yaw_per_sqrt_s: float = setting(
         0.0005, 'VIO heading random walk per second (rad / sqrt(s)).', min_value=0.0,
         max_value=1.0)
-    # Off by default: with 3 % and 1e-4 / sqrt(m) the validation closed loops were mixed
-    # (README "The VIO's scale").
+    # 3 % and 1e-4 / sqrt(m): better than without on the validation closed loops (long drives
+    # 141-143, offroad 131-136) once jumps needed confirming fixes spread out (README "The
+    # VIO's scale"); 0 switches the scale state off.
     scale_sigma: float = setting(
-        0.0, "Standard deviation of the VIO's scale error when the filter starts (fraction of "
+        0.03, "Standard deviation of the VIO's scale error when the filter starts (fraction of "
         'the distance: 0.02 = 2 %); the filter then estimates the scale from fixes far apart. '
         '0 takes odometry distances as exact.', min_value=0.0, max_value=0.5)
     scale_per_sqrt_m: float = setting(
-        0.0, "Random walk of the VIO's scale error per metre travelled (1 / sqrt(m)); used "
+        1e-4, "Random walk of the VIO's scale error per metre travelled (1 / sqrt(m)); used "
         'only with scale_sigma > 0.', min_value=0.0, max_value=0.1)
     init_sigma_yaw_rad: float = setting(
         0.1, 'Heading standard deviation assumed when the filter starts from a fix without '

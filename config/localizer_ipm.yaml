@@ -131,9 +131,9 @@
       # VIO heading random walk per second (rad / sqrt(s)).
       drift_yaw_per_sqrt_s: 0.0005
       # Standard deviation of the VIO's scale error when the filter starts (fraction of the distance: 0.02 = 2 %); the filter then estimates the scale from fixes far apart. 0 takes odometry distances as exact.
-      scale_sigma: 0.0
+      scale_sigma: 0.03
       # Random walk of the VIO's scale error per metre travelled (1 / sqrt(m)); used only with scale_sigma > 0.
-      scale_per_sqrt_m: 0.0
+      scale_per_sqrt_m: 0.0001
       # Heading standard deviation assumed when the filter starts from a fix without heading covariance (rad).
       init_sigma_yaw_rad: 0.1
     supervisor:
