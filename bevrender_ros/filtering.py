@@ -225,6 +225,15 @@ class CorrectionFilter:
         self.n_rejected = 0
         self.last_mahalanobis_sq = math.nan
 
+    def reset_scale(self) -> None:
+        """Forget the scale estimate: back to 1 with variance ``scale_sigma**2``, uncorrelated
+        with the correction (a new recording, e.g. time jumped back: the scale learnt on the
+        old one must not make the replay of the same data give other fixes)."""
+        self._c[3] = 1.0
+        self._p[3, :] = 0.0
+        self._p[:, 3] = 0.0
+        self._p[3, 3] = self.config.scale_sigma ** 2
+
     def reset_from_pose(self, map_pose: SE2, pose_cov: np.ndarray, odom_pose: SE2) -> None:
         """Initialise from a vehicle pose in ``map`` (e.g. rviz's initial pose) at ``odom_pose``.
 

@@ -260,8 +260,10 @@ class Localizer:
             self._search_pool.submit(self.matcher.prepare, map_pose)  # result not needed
 
     def reset(self) -> None:
-        """Forget the initial pose, the filter and the renderer's window (time jump)."""
+        """Forget the initial pose, the filter (its scale estimate too) and the renderer's
+        window (time jump)."""
         self._vio_correction = None
+        self.filter.reset_scale()
         self._forget_history()
 
     def _forget_history(self) -> None:

@@ -230,6 +230,22 @@ def test_scale_estimate_bridges_a_gap_in_the_fixes():
     assert np.mean(errors[0.03][:500]) <= np.mean(errors[0.0][:500]) + 0.1
 
 
+def test_reset_scale_forgets_the_learnt_scale_and_keeps_the_pose():
+    """A time jump (a replayed recording) forgets the scale learnt on the first pass, so the
+    second pass gives the same fixes; the correction itself is untouched."""
+    f = CorrectionFilter(FilterConfig(scale_sigma=0.03))
+    f.reset_from_pose(SE2(), np.diag([1.0, 1.0, 1e-4]), SE2())
+    for k in range(1, 300):
+        odom = SE2(3.0 * 1.02 * k, 0.0, 0.0)
+        f.predict(odom, dt=1.0)
+        f.update(SE2(3.0 * k, 0.0, 0.0), np.eye(2) * 0.25, odom)
+    assert f.scale == pytest.approx(1 / 1.02, abs=0.002)
+    correction = f.correction
+    f.reset_scale()
+    assert f.scale == 1.0 and f.scale_sigma == pytest.approx(0.03)
+    assert f.correction.distance_to(correction) == 0.0
+
+
 def test_first_fix_initialises():
     f = CorrectionFilter()
     assert not f.initialized
