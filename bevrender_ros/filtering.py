@@ -7,8 +7,8 @@ VIO gives ``T_odom_base`` (smooth, drifting); registration gives occasional fixe
 State ``c = (x, y, yaw, scale)``: ``C``'s translation and heading (m, m, rad; ROS yaw) and the
 factor ``lam`` that turns odometry distances into map distances (``1 / (1 + s)`` for a VIO whose
 displacements are ``1 + s`` too long), covariance ``P`` (4, 4) in that order. A vehicle at odom
-position ``p_o`` is at ``c_xy + lam R(yaw_c) p_o`` in ``map``; with ``scale_sigma`` 0 (the default is 3 %)
-``lam`` stays 1 with zero variance and ``C`` is the rigid ``T_map_odom``. The correction is
+position ``p_o`` is at ``c_xy + lam R(yaw_c) p_o`` in ``map``; with ``scale_sigma`` 0 (the default
+is 3 %) ``lam`` stays 1 with zero variance and ``C`` is the rigid ``T_map_odom``. The correction is
 modelled as a random walk driven by VIO drift:
 
 * ``predict``: the drift of the VIO since the last call, ``eps`` in ``base_link`` (forward,
