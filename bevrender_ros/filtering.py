@@ -97,9 +97,9 @@ class FilterConfig:
     drift_yaw_per_sqrt_s: float = setting(
         0.0005, 'VIO heading random walk per second (rad / sqrt(s)).', min_value=0.0,
         max_value=1.0)
-    # 3 % and 1e-4 / sqrt(m): better than without on the validation closed loops (long-142 and
-    # offroad 131-136 once jumps needed confirming fixes spread out; long-141 and -143 before)
-    # (README "The VIO's scale"); 0 switches the scale state off.
+    # 3 % and 1e-4 / sqrt(m): better than without on the validation closed loops (long drives
+    # 141-143, offroad 131-136; 142 and 131-136 rerun with the jump span, README "The VIO's
+    # scale"); 0 switches the scale state off.
     scale_sigma: float = setting(
         0.03, "Standard deviation of the VIO's scale error when the filter starts (fraction of "
         'the distance: 0.02 = 2 %); the filter then estimates the scale from fixes far apart. '
