@@ -188,8 +188,14 @@ class CorrectionFilter:
     def implied_correction(self, fix: SE2, odom_pose: SE2) -> np.ndarray:
         """``(2,)`` translation of the correction that puts ``odom_pose`` at ``fix``'s position
         with the filter's heading and scale: ``fix_xy - lam R(yaw_c) odom_xy`` (m)."""
-        return (np.array([fix.x, fix.y])
-                - self._c[3] * _rot(self._c[2]) @ np.array([odom_pose.x, odom_pose.y]))
+        return self.implied_corrections(np.array([[fix.x, fix.y]]),
+                                        np.array([[odom_pose.x, odom_pose.y]]))[0]
+
+    def implied_corrections(self, fix_xy: np.ndarray, odom_xy: np.ndarray) -> np.ndarray:
+        """:meth:`implied_correction` of ``K`` fixes at once: ``(K, 2)`` translations (m) for
+        ``(K, 2)`` fix positions in ``map`` and odom positions in ``odom`` (m)."""
+        return (np.asarray(fix_xy, float)
+                - self._c[3] * np.asarray(odom_xy, float) @ _rot(self._c[2]).T)
 
     def map_pose(self, odom_pose: SE2) -> SE2:
         """Return the filtered ``T_map_base`` for an odometry pose ``T_odom_base``."""

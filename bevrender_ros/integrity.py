@@ -481,7 +481,8 @@ class FixSupervisor:
         one by ``d lam R p_o``, metres for an odom position ``p_o`` a kilometre out)."""
         if not evidence:
             return np.zeros((0, 2))
-        return np.array([self.filter.implied_correction(e.fix, e.odom) for e in evidence])
+        return self.filter.implied_corrections(np.array([(e.fix.x, e.fix.y) for e in evidence]),
+                                               np.array([(e.odom.x, e.odom.y) for e in evidence]))
 
     def _confirmed_by_window(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
         """Whether the window holds ``confirm_fixes`` independent fixes that confirm ``fix``
