@@ -126,6 +126,24 @@ class MatcherConfig:
         "per-frame peaks, so not with fusion_frames > 1); 'ipm', a ground-plane projection "
         "of the same frame's images, which also checks the fixes of fused surfaces frame by "
         "frame (the network's).", choices=CROSS_CHECK_CUES, param='matcher.cross_check_cue')
+    # The network finds the place (robust to appearance over a 200 m search), but its smooth
+    # renders locate it to about a metre; the IPM cue's per-frame peak, searched around the
+    # fix, locates it to a fifth of that where it agrees (validation worlds 131 and 134,
+    # network fixes that passed the cross-check: median error 0.98 / 0.77 m, their IPM
+    # green-share peaks 0.23 / 0.21 m).
+    cross_check_refine: bool = setting(
+        False, "A fix that passes the cross-check takes the cross-check cue's peak as its "
+        'position, with that peak\'s own covariance (cross_check_cov_scale, '
+        'cross_check_min_sigma_m): the first cue finds the place, the second pins it.',
+        param='matcher.cross_check_refine')
+    cross_check_cov_scale: float = setting(
+        0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "
+        'before the cross_check_min_sigma_m floor (used with cross_check_refine).',
+        min_value=0.01, max_value=100.0, param='matcher.cross_check_cov_scale')
+    cross_check_min_sigma_m: float = setting(
+        0.1, "Floor of the standard deviation along each principal axis of the cross-check "
+        'peak\'s covariance (m; used with cross_check_refine).', min_value=0.01,
+        max_value=100.0, param='matcher.cross_check_min_sigma_m')
     # A smooth render against map content of its own bandwidth: fine texture the render cannot
     # show otherwise raises the NCC's window variance where it is and biases the peak towards
     # featureless ground.
@@ -200,6 +218,8 @@ class MatcherConfig:
         _check(self, 'cov_window_m', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
         _check(self, 'fused_cov_scale', lambda v: v > 0 and math.isfinite(v), 'a positive number')
+        for name in ('cross_check_cov_scale', 'cross_check_min_sigma_m'):
+            _check(self, name, lambda v: v > 0 and math.isfinite(v), 'a positive number')
         _check(self, 'min_valid_fraction', lambda v: 0 < v <= 1, 'a number in (0, 1]')
         _check(self, 'min_template_std', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')

@@ -52,7 +52,10 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
   cue's best place in the whole region lies (a second cue that is weaker over 200 m would
   otherwise veto right fixes: on a kidnapped start it vetoed the true place). The cue is the
   same BEV, or (``check_view``, ``cross_check_cue: ipm``) another renderer's BEV of the same
-  frame, which also checks a fused surface's fix frame by frame.
+  frame, which also checks a fused surface's fix frame by frame. With ``cross_check_refine``
+  a fix that passes takes the second cue's peak as its position, with that peak's covariance
+  (``cross_check_cov_scale``, ``cross_check_min_sigma_m``): the network's smooth renders find
+  the place, the IPM's sharper per-frame peak pins it.
 """
 
 from __future__ import annotations
@@ -198,9 +201,12 @@ class MapMatcher:
         :data:`CROSS_CHECK_RADIUS_M` wider than the BEV on every side."""
         if self._check is None:
             g = self.geometry
-            cfg = replace(self.config, gray_weights=self.config.cross_check_gray_weights,
-                          gray_chromaticity=True, cross_check_m=0.0, max_jump_m=math.inf,
-                          search_m=g.render_size * g.map_resolution + 2 * CROSS_CHECK_RADIUS_M)
+            c = self.config
+            cfg = replace(c, gray_weights=c.cross_check_gray_weights, gray_chromaticity=True,
+                          cross_check_m=0.0, cross_check_refine=False, max_jump_m=math.inf,
+                          search_m=g.render_size * g.map_resolution + 2 * CROSS_CHECK_RADIUS_M,
+                          cov_scale=c.cross_check_cov_scale,
+                          min_sigma_m=c.cross_check_min_sigma_m)
             self._check = MapMatcher(self.geo_map, cfg, self.geometry, self.decimation)
         return self._check
 
@@ -372,6 +378,9 @@ class MapMatcher:
             check_m = pose.distance_to(check.pose) if computed else math.inf
             reasons += cross_check_reasons(pose, check.pose if computed else None,
                                            cfg.cross_check_m)
+            if cfg.cross_check_refine and computed and check_m <= cfg.cross_check_m:
+                pose = SE2(check.pose.x, check.pose.y, pose.yaw)
+                cov = check.covariance
         reasons += prior_reasons(pose, prior, cov, prior_cov, cfg.max_jump_m,
                                  cfg.max_mahalanobis_sq)
         surf = best.surface if cfg.keep_surface else None

@@ -534,6 +534,34 @@ def test_a_second_renderers_bev_cross_checks_a_fused_fix():
     assert agreed.accepted and agreed.cross_check_m < 0.5
 
 
+def test_a_refined_fix_takes_the_second_cues_peak_and_covariance():
+    """``cross_check_refine``: the BEV matched is the ground 1.1 m to the side of the vehicle
+    (a smooth render's bias), the second renderer's BEV shows it where it is; the fix passes
+    the cross-check and takes the second cue's peak and that peak's own covariance (its scale
+    and floor). Off, the fix stays where the first cue put it; a vetoed fix is not moved."""
+    rgb = np.stack([texture(900, seed=s).astype(np.uint8) for s in (4, 6, 8)], -1)
+    aerial = GeoMap.create(rgb, RES, (589000.0, 4477000.0), 'EPSG:32617')
+    true = SE2(100.0, 100.0, 0.3)
+    beside = bev_at(aerial, true @ SE2(0.0, 1.1, 0.0))
+    right = bev_at(aerial, true)
+    config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0), cross_check_m=2.0,
+                           cross_check_min_sigma_m=0.07)
+    plain = MapMatcher(aerial, config).register(*beside, true, check_view=lambda: right)
+    assert plain.accepted and 0.9 < plain.pose.distance_to(true) < 1.3
+    refined = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
+        *beside, true, check_view=lambda: right)
+    assert refined.accepted and refined.pose.distance_to(true) < 0.15
+    assert refined.pose.yaw == plain.pose.yaw
+    sigmas = np.sqrt(np.linalg.eigvalsh(refined.covariance))
+    assert sigmas.min() == pytest.approx(0.07, rel=1e-3), sigmas  # the check's floor
+    assert np.all(sigmas < np.sqrt(np.linalg.eigvalsh(plain.covariance)))
+    # Beyond cross_check_m the fix is vetoed and keeps the first cue's position.
+    far = bev_at(aerial, true @ SE2(0.0, 3.0, 0.0))
+    vetoed = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
+        *far, true, check_view=lambda: right)
+    assert vetoed.reasons == ('cross_check',) and vetoed.pose.distance_to(true) > 2.5
+
+
 def test_cross_check_config():
     with pytest.raises(ValueError, match='cross_check_m'):
         MatcherConfig(cross_check_m=-1.0)
@@ -543,3 +571,6 @@ def test_cross_check_config():
         MatcherConfig(cross_check_gray_weights=(0.0, 0.0, 0.0))
     assert MatcherConfig(cross_check_gray_weights=[0, 2, 2]).cross_check_gray_weights == (
         0.0, 0.5, 0.5)
+    for name in ('cross_check_cov_scale', 'cross_check_min_sigma_m'):
+        with pytest.raises(ValueError, match=name):
+            MatcherConfig(**{name: 0.0})
