@@ -137,9 +137,12 @@ IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 1.5, 'matcher.cov_scale
                                 'matcher.min_sigma_m': 0.1}
 #: The network's fused fixes carry region-wise biases of 2-4 m: each is kept only where an
 #: IPM projection of the same frame, matched on the green share 30 m around it, puts the
-#: vehicle within 2 m (validation worlds 131-136, README "Cross-check").
+#: vehicle within 2 m (validation worlds 131-136, README "Cross-check"), and then takes that
+#: peak's position and covariance (validation 131-136 and long drives 141-143, README
+#: "Refinement").
 NETWORK_CROSS_CHECK: dict[str, Any] = {'matcher.cross_check_m': 2.0,
-                                       'matcher.cross_check_cue': 'ipm'}
+                                       'matcher.cross_check_cue': 'ipm',
+                                       'matcher.cross_check_refine': True}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:
