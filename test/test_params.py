@@ -68,6 +68,9 @@ def test_live_parameters_are_the_safe_ones_and_others_are_refused_while_running(
     ipm = settings_from_values({**REQUIRED, 'renderer': 'ipm'})  # each renderer's own check
     assert ipm.matcher.cross_check_m == 1.5 and settings.matcher.cross_check_m == 2.0
     assert (ipm.matcher.cross_check_cue, settings.matcher.cross_check_cue) == ('render', 'ipm')
+    # The network's fixes take their IPM check's peak; IPM's keep their own (README
+    # "Refinement").
+    assert (ipm.matcher.cross_check_refine, settings.matcher.cross_check_refine) == (False, True)
     assert apply_changes(ipm, {'matcher.cross_check_m': 0.0}).matcher.cross_check_m == 0.0
     with pytest.raises(ConfigError, match='parameter renderer is read-only'):
         apply_changes(settings, {'renderer': 'ipm'})
