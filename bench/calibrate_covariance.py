@@ -238,7 +238,8 @@ def replay(rec: dict[str, np.ndarray], filter_config: FilterConfig,
     Returns the per-frame filtered poses, covariances and states.
     """
     from bevrender_ros.gates import prior_reasons
-    from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
+    from bevrender_ros.integrity import FixSupervisor
+    from bevrender_ros.supervisor_config import SupervisorConfig
     from bevrender_ros.matcher_config import MatcherConfig
     matcher = MatcherConfig()
     kw = dict({'fusion_frames': rec['meta']['fusion_frames']}, **(supervisor_kw or {}))

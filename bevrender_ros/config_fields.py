@@ -3,9 +3,10 @@ description, range and node-parameter name.
 
 The config dataclasses (:class:`~bevrender_ros.matcher_config.MatcherConfig`,
 :class:`~bevrender_ros.filtering.FilterConfig`,
-:class:`~bevrender_ros.integrity.SupervisorConfig`) declare their fields with :func:`setting`;
-:func:`param_specs` turns those fields into the node's parameters (:mod:`bevrender_ros.params`),
-from which the node's declarations and descriptors, the shipped YAML files, the README table and
+:class:`~bevrender_ros.supervisor_config.SupervisorConfig`) declare their fields with
+:func:`setting`; :func:`param_specs` turns those fields into the node's parameters
+(:mod:`bevrender_ros.params`), from which the node's declarations and descriptors, the shipped
+YAML files, the README table and
 ``bevrender evaluate``'s flags are generated, and :func:`config_from_values` builds a config back
 from validated node values. ROS-free.
 

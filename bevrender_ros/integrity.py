@@ -83,123 +83,18 @@ replays one over recorded fixes. Poses: fixes ``T_map_base``, odometry ``T_odom_
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 import math
-from typing import Any
 
 import numpy as np
 
-from bevrender_ros.config_fields import from_known_keys, setting
+from bevrender_ros.consistency import consistent_cluster, window_consistency
 from bevrender_ros.filtering import chi2_quantile, CorrectionFilter, FilterConfig
 from bevrender_ros.geometry import SE2
+from bevrender_ros.supervisor_config import SupervisorConfig
 
 #: Localizer states, from best to worst.
 STATES = ('localizing', 'degraded', 'lost')
-
-
-@dataclass(frozen=True)
-class SupervisorConfig:
-    """Settings of :class:`FixSupervisor` (lengths in m; see the module docstring); each
-    field's text is its :func:`~bevrender_ros.config_fields.setting` description (node
-    parameters ``supervisor.*``)."""
-
-    fusion_frames: float = setting(
-        1.0, "Effective frames in each fused NCC surface (the matcher's; 1 = none).",
-        node=False)
-    correlation_m: float = setting(
-        20.0, 'Travel over which fixes of the same terrain count as one (m).', min_value=0.1,
-        max_value=10_000.0)
-    max_inflation: float = setting(
-        100.0, 'Cap of the covariance inflation factor for correlated fixes.', min_value=1.0,
-        max_value=1e6)
-    window_m: float = setting(
-        100.0, 'Travel covered by the sequence-consistency window (m).', min_value=1.0,
-        max_value=10_000.0)
-    window_fixes: int = setting(
-        400, 'Fixes kept in the sequence-consistency window at most.', min_value=2,
-        max_value=100_000)
-    consistency_probability: float = setting(
-        0.999, "Chi-square probability of the window's consistency test.", min_value=0.5,
-        max_value=0.999999)
-    confirm_fixes: int = setting(
-        2, 'Independent, mutually consistent fixes the window must hold before its newest is '
-        'fused (1: every fix that passes the tests alone).', min_value=1, max_value=100)
-    # Below lost_min_distance_m, so that fixes which agree on a true jump confirm it before
-    # they could declare the state lost; above the few metres over which a run of fixes stuck
-    # on one feature of the terrain agrees with itself.
-    confirm_span_m: float = setting(
-        10.0, 'Travel the fixes confirming a jump must span (m): a fix that would move the '
-        'estimate further than its own covariance and the VIO drift over this travel allow '
-        'is fused only when confirm_fixes fixes offered since the last fused one, this far '
-        'apart, agree with it.',
-        min_value=0.1, max_value=10_000.0)
-    degraded_after_m: float = setting(
-        60.0, 'Travel without a fused fix after which the state is degraded (m).',
-        min_value=1.0, max_value=100_000.0)
-    degraded_sigma_m: float = setting(
-        10.0, 'Filtered position standard deviation (largest axis) above which the state is '
-        'degraded (m).', min_value=0.1, max_value=10_000.0)
-    lost_after: int = setting(
-        6, "Consecutive quality fixes rejected by the filter's gate before the state is lost.",
-        min_value=1, max_value=10_000)
-    lost_min_distance_m: float = setting(
-        15.0, 'Travel those rejections must span (m).', min_value=0.1, max_value=10_000.0)
-    lost_sigma_m: float = setting(
-        40.0, 'Filtered position standard deviation above which the state is lost (m).',
-        min_value=0.1, max_value=100_000.0)
-    lost_after_m: float = setting(
-        200.0, 'Travel without a fused fix after which the state is lost (m): the estimate may '
-        'have left the search region, so the search widens.', min_value=1.0,
-        max_value=100_000.0)
-    lost_search_m: float = setting(
-        400.0, 'Side of the search region while lost (m).', min_value=10.0, max_value=5000.0)
-    reacquire_fixes: int = setting(
-        4, 'Mutually consistent fixes needed to re-acquire.', min_value=2, max_value=1000)
-    reacquire_min_distance_m: float = setting(
-        15.0, 'Travel the re-acquiring fixes must span (m).', min_value=0.1,
-        max_value=10_000.0)
-    # chi-square(2) 0.999999 = 27.6, i.e. 5.3 sigma: long-17 (IPM) re-acquired a place 167 m
-    # off, over 20 sigma, then followed it for 2 km.
-    vio_bound_probability: float = setting(
-        0.999999, "Chi-square probability of the VIO bound: once fixes have confirmed the "
-        "estimate, a fix whose position the filter's covariance (grown by the VIO drift model "
-        'since the last fused fix) puts outside it counts neither towards lost nor towards '
-        're-acquisition: VIO does not jump, a wrong match does.', min_value=0.5,
-        max_value=0.9999999999)
-    # Random wrong fixes also form small clusters by chance (a few of a hundred), a real place
-    # most of them.
-    min_agree_share: float = setting(
-        0.34, "Share of the candidate fixes (rejected ones for lost, the window's for "
-        're-acquisition) that the agreeing cluster must hold.', min_value=0.01,
-        max_value=1.0)
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                    value > 0 and math.isfinite(value)):
-                raise ValueError(f'SupervisorConfig.{f.name}: expected a positive number, '
-                                 f'got {value!r}')
-        if not self.min_agree_share <= 1.0:
-            raise ValueError('SupervisorConfig.min_agree_share: expected a number in (0, 1], '
-                             f'got {self.min_agree_share!r}')
-        for name in ('consistency_probability', 'vio_bound_probability'):
-            if not getattr(self, name) < 1.0:
-                raise ValueError(f'SupervisorConfig.{name}: expected a number in (0, 1), '
-                                 f'got {getattr(self, name)!r}')
-        for name in ('window_fixes', 'confirm_fixes', 'lost_after', 'reacquire_fixes'):
-            if not isinstance(getattr(self, name), int):
-                raise ValueError(f'SupervisorConfig.{name}: expected an integer, '
-                                 f'got {getattr(self, name)!r}')
-        if self.fusion_frames < 1 or self.max_inflation < 1:
-            raise ValueError('SupervisorConfig.fusion_frames and max_inflation must be >= 1')
-        if self.reacquire_fixes < 2:
-            raise ValueError('SupervisorConfig.reacquire_fixes: expected at least 2')
-
-    @staticmethod
-    def from_dict(values: dict[str, Any]) -> SupervisorConfig:
-        """Build from a plain dict; unknown keys raise ``ValueError``."""
-        return from_known_keys(SupervisorConfig, values, 'supervisor')
 
 
 @dataclass(frozen=True)
@@ -211,72 +106,6 @@ class _Evidence:
     cov: np.ndarray             # (2, 2) honest fix covariance (m^2)
     travel_m: float             # odometer reading at the fix (m)
     frame: int                  # frame counter at the fix
-
-
-def window_consistency(points: np.ndarray, covs: np.ndarray, drift_var: np.ndarray
-                       ) -> tuple[float, int, np.ndarray, np.ndarray]:
-    """Chi-square spread of implied corrections about their weighted mean.
-
-    Args:
-        points: ``(K, 2)`` implied correction translations (m).
-        covs: ``(K, 2, 2)`` their covariances (m^2).
-        drift_var: ``(K,)`` isotropic VIO drift variance between each fix and the newest (m^2),
-            added to its covariance.
-
-    Returns:
-        ``(chi2, dof, mean, mean_cov)``: the statistic (``sum (p - m)^T C^-1 (p - m)``),
-        its degrees of freedom ``2 (K - 1)``, the information-weighted mean ``(2,)`` and its
-        covariance ``(2, 2)``.
-    """
-    points = np.asarray(points, float)
-    c = np.asarray(covs, float) + np.asarray(drift_var, float)[:, None, None] * np.eye(2)
-    info = np.linalg.inv(c)
-    mean_cov = np.linalg.inv(info.sum(axis=0))
-    mean = mean_cov @ np.einsum('kij,kj->i', info, points)
-    d = points - mean
-    chi2 = float(np.einsum('ki,kij,kj->', d, info, d))
-    return chi2, 2 * (len(points) - 1), mean, mean_cov
-
-
-def consistent_cluster(points: np.ndarray, covs: np.ndarray, travel_m: np.ndarray,
-                       drift_per_sqrt_m: float, probability: float) -> list[int]:
-    """Indices (ascending) of the largest set of implied corrections that agree with each other.
-
-    Args:
-        points: ``(K, 2)`` implied correction translations (m).
-        covs: ``(K, 2, 2)`` their covariances (m^2).
-        travel_m: ``(K,)`` odometer readings of the fixes (m); the VIO drift between two fixes
-            (``drift_per_sqrt_m^2`` times the distance between them) widens their agreement.
-        probability: chi-square probability of the pairwise and joint tests.
-
-    Greedy: every fix seeds the set of fixes within the pairwise 2-DoF gate of it; the largest
-    set is then thinned, worst first, until its joint spread passes
-    :func:`window_consistency`'s test.
-    """
-    points = np.asarray(points, float)
-    covs = np.asarray(covs, float)
-    travel_m = np.asarray(travel_m, float)
-    k = len(points)
-    if k == 0:
-        return []
-    d = points[:, None, :] - points[None, :, :]
-    gap = np.abs(travel_m[:, None] - travel_m[None, :])
-    drift = (drift_per_sqrt_m ** 2 * gap)[..., None, None] * np.eye(2)
-    pair = covs[:, None] + covs[None, :] + drift
-    m2 = np.einsum('ijk,ijk->ij', d, np.linalg.solve(pair, d[..., None])[..., 0])
-    near = m2 <= chi2_quantile(probability, 2)
-    members = list(np.flatnonzero(near[int(np.argmax(near.sum(axis=1)))]))
-    while len(members) > 1:
-        sub = np.array(members)
-        drift = drift_per_sqrt_m ** 2 * (travel_m[sub].max() - travel_m[sub])
-        chi2, dof, mean, _ = window_consistency(points[sub], covs[sub], drift)
-        if chi2 <= chi2_quantile(probability, dof):
-            break
-        r = points[sub] - mean
-        c = covs[sub] + drift[:, None, None] * np.eye(2)
-        worst = int(np.argmax(np.einsum('ki,ki->k', r, np.linalg.solve(c, r[..., None])[..., 0])))
-        members.pop(worst)
-    return [int(m) for m in members]
 
 
 class FixSupervisor:
@@ -642,5 +471,4 @@ class FixSupervisor:
                 'estimate')
 
 
-__all__ = ['consistent_cluster', 'FixSupervisor', 'STATES',
-           'SupervisorConfig', 'window_consistency']
+__all__ = ['FixSupervisor', 'STATES']

@@ -30,10 +30,11 @@ from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.gates import passes_quality, PRIOR_GATES
 from bevrender_ros.geometry import BevGeometry, SE2, Tilt
 from bevrender_ros.images import decode_any
-from bevrender_ros.integrity import FixSupervisor, SupervisorConfig
+from bevrender_ros.integrity import FixSupervisor
 from bevrender_ros.maps import GeoMap
 from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.registration import MapMatcher, MatchResult, PreparedSearch
+from bevrender_ros.supervisor_config import SupervisorConfig
 from bevrender_ros.terrain import ElevationModel, TerrainGround
 
 

@@ -9,11 +9,12 @@ import pytest
 
 from bevrender_ros.filtering import CorrectionFilter, FilterConfig
 from bevrender_ros.geometry import BevGeometry, SE2
-from bevrender_ros.integrity import (consistent_cluster, FixSupervisor,
-                                     SupervisorConfig, window_consistency)
+from bevrender_ros.consistency import consistent_cluster, window_consistency
+from bevrender_ros.integrity import FixSupervisor
 from bevrender_ros.localizer import Localizer
 from bevrender_ros.maps import crop_heading_up, GeoMap
 from bevrender_ros.matcher_config import MatcherConfig
+from bevrender_ros.supervisor_config import SupervisorConfig
 from test.conftest import textured_image
 
 FIX_COV = np.diag([1.0, 1.0])

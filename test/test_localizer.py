@@ -83,7 +83,7 @@ def test_update_matcher_switches_gates_and_fusion_but_not_the_map_copy(small_map
 def test_every_frame_without_a_fix_says_why(small_map: GeoMap) -> None:
     """The supervisor's reasons reach the frame result (the node counts them by name)."""
     from bevrender_ros.filtering import FilterConfig
-    from bevrender_ros.integrity import SupervisorConfig
+    from bevrender_ros.supervisor_config import SupervisorConfig
     renderer = MapCropRenderer(small_map)
     loc = Localizer(small_map, renderer, MatcherConfig(search_m=120.0), FilterConfig(),
                     supervisor_config=SupervisorConfig(confirm_fixes=2, fusion_frames=1.0))

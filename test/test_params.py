@@ -122,7 +122,7 @@ def test_config_dataclasses_are_the_parameters_source() -> None:
     from dataclasses import fields, replace
 
     from bevrender_ros.filtering import FilterConfig
-    from bevrender_ros.integrity import SupervisorConfig
+    from bevrender_ros.supervisor_config import SupervisorConfig
     from bevrender_ros.matcher_config import MatcherConfig
     from bevrender_ros.params import IPM_MATCHING
     settings = settings_from_values({**REQUIRED, 'renderer': 'ipm'})

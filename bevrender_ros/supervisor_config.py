@@ -1,0 +1,124 @@
+"""Settings of the integrity supervisor (:class:`bevrender_ros.integrity.FixSupervisor`).
+
+Each field describes itself (:func:`bevrender_ros.config_fields.setting`): the node parameter
+``supervisor.<field>``, its description, range and default; ``config/localizer*.yaml`` and the
+README's parameter table are generated from them. What the settings do: the module docstring of
+:mod:`bevrender_ros.integrity`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+import math
+from typing import Any
+
+from bevrender_ros.config_fields import from_known_keys, setting
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Settings of :class:`~bevrender_ros.integrity.FixSupervisor` (lengths in m; what they do:
+    the docstring of :mod:`bevrender_ros.integrity`); each
+    field's text is its :func:`~bevrender_ros.config_fields.setting` description (node
+    parameters ``supervisor.*``)."""
+
+    fusion_frames: float = setting(
+        1.0, "Effective frames in each fused NCC surface (the matcher's; 1 = none).",
+        node=False)
+    correlation_m: float = setting(
+        20.0, 'Travel over which fixes of the same terrain count as one (m).', min_value=0.1,
+        max_value=10_000.0)
+    max_inflation: float = setting(
+        100.0, 'Cap of the covariance inflation factor for correlated fixes.', min_value=1.0,
+        max_value=1e6)
+    window_m: float = setting(
+        100.0, 'Travel covered by the sequence-consistency window (m).', min_value=1.0,
+        max_value=10_000.0)
+    window_fixes: int = setting(
+        400, 'Fixes kept in the sequence-consistency window at most.', min_value=2,
+        max_value=100_000)
+    consistency_probability: float = setting(
+        0.999, "Chi-square probability of the window's consistency test.", min_value=0.5,
+        max_value=0.999999)
+    confirm_fixes: int = setting(
+        2, 'Independent, mutually consistent fixes the window must hold before its newest is '
+        'fused (1: every fix that passes the tests alone).', min_value=1, max_value=100)
+    # Below lost_min_distance_m, so that fixes which agree on a true jump confirm it before
+    # they could declare the state lost; above the few metres over which a run of fixes stuck
+    # on one feature of the terrain agrees with itself.
+    confirm_span_m: float = setting(
+        10.0, 'Travel the fixes confirming a jump must span (m): a fix that would move the '
+        'estimate further than its own covariance and the VIO drift over this travel allow '
+        'is fused only when confirm_fixes fixes offered since the last fused one, this far '
+        'apart, agree with it.',
+        min_value=0.1, max_value=10_000.0)
+    degraded_after_m: float = setting(
+        60.0, 'Travel without a fused fix after which the state is degraded (m).',
+        min_value=1.0, max_value=100_000.0)
+    degraded_sigma_m: float = setting(
+        10.0, 'Filtered position standard deviation (largest axis) above which the state is '
+        'degraded (m).', min_value=0.1, max_value=10_000.0)
+    lost_after: int = setting(
+        6, "Consecutive quality fixes rejected by the filter's gate before the state is lost.",
+        min_value=1, max_value=10_000)
+    lost_min_distance_m: float = setting(
+        15.0, 'Travel those rejections must span (m).', min_value=0.1, max_value=10_000.0)
+    lost_sigma_m: float = setting(
+        40.0, 'Filtered position standard deviation above which the state is lost (m).',
+        min_value=0.1, max_value=100_000.0)
+    lost_after_m: float = setting(
+        200.0, 'Travel without a fused fix after which the state is lost (m): the estimate may '
+        'have left the search region, so the search widens.', min_value=1.0,
+        max_value=100_000.0)
+    lost_search_m: float = setting(
+        400.0, 'Side of the search region while lost (m).', min_value=10.0, max_value=5000.0)
+    reacquire_fixes: int = setting(
+        4, 'Mutually consistent fixes needed to re-acquire.', min_value=2, max_value=1000)
+    reacquire_min_distance_m: float = setting(
+        15.0, 'Travel the re-acquiring fixes must span (m).', min_value=0.1,
+        max_value=10_000.0)
+    # chi-square(2) 0.999999 = 27.6, i.e. 5.3 sigma: long-17 (IPM) re-acquired a place 167 m
+    # off, over 20 sigma, then followed it for 2 km.
+    vio_bound_probability: float = setting(
+        0.999999, "Chi-square probability of the VIO bound: once fixes have confirmed the "
+        "estimate, a fix whose position the filter's covariance (grown by the VIO drift model "
+        'since the last fused fix) puts outside it counts neither towards lost nor towards '
+        're-acquisition: VIO does not jump, a wrong match does.', min_value=0.5,
+        max_value=0.9999999999)
+    # Random wrong fixes also form small clusters by chance (a few of a hundred), a real place
+    # most of them.
+    min_agree_share: float = setting(
+        0.34, "Share of the candidate fixes (rejected ones for lost, the window's for "
+        're-acquisition) that the agreeing cluster must hold.', min_value=0.01,
+        max_value=1.0)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                    value > 0 and math.isfinite(value)):
+                raise ValueError(f'SupervisorConfig.{f.name}: expected a positive number, '
+                                 f'got {value!r}')
+        if not self.min_agree_share <= 1.0:
+            raise ValueError('SupervisorConfig.min_agree_share: expected a number in (0, 1], '
+                             f'got {self.min_agree_share!r}')
+        for name in ('consistency_probability', 'vio_bound_probability'):
+            if not getattr(self, name) < 1.0:
+                raise ValueError(f'SupervisorConfig.{name}: expected a number in (0, 1), '
+                                 f'got {getattr(self, name)!r}')
+        for name in ('window_fixes', 'confirm_fixes', 'lost_after', 'reacquire_fixes'):
+            if not isinstance(getattr(self, name), int):
+                raise ValueError(f'SupervisorConfig.{name}: expected an integer, '
+                                 f'got {getattr(self, name)!r}')
+        if self.fusion_frames < 1 or self.max_inflation < 1:
+            raise ValueError('SupervisorConfig.fusion_frames and max_inflation must be >= 1')
+        if self.reacquire_fixes < 2:
+            raise ValueError('SupervisorConfig.reacquire_fixes: expected at least 2')
+
+    @staticmethod
+    def from_dict(values: dict[str, Any]) -> SupervisorConfig:
+        """Build from a plain dict; unknown keys raise ``ValueError``."""
+        return from_known_keys(SupervisorConfig, values, 'supervisor')
+
+
+__all__ = ['SupervisorConfig']
