@@ -347,7 +347,8 @@ class Localizer:
         match = matcher.register(bev, valid, prior, self.geometry.map_resolution,
                                  prior_cov=gate_cov, prepared=prepared, fusion=self.fusion,
                                  odom_pose=odom_pose,
-                                 check_view=check_view if check is not None else None)
+                                 check_view=check_view if check is not None else None,
+                                 refine=ground is not None)
         t2 = time.perf_counter()
         if prepared is not None:
             timings['search_prep'] = 1e3 * prepared.elapsed_s

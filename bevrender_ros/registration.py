@@ -270,8 +270,8 @@ class MapMatcher:
                  bev_res: float | None = None, prior_cov: np.ndarray | None = None,
                  prepared: PreparedSearch | None = None, fusion: SurfaceFusion | None = None,
                  odom_pose: SE2 | None = None,
-                 check_view: Callable[[], tuple[np.ndarray, np.ndarray | None]] | None = None
-                 ) -> MatchResult:
+                 check_view: Callable[[], tuple[np.ndarray, np.ndarray | None]] | None = None,
+                 refine: bool = True) -> MatchResult:
         """Match one BEV image around ``prior`` and return the fix with its quality.
 
         Args:
@@ -291,6 +291,10 @@ class MapMatcher:
                 same geometry, for the cross-check (``cross_check_m``; with ``fusion`` too);
                 called only when the cross-check runs (a fix that passed the quality gates).
                 None: the cross-check matches ``bev`` itself, and only without ``fusion``.
+            refine: whether a fix that passes the cross-check may take the check's peak
+                (``cross_check_refine``); the localizer says False for a frame whose BEVs lie
+                on the plane of ``base_link`` (no DEM under them): on hills that projection's
+                peak is biased and its covariance too tight.
 
         Raises:
             ValueError: malformed inputs (shapes, non-finite prior) or a search region not
@@ -378,7 +382,7 @@ class MapMatcher:
             check_m = pose.distance_to(check.pose) if computed else math.inf
             reasons += cross_check_reasons(pose, check.pose if computed else None,
                                            cfg.cross_check_m)
-            if cfg.cross_check_refine and computed and check_m <= cfg.cross_check_m:
+            if cfg.cross_check_refine and refine and computed and check_m <= cfg.cross_check_m:
                 pose = SE2(check.pose.x, check.pose.y, pose.yaw)
                 cov = check.covariance
         reasons += prior_reasons(pose, prior, cov, prior_cov, cfg.max_jump_m,

@@ -161,6 +161,29 @@ def test_vetoed_fixes_re_acquire_only_when_fixes_declared_the_state_lost(
     assert runs[False][-1][2].filtered.distance_to(runs[False][-1][0]) > 5.0
 
 
+def test_fixes_are_refined_by_the_check_only_on_the_terrain(small_map: GeoMap) -> None:
+    """``cross_check_refine``: a render biased 1 m ahead, cross-checked (1.5 m) against an
+    exact second renderer, without the filter. Where the frame's BEVs stand on the terrain
+    (a DEM under the search centre), each fix takes the check's peak; on the plane of
+    ``base_link`` (no DEM) the check still vetoes, but the fix keeps its own peak."""
+    truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    config = MatcherConfig(search_m=120.0, cross_check_m=1.5, cross_check_refine=True,
+                           gray_weights=(0.0, 1.0, 0.0))
+    errors = {}
+    for on_terrain in (False, True):
+        check = MapCropRenderer(small_map)
+        biased = OffsetCropRenderer(small_map, check, SE2(1.0, 0.0, 0.0))
+        loc = Localizer(small_map, biased, config, None, check_renderer=check)
+        if on_terrain:
+            # A ground under the search, as with a DEM (the crop renderers ignore it).
+            loc._ground = lambda prior, tilt: np.zeros((4, 4))
+        loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
+        runs = [(t, r) for t, _, r in _drive(loc, check, truth0, odom0, 8)]
+        assert all(r.fix is not None for _, r in runs), [r.match.reasons for _, r in runs]
+        errors[on_terrain] = [r.fix.distance_to(t) for t, r in runs]
+    assert min(errors[False]) > 0.8 and max(errors[True]) < 0.3, errors
+
+
 def test_the_check_renderer_must_render_the_same_geometry(small_map: GeoMap) -> None:
     other = MapCropRenderer(small_map)
     other.geometry = BevGeometry(render_size=64, map_resolution=small_map.resolution)

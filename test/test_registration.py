@@ -551,6 +551,10 @@ def test_a_refined_fix_takes_the_second_cues_peak_and_covariance():
     refined = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
         *beside, true, check_view=lambda: right)
     assert refined.accepted and refined.pose.distance_to(true) < 0.15
+    # A caller that says the check's BEV does not stand on the terrain keeps the fix.
+    kept = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
+        *beside, true, check_view=lambda: right, refine=False)
+    assert kept.accepted and kept.pose.distance_to(plain.pose) < 1e-9
     assert refined.pose.yaw == plain.pose.yaw
     sigmas = np.sqrt(np.linalg.eigvalsh(refined.covariance))
     assert sigmas.min() == pytest.approx(0.07, rel=1e-3), sigmas  # the check's floor
