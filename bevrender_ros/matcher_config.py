@@ -134,7 +134,9 @@ class MatcherConfig:
     cross_check_refine: bool = setting(
         False, "A fix that passes the cross-check takes the cross-check cue's peak as its "
         'position, with that peak\'s own covariance (cross_check_cov_scale, '
-        'cross_check_min_sigma_m): the first cue finds the place, the second pins it.',
+        'cross_check_min_sigma_m): the first cue finds the place, the second pins it. Only '
+        'where the BEVs stand on the terrain (dem_path): on the plane of base_link that peak '
+        'is biased on hilly ground.',
         param='matcher.cross_check_refine')
     cross_check_cov_scale: float = setting(
         0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "

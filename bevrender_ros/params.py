@@ -24,10 +24,10 @@ from typing import Any
 from bevrender_ros.config_fields import config_from_values, param_specs, ParamSpec
 from bevrender_ros.errors import ConfigError
 from bevrender_ros.filtering import FilterConfig
-from bevrender_ros.supervisor_config import SupervisorConfig
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
 from bevrender_ros.matcher_config import DEFAULT_MIN_SCORE, MatcherConfig
 from bevrender_ros.renderers import WINDOW_FRAMES, WINDOW_SECONDS
+from bevrender_ros.supervisor_config import SupervisorConfig
 
 #: The matcher's parameters: the common ones by their own names, the expert ones ``matcher.*``.
 _MATCHER_PARAMS = param_specs(MatcherConfig)

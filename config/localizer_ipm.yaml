@@ -107,7 +107,7 @@
       cross_check_gray_weights: [0.0, 1.0, 0.0]
       # The BEV that the cross-check matches: 'render', the renderer's own (its per-frame peaks, so not with fusion_frames > 1); 'ipm', a ground-plane projection of the same frame's images, which also checks the fixes of fused surfaces frame by frame (the network's).
       cross_check_cue: 'render'
-      # A fix that passes the cross-check takes the cross-check cue's peak as its position, with that peak's own covariance (cross_check_cov_scale, cross_check_min_sigma_m): the first cue finds the place, the second pins it.
+      # A fix that passes the cross-check takes the cross-check cue's peak as its position, with that peak's own covariance (cross_check_cov_scale, cross_check_min_sigma_m): the first cue finds the place, the second pins it. Only where the BEVs stand on the terrain (dem_path): on the plane of base_link that peak is biased on hilly ground.
       cross_check_refine: false
       # Factor on the standard deviations of the cross-check peak's softmax covariance, before the cross_check_min_sigma_m floor (used with cross_check_refine).
       cross_check_cov_scale: 0.5
