@@ -85,6 +85,23 @@ class Session:
              messages: list[Any] | None = None) -> None:
         play(self.peer, messages or self.world['messages'], RATE, transform)
 
+    def subscriber_gids(self) -> dict[str, set[bytes]]:
+        """Per input topic (cameras, odometry), the endpoint GIDs of its subscriptions as the
+        peer's graph sees them."""
+        topics = [*self.world['topics'].cameras, self.world['topics'].odom]
+        return {t: {bytes(info.endpoint_gid)
+                    for info in self.peer.node.get_subscriptions_info_by_topic(t)}
+                for t in topics}
+
+    def wait_for_new_subscribers(self, old: dict[str, set[bytes]], timeout: float = 30.0
+                                 ) -> None:
+        """Spin until every input topic has a subscription that ``old`` did not have: a
+        restarted node's. A killed node's endpoints outlive it in the graph until their lease
+        expires, so a publisher's subscription count alone does not say the new one matched."""
+        assert self.peer.spin_until(
+            lambda: all(gids - old[t] for t, gids in self.subscriber_gids().items()), timeout), \
+            (self.subscriber_gids(), self.log)
+
     def latest(self) -> dict[str, int]:
         values = localizer_status(self.peer.received['/diagnostics'])
         if not values:
@@ -217,11 +234,13 @@ def test_sigkill_and_restart_mid_recording_recovers_from_the_next_frames(
         session.play(messages=first)
         session.peer.spin(1.0)
         assert session.node is not None
+        old_subscribers = session.subscriber_gids()
         session.node.kill()                           # SIGKILL: no shutdown handler runs
         assert session.node.wait(timeout=10) == -9
         before_kill = len(session.peer.received[OUT + 'filtered_pose'])
         assert before_kill > 0
         session.start()                               # a fresh process, no state
+        session.wait_for_new_subscribers(old_subscribers)
         session.peer.spin(1.5)                        # let the new node match the publishers
         restart_frame = next(s for s in stamps if s >= half)
         session.initialpose(restart_frame)
