@@ -15,6 +15,10 @@ NEES mean 2; then replays the ROS-free fix supervisor + correction filter
 (:class:`bevrender_ros.integrity.FixSupervisor`, the localizer's own) over the recorded fixes
 and reports filtered APE against VIO alone and the filtered pose's NEES.
 
+``agreement``: from recordings with a cross-check, the quality fixes binned by how far the
+second cue's peak lay from them, with their error and NEES: how much a fix is worth when the
+two cues disagree by so much (README "Where the two IPM cues disagree").
+
 ``closed-loop``: the localizer with its filter, as the node runs it: APE and NEES of the
 published fixes and of the filtered pose, and the integrity states; ``--start-offset-m 80``
 starts it 80 m off (the kidnapped robot) and reports the time to re-acquire.
@@ -122,7 +126,7 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
     loc, _ = build_localizer(settings)
     rows: dict[str, list[Any]] = {k: [] for k in (
         'stamp_ns', 'truth', 'odom', 'vio', 'peak', 'cov', 'score', 'psr', 'peak_ratio',
-        'peak_ok', 'computed')}
+        'peak_ok', 'computed', 'cross_check_m')}
     t0 = time.perf_counter()
     for frame, gt, vio in _anchored_frames(world, loc, max_frames):
         images = [decode_any(msg) for msg in frame.images]
@@ -140,6 +144,7 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
         rows['peak_ratio'].append(m.peak_ratio if m is not None else np.nan)
         rows['peak_ok'].append(bool(computed and passes_quality(m.reasons)))
         rows['computed'].append(bool(computed))
+        rows['cross_check_m'].append(m.cross_check_m if m is not None else math.nan)
     out.parent.mkdir(parents=True, exist_ok=True)
     np.savez(out, **{k: np.asarray(v) for k, v in rows.items()},
              meta=json.dumps({'world': str(world), 'params': str(params),
@@ -319,6 +324,50 @@ def report(paths: list[Path], filter_config: FilterConfig, supervisor_kw: dict[s
     return out
 
 
+#: Upper edges of the bins of :func:`agreement` (m): how far the cross-check cue's peak lay.
+AGREEMENT_BINS_M = (0.3, 0.5, 1.0, 1.5, 3.0, math.inf)
+
+
+def agreement(paths: list[Path], bins_m: tuple[float, ...] = AGREEMENT_BINS_M
+              ) -> dict[str, Any]:
+    """Per recording: the fixes that passed the per-frame quality gates (and so were
+    cross-checked), binned by how far the cross-check cue's peak lay from them
+    (``cross_check_m``, m; ``bins_m`` their upper edges): their count, median error against
+    the truth (m), share more than 2 m off and NEES under their own covariance. With
+    ``cross_check_refine`` the recorded peak is the refined one where it passed."""
+    out: dict[str, Any] = {}
+    for path in paths:
+        rec = load(path)
+        if 'cross_check_m' not in rec:
+            raise SystemExit(f'{path}: recorded before cross_check_m was kept; record it again')
+        err_xy = fix_errors(rec)[0]
+        err = np.hypot(*err_xy.T)
+        dist = rec['cross_check_m']
+        checked = np.isfinite(dist)  # the check runs on fixes that passed the quality gates
+        rows = []
+        lower = 0.0
+        for upper in bins_m:
+            sel = checked & (dist >= lower) & (dist < upper)
+            n = nees(err_xy[sel], rec['cov'][sel])
+            rows.append({'from_m': lower, 'to_m': upper, 'fixes': int(sel.sum()),
+                         'err_median_m': float(np.median(err[sel])) if sel.any() else None,
+                         'over_2m': float(np.mean(err[sel] > 2.0)) if sel.any() else None,
+                         'nees_mean': float(n.mean()) if n.size else None})
+            lower = upper
+        out[path.stem] = {'checked': int(checked.sum()), 'bins': rows}
+    return out
+
+
+def _print_agreement(result: dict[str, Any]) -> None:
+    for name, world in result.items():
+        print(f'{name}: {world["checked"]} cross-checked quality fixes')
+        for row in world['bins']:
+            if row['fixes']:
+                print(f'  second cue {row["from_m"]:.1f}-{row["to_m"]:.1f} m: '
+                      f'{row["fixes"]:4d} fixes, error median {row["err_median_m"]:.2f} m, '
+                      f'{100 * row["over_2m"]:3.0f} % over 2 m, NEES {row["nees_mean"]:.1f}')
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     sub = ap.add_subparsers(dest='cmd', required=True)
@@ -352,6 +401,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--supervisor', type=json.loads, default={},
                    help='SupervisorConfig overrides as JSON')
     p.add_argument('--json', type=Path)
+    a = sub.add_parser('agreement', help='fix errors binned by how far the cross-check cue '
+                                         "put the vehicle (recordings with cross_check_m > 0)")
+    a.add_argument('recordings', type=Path, nargs='+')
+    a.add_argument('--json', type=Path)
     args = ap.parse_args(argv)
     if args.cmd == 'record':
         record(args.world, args.params, args.out, args.max_frames, args.matcher,
@@ -365,6 +418,12 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(runs[-1]), flush=True)
         if args.json:
             args.json.write_text(json.dumps(runs, indent=1) + '\n')
+        return 0
+    if args.cmd == 'agreement':
+        result = agreement(args.recordings)
+        _print_agreement(result)
+        if args.json:
+            args.json.write_text(json.dumps(result, indent=1) + '\n')
         return 0
     result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
                     args.cov_scale, args.min_sigma)

@@ -106,8 +106,10 @@ class MatcherConfig:
     # has no colour contrast. On the validation worlds 131-136 (IPM on the terrain) no luma fix
     # whose green-share peak lay within 1.5 m was more than 2 m off (15-65 % of all luma fixes
     # were), and the closed loop (replayed) went from 1.32 m (max 7.0) to 0.70 m (max 2.6);
-    # 1.0-2.0 m gave the same, 3.0 m let one biased run through. The second cue is searched
-    # around the fix (registration.CROSS_CHECK_RADIUS_M): README "Cross-check".
+    # 1.0-2.0 m gave the same, 3.0 m let one biased run through. On a real orthophoto both cues
+    # are pulled by its shadows where they disagree by 0.5-1.5 m, so IPM ships 0.5 m
+    # (cross_check_confirm_m's comment). The second cue is searched around the fix
+    # (registration.CROSS_CHECK_RADIUS_M): README "Cross-check".
     cross_check_m: float = setting(
         0.0, "Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, "
         "and reject a fix whose peak there lies farther than this from the matched one (m; "
@@ -138,6 +140,17 @@ class MatcherConfig:
         'where the BEVs stand on the terrain (dem_path): on the plane of base_link that peak '
         'is biased on hilly ground.',
         param='matcher.cross_check_refine')
+    # Where the IPM cue's two channels disagree, both are often wrong: on the validation
+    # worlds on a real orthophoto (ortho-541 131-133, IPM, searches on VIO), IPM fixes whose
+    # luma and green-share peaks lay 0.5-1.5 m apart were 1.8-3.9 m off (median), those within
+    # 0.5 m 0.2-0.5 m; on the procedural worlds 131-136 both groups were right. The image's
+    # shadows, cast by another sun than the ground's, move both peaks. So the network's IPM
+    # check asks of its own peak what IPM's config asks of its fixes (cross_check_m 0.5).
+    cross_check_confirm_m: float = setting(
+        0.0, "With cross_check_cue 'ipm': the check counts only if the IPM view's luma peak, "
+        "searched around the check cue's peak, lies within this of it (m; else gate "
+        "'cross_check'): the check's two IPM cues agree. 0 = off.",
+        min_value=0.0, max_value=100.0, live=True, param='matcher.cross_check_confirm_m')
     cross_check_cov_scale: float = setting(
         0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "
         'before the cross_check_min_sigma_m floor (used with cross_check_refine).',
@@ -229,6 +242,12 @@ class MatcherConfig:
             object.__setattr__(self, name, _channel_weights(self, name))
         _check(self, 'cross_check_m', lambda v: v >= 0 and math.isfinite(v),
                'a non-negative number')
+        _check(self, 'cross_check_confirm_m', lambda v: v >= 0 and math.isfinite(v),
+               'a non-negative number')
+        if self.cross_check_confirm_m > 0 and self.cross_check_cue != 'ipm':
+            raise ValueError(f"MatcherConfig.cross_check_confirm_m: needs cross_check_cue "
+                             f"'ipm' (the IPM view's luma confirms its green share), got "
+                             f"cross_check_cue {self.cross_check_cue!r}")
         _check(self, 'map_blur_m', lambda v: 0 <= v <= 50, 'a number in [0, 50]')
         _check(self, 'fusion_frames', lambda v: 1 <= v <= 1000, 'a number in [1, 1000]')
         if not isinstance(self.fft_workers, int) or not (self.fft_workers == -1

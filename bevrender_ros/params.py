@@ -130,19 +130,23 @@ SPECS = {spec.name: spec for spec in PARAMS}
 NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m': 0.0,
                                     'fusion_frames': 20.0}
 #: Matcher settings of the IPM renderer (validation worlds 131-136, README "Cross-check"):
-#: its luma fixes are kept only where the green share's peak agrees within 1.5 m; the fixes
-#: that pass are right within ~0.2 m, and their covariance is calibrated on them (pooled NEES
-#: 1.14, 99 % inside the 95 % bound; bench/calibrate_covariance.py).
-IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 1.5, 'matcher.cov_scale': 0.5,
+#: its luma fixes are kept only where the green share's peak agrees, within 0.5 m since
+#: 2026-12-24 (1.5 m before; the validation worlds on a real orthophoto, ortho-541 131-133,
+#: README "Where the two IPM cues disagree"); the fixes that pass are right within ~0.2 m, and
+#: their covariance is calibrated on them (pooled NEES 1.14, 99 % inside the 95 % bound;
+#: bench/calibrate_covariance.py).
+IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 0.5, 'matcher.cov_scale': 0.5,
                                 'matcher.min_sigma_m': 0.1}
 #: The network's fused fixes carry region-wise biases of 2-4 m: each is kept only where an
 #: IPM projection of the same frame, matched on the green share 30 m around it, puts the
 #: vehicle within 2 m (validation worlds 131-136, README "Cross-check"), and then takes that
 #: peak's position and covariance (validation 131-136 and long drives 141-143, README
-#: "Refinement").
+#: "Refinement"), if the projection's luma peak agrees with it within 0.5 m, as IPM's own
+#: fixes must (README "Where the two IPM cues disagree").
 NETWORK_CROSS_CHECK: dict[str, Any] = {'matcher.cross_check_m': 2.0,
                                        'matcher.cross_check_cue': 'ipm',
-                                       'matcher.cross_check_refine': True}
+                                       'matcher.cross_check_refine': True,
+                                       'matcher.cross_check_confirm_m': 0.5}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:

@@ -55,7 +55,9 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
   frame, which also checks a fused surface's fix frame by frame. With ``cross_check_refine``
   a fix that passes takes the second cue's peak as its position, with that peak's covariance
   (``cross_check_cov_scale``, ``cross_check_min_sigma_m``): the network's smooth renders find
-  the place, the IPM's sharper per-frame peak pins it.
+  the place, the IPM's sharper per-frame peak pins it. With ``cross_check_confirm_m`` an IPM
+  check counts only where the IPM view's luma peak, searched around the check cue's peak,
+  agrees with it: the image's shadows move both IPM cues together where they disagree.
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ from bevrender_ros.fusion import SurfaceFusion
 from bevrender_ros.gates import (cross_check_reasons, peak_reasons, prior_reasons,
                                  template_reasons)
 from bevrender_ros.geometry import BevGeometry, SE2
-from bevrender_ros.images import to_gray
+from bevrender_ros.images import LUMA_WEIGHTS, to_gray
 from bevrender_ros.maps import crop_heading_up, decimated_map, GeoMap, MapError, matching_map
 from bevrender_ros.match_covariance import (softmax_covariance, to_map_covariance,
                                             UNMEASURED_VARIANCE)
@@ -192,8 +194,11 @@ class MapMatcher:
         # BEV masks rarely change; the yaw candidates share one.
         self._mask_spectrum = MaskSpectra(4, self.config.fft_workers)
         self._check: MapMatcher | None = None
+        self._confirm: MapMatcher | None = None
         if self.config.cross_check_m > 0:
             self._cross_checker()
+            if self.config.cross_check_confirm_m > 0:
+                self._confirm_checker()
 
     def _cross_checker(self) -> MapMatcher:
         """The matcher of the cross-check cue (made on first use): these settings on the
@@ -203,12 +208,31 @@ class MapMatcher:
             g = self.geometry
             c = self.config
             cfg = replace(c, gray_weights=c.cross_check_gray_weights, gray_chromaticity=True,
-                          cross_check_m=0.0, cross_check_refine=False, max_jump_m=math.inf,
+                          cross_check_m=0.0, cross_check_refine=False,
+                          cross_check_confirm_m=0.0, max_jump_m=math.inf,
                           search_m=g.render_size * g.map_resolution + 2 * CROSS_CHECK_RADIUS_M,
                           cov_scale=c.cross_check_cov_scale,
                           min_sigma_m=c.cross_check_min_sigma_m)
             self._check = MapMatcher(self.geo_map, cfg, self.geometry, self.decimation)
         return self._check
+
+    def _confirm_checker(self) -> MapMatcher:
+        """The matcher of ``cross_check_confirm_m`` (made on first use): the cross-check's
+        settings on luma."""
+        if self._confirm is None:
+            cfg = replace(self._cross_checker().config, gray_weights=LUMA_WEIGHTS,
+                          gray_chromaticity=False)
+            self._confirm = MapMatcher(self.geo_map, cfg, self.geometry, self.decimation)
+        return self._confirm
+
+    def _confirmed(self, cue: np.ndarray, cue_valid: np.ndarray | None, check_pose: SE2,
+                   bev_res: float | None) -> bool:
+        """Whether the check view's luma peak, searched :data:`CROSS_CHECK_RADIUS_M` around the
+        check cue's peak ``check_pose``, lies within ``cross_check_confirm_m`` of it (the
+        matcher: :meth:`_confirm_checker`)."""
+        confirm = self._confirm_checker().register(cue, cue_valid, check_pose, bev_res)
+        return (math.isfinite(confirm.score)
+                and check_pose.distance_to(confirm.pose) <= self.config.cross_check_confirm_m)
 
     def widened(self, search_m: float) -> MapMatcher:
         """A matcher for a larger search region (re-acquisition when lost): the same settings
@@ -380,6 +404,8 @@ class MapMatcher:
             check = self._cross_checker().register(cue, cue_valid, pose, bev_res)
             computed = math.isfinite(check.score)
             check_m = pose.distance_to(check.pose) if computed else math.inf
+            if computed and check_m <= cfg.cross_check_m and cfg.cross_check_confirm_m > 0:
+                computed = self._confirmed(cue, cue_valid, check.pose, bev_res)
             reasons += cross_check_reasons(pose, check.pose if computed else None,
                                            cfg.cross_check_m)
             if cfg.cross_check_refine and refine and computed and check_m <= cfg.cross_check_m:

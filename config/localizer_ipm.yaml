@@ -102,13 +102,15 @@
       # Reject BEV templates whose valid gray values have a smaller standard deviation (gray levels, 0..255): nothing to match on.
       min_template_std: 2.0
       # Also match the BEV on a second cue, the chromaticity of cross_check_gray_weights, and reject a fix whose peak there lies farther than this from the matched one (m; gate 'cross_check'); 0 = off. Per-frame peaks: with fusion_frames > 1 only with cross_check_cue 'ipm'.
-      cross_check_m: 1.5
+      cross_check_m: 0.5
       # Weights of red, green, blue of the cross-check cue (matched as a chromaticity, see gray_chromaticity; default the green share).
       cross_check_gray_weights: [0.0, 1.0, 0.0]
       # The BEV that the cross-check matches: 'render', the renderer's own (its per-frame peaks, so not with fusion_frames > 1); 'ipm', a ground-plane projection of the same frame's images, which also checks the fixes of fused surfaces frame by frame (the network's).
       cross_check_cue: 'render'
       # A fix that passes the cross-check takes the cross-check cue's peak as its position, with that peak's own covariance (cross_check_cov_scale, cross_check_min_sigma_m): the first cue finds the place, the second pins it. Only where the BEVs stand on the terrain (dem_path): on the plane of base_link that peak is biased on hilly ground.
       cross_check_refine: false
+      # With cross_check_cue 'ipm': the check counts only if the IPM view's luma peak, searched around the check cue's peak, lies within this of it (m; else gate 'cross_check'): the check's two IPM cues agree. 0 = off.
+      cross_check_confirm_m: 0.0
       # Factor on the standard deviations of the cross-check peak's softmax covariance, before the cross_check_min_sigma_m floor (used with cross_check_refine).
       cross_check_cov_scale: 0.5
       # Floor of the standard deviation along each principal axis of the cross-check peak's covariance (m; used with cross_check_refine).

@@ -188,3 +188,29 @@ def test_fix_bias_finds_a_run_of_fixes_off_together_and_nothing_in_noise() -> No
     assert run['mean_err_m'][0] == pytest.approx(3.5, abs=0.4)
     assert abs(run['mean_err_m'][1]) < 0.4
     assert biased_runs(travel, err, min_fixes=100) == []
+
+
+def test_agreement_bins_fixes_by_how_far_the_second_cue_put_the_vehicle(tmp_path: Path) -> None:
+    """``calibrate_covariance.py agreement`` on a recording whose fixes are 0.2 m off where the
+    second cue agreed within 0.5 m and 3 m off where it lay 1-1.5 m away; unchecked frames
+    (nan: a quality gate failed first) are left out."""
+    from bench.calibrate_covariance import agreement
+    n = 30
+    truth = np.zeros((n, 3))
+    truth[:, 0] = np.arange(n)
+    dist = np.full(n, np.nan)
+    dist[:10], dist[10:20] = 0.2, 1.2
+    peak = truth.copy()
+    peak[:10, 1], peak[10:20, 1] = 0.2, 3.0
+    cov = np.tile(np.eye(2) * 0.25, (n, 1, 1))
+    path = tmp_path / 'rec.npz'
+    np.savez(path, truth=truth, peak=peak, cov=cov, cross_check_m=dist,
+             meta=json.dumps({'world': 'synthetic'}))
+    bins = {(row['from_m'], row['to_m']): row for row in agreement([path])['rec']['bins']}
+    assert agreement([path])['rec']['checked'] == 20
+    near, off = bins[(0.0, 0.3)], bins[(1.0, 1.5)]
+    assert (near['fixes'], off['fixes']) == (10, 10)
+    assert near['err_median_m'] == pytest.approx(0.2) and near['over_2m'] == 0.0
+    assert off['err_median_m'] == pytest.approx(3.0) and off['over_2m'] == 1.0
+    assert off['nees_mean'] == pytest.approx(9.0 / 0.25)
+    assert bins[(0.3, 0.5)]['fixes'] == 0 and bins[(0.3, 0.5)]['err_median_m'] is None

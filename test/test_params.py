@@ -59,19 +59,25 @@ def test_every_parameter_has_a_description() -> None:
 def test_live_parameters_are_the_safe_ones_and_others_are_refused_while_running() -> None:
     from bevrender_ros.params import apply_changes
     live = sorted(p.name for p in PARAMS if p.live)
-    assert live == ['fusion_frames', 'matcher.cross_check_m', 'max_jump_m', 'min_score',
-                    'min_sharpness', 'search_m']
+    assert live == ['fusion_frames', 'matcher.cross_check_confirm_m', 'matcher.cross_check_m',
+                    'max_jump_m', 'min_score', 'min_sharpness', 'search_m']
     settings = settings_from_values(dict(REQUIRED))
     changed = apply_changes(settings, {'search_m': 150.0, 'min_score': 0.5})
     assert (changed.matcher.search_m, changed.matcher.min_score) == (150.0, 0.5)
     assert settings.matcher.search_m == 200.0  # the old settings are untouched
     ipm = settings_from_values({**REQUIRED, 'renderer': 'ipm'})  # each renderer's own check
-    assert ipm.matcher.cross_check_m == 1.5 and settings.matcher.cross_check_m == 2.0
+    assert ipm.matcher.cross_check_m == 0.5 and settings.matcher.cross_check_m == 2.0
+    # The network's IPM check counts where the IPM's two cues agree as closely as IPM's own
+    # fixes must (README "Where the two IPM cues disagree").
+    assert (ipm.matcher.cross_check_confirm_m, settings.matcher.cross_check_confirm_m) == (
+        0.0, 0.5)
     assert (ipm.matcher.cross_check_cue, settings.matcher.cross_check_cue) == ('render', 'ipm')
     # The network's fixes take their IPM check's peak; IPM's keep their own (README
     # "Refinement").
     assert (ipm.matcher.cross_check_refine, settings.matcher.cross_check_refine) == (False, True)
     assert apply_changes(ipm, {'matcher.cross_check_m': 0.0}).matcher.cross_check_m == 0.0
+    with pytest.raises(ConfigError, match='cross_check_confirm_m'):
+        apply_changes(ipm, {'matcher.cross_check_confirm_m': 0.5})  # IPM checks its own BEV
     with pytest.raises(ConfigError, match='parameter renderer is read-only'):
         apply_changes(settings, {'renderer': 'ipm'})
     with pytest.raises(ConfigError, match='parameter search_m: must be >= 10'):

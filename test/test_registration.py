@@ -566,6 +566,33 @@ def test_a_refined_fix_takes_the_second_cues_peak_and_covariance():
     assert vetoed.reasons == ('cross_check',) and vetoed.pose.distance_to(true) > 2.5
 
 
+def test_a_check_whose_luma_peak_lies_elsewhere_does_not_count():
+    """``cross_check_confirm_m``: the check view is the ground where the vehicle is, but half
+    of it lies in shadows cast by something 2 m to the side (brightness x 0.25). Shadows keep
+    the green share, so the check's peak is right and, unconfirmed, the fix passes and is
+    refined; the view's luma peak is pulled 2 m towards the shadows, so confirmed within
+    0.5 m the check does not count and the fix is vetoed. Unshadowed, both cues agree."""
+    rgb = np.stack([texture(900, seed=s).astype(np.uint8) for s in (4, 6, 8)], -1)
+    aerial = GeoMap.create(rgb, RES, (589000.0, 4477000.0), 'EPSG:32617')
+    true = SE2(100.0, 100.0, 0.3)
+    beside = bev_at(aerial, true @ SE2(0.0, 1.1, 0.0))
+    right, valid = bev_at(aerial, true)
+    caster, _ = bev_at(aerial, true @ SE2(0.0, 2.0, 0.0))
+    caster_luma = caster.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+    shade = np.where(caster_luma > np.median(caster_luma), 1.0, 0.25)[..., None]
+    shaded = (right.astype(np.float32) * shade).astype(np.uint8)
+    config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0), cross_check_m=2.0,
+                           cross_check_cue='ipm', cross_check_refine=True)
+    unconfirmed = MapMatcher(aerial, config).register(*beside, true,
+                                                      check_view=lambda: (shaded, valid))
+    assert unconfirmed.accepted and unconfirmed.pose.distance_to(true) < 0.15
+    confirming = MapMatcher(aerial, replace(config, cross_check_confirm_m=0.5))
+    vetoed = confirming.register(*beside, true, check_view=lambda: (shaded, valid))
+    assert vetoed.reasons == ('cross_check',) and 0.9 < vetoed.pose.distance_to(true) < 1.3
+    agreed = confirming.register(*beside, true, check_view=lambda: (right, valid))
+    assert agreed.accepted and agreed.pose.distance_to(true) < 0.15
+
+
 def test_cross_check_config():
     with pytest.raises(ValueError, match='cross_check_m'):
         MatcherConfig(cross_check_m=-1.0)
@@ -578,3 +605,7 @@ def test_cross_check_config():
     for name in ('cross_check_cov_scale', 'cross_check_min_sigma_m'):
         with pytest.raises(ValueError, match=name):
             MatcherConfig(**{name: 0.0})
+    with pytest.raises(ValueError, match="cross_check_confirm_m: needs cross_check_cue 'ipm'"):
+        MatcherConfig(cross_check_m=1.5, cross_check_confirm_m=0.5)
+    with pytest.raises(ValueError, match='cross_check_confirm_m'):
+        MatcherConfig(cross_check_cue='ipm', cross_check_confirm_m=-0.5)
