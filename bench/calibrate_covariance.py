@@ -423,7 +423,11 @@ def main(argv: list[str] | None = None) -> int:
         result = agreement(args.recordings)
         _print_agreement(result)
         if args.json:
-            args.json.write_text(json.dumps(result, indent=1) + '\n')
+            from bevrender_ros.provenance import provenance
+            record = {'provenance': provenance(),
+                      'recordings': {p.stem: load(p)['meta'] for p in args.recordings},
+                      'worlds': result}
+            args.json.write_text(json.dumps(record, indent=1) + '\n')
         return 0
     result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
                     args.cov_scale, args.min_sigma)
