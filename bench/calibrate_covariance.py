@@ -424,10 +424,10 @@ def main(argv: list[str] | None = None) -> int:
         _print_agreement(result)
         if args.json:
             from bevrender_ros.provenance import provenance
-            record = {'provenance': provenance(),
-                      'recordings': {p.stem: load(p)['meta'] for p in args.recordings},
-                      'worlds': result}
-            args.json.write_text(json.dumps(record, indent=1) + '\n')
+            table = {'provenance': provenance(),
+                     'recordings': {p.stem: load(p)['meta'] for p in args.recordings},
+                     'worlds': result}
+            args.json.write_text(json.dumps(table, indent=1) + '\n')
         return 0
     result = report(args.recordings, FilterConfig(**args.filter), args.supervisor,
                     args.cov_scale, args.min_sigma)

@@ -1,7 +1,9 @@
 """``bevrender demo``: the world it caches, the node's parameters, and one short run end to end.
 
 The end-to-end case runs what ``make demo`` runs (world generation, the node and the replayer
-over DDS, the offline baseline beside them, the table and the figure) on a 12-frame world.
+over DDS, the offline baseline beside them, the table and the figure) on a 45-frame world
+(30 s: the demo exits 1 when the node published no fix, and the shipped network's first
+fixes on the demo world come after about 20 s).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ def test_demo_runs_the_network_node_with_ipm_beside_it_and_writes_table_and_figu
     world = tmp_path / 'world'
     env = dict(os.environ)
     env.pop('ROS_DOMAIN_ID', None)
-    cmd = [str(VENV_BIN / 'bevrender'), 'demo', '--world', str(world), '--frames', '12']
+    cmd = [str(VENV_BIN / 'bevrender'), 'demo', '--world', str(world), '--frames', '45']
     run = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=540)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     assert 'generating a synthetic world' in run.stdout
@@ -57,11 +59,11 @@ def test_demo_runs_the_network_node_with_ipm_beside_it_and_writes_table_and_figu
     results = json.loads((world / 'demo_results' / 'demo_results.json').read_text())
     summary = results['summary']
     # The node localized every frame of the queue; the baseline and VIO cover every frame.
-    assert summary['node filtered (bevrender)']['estimates'] == 12
-    assert summary['ipm filtered (offline)']['estimates'] == 12
-    assert summary['VIO alone']['estimates'] == 12
-    assert results['diagnostics']['frames_processed'] == '12'
-    assert results['world']['frames'] == 12 and results['world']['image_format'] == 'jpeg'
+    assert summary['node filtered (bevrender)']['estimates'] == 45
+    assert summary['ipm filtered (offline)']['estimates'] == 45
+    assert summary['VIO alone']['estimates'] == 45
+    assert results['diagnostics']['frames_processed'] == '45'
+    assert results['world']['frames'] == 45 and results['world']['image_format'] == 'jpeg'
     assert results['provenance']['git_revision']
     assert (world / 'demo_results' / 'demo_trajectory.png').stat().st_size > 10_000
     # The world: JPEG images at the demo's camera rate (simulate --camera-rate).
