@@ -145,11 +145,15 @@ class MatcherConfig:
     # luma and green-share peaks lay 0.5-1.5 m apart were 1.8-3.9 m off (median), those within
     # 0.5 m 0.2-0.5 m; on the procedural worlds 131-136 both groups were right. The image's
     # shadows, cast by another sun than the ground's, move both peaks. So the network's IPM
-    # check asks of its own peak what IPM's config asks of its fixes (cross_check_m 0.5).
+    # check asks of its own peak what IPM's config asks of its fixes (cross_check_m 0.5), and
+    # a refined fix then is what an IPM fix is: the luma peak with IPM's calibration (on the
+    # validation long drives 141-143 fix NEES 1.3-1.8 against 0.8-1.0 with the green-share
+    # peak, filtered APE the same or better; README "Where the two IPM cues disagree").
     cross_check_confirm_m: float = setting(
         0.0, "With cross_check_cue 'ipm': the check counts only if the IPM view's luma peak, "
         "searched around the check cue's peak, lies within this of it (m; else gate "
-        "'cross_check'): the check's two IPM cues agree. 0 = off.",
+        "'cross_check'): the check's two IPM cues agree. With cross_check_refine the fix then "
+        'takes that luma peak and its covariance. 0 = off.',
         min_value=0.0, max_value=100.0, live=True, param='matcher.cross_check_confirm_m')
     cross_check_cov_scale: float = setting(
         0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "

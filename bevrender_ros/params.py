@@ -142,7 +142,7 @@ IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 0.5, 'matcher.cov_scale
 #: vehicle within 2 m (validation worlds 131-136, README "Cross-check"), and then takes that
 #: peak's position and covariance (validation 131-136 and long drives 141-143, README
 #: "Refinement"), if the projection's luma peak agrees with it within 0.5 m, as IPM's own
-#: fixes must (README "Where the two IPM cues disagree").
+#: fixes must, and then the luma peak's (README "Where the two IPM cues disagree").
 NETWORK_CROSS_CHECK: dict[str, Any] = {'matcher.cross_check_m': 2.0,
                                        'matcher.cross_check_cue': 'ipm',
                                        'matcher.cross_check_refine': True,

@@ -57,7 +57,8 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
   (``cross_check_cov_scale``, ``cross_check_min_sigma_m``): the network's smooth renders find
   the place, the IPM's sharper per-frame peak pins it. With ``cross_check_confirm_m`` an IPM
   check counts only where the IPM view's luma peak, searched around the check cue's peak,
-  agrees with it: the image's shadows move both IPM cues together where they disagree.
+  agrees with it (the image's shadows move both IPM cues together where they disagree), and
+  a refined fix takes that luma peak and its covariance.
 """
 
 from __future__ import annotations
@@ -225,14 +226,16 @@ class MapMatcher:
             self._confirm = MapMatcher(self.geo_map, cfg, self.geometry, self.decimation)
         return self._confirm
 
-    def _confirmed(self, cue: np.ndarray, cue_valid: np.ndarray | None, check_pose: SE2,
-                   bev_res: float | None) -> bool:
-        """Whether the check view's luma peak, searched :data:`CROSS_CHECK_RADIUS_M` around the
-        check cue's peak ``check_pose``, lies within ``cross_check_confirm_m`` of it (the
-        matcher: :meth:`_confirm_checker`)."""
+    def _confirmation(self, cue: np.ndarray, cue_valid: np.ndarray | None, check_pose: SE2,
+                      bev_res: float | None) -> MatchResult | None:
+        """The check view's luma peak, searched :data:`CROSS_CHECK_RADIUS_M` around the check
+        cue's peak ``check_pose`` (the matcher: :meth:`_confirm_checker`), if it lies within
+        ``cross_check_confirm_m`` of it; else None."""
         confirm = self._confirm_checker().register(cue, cue_valid, check_pose, bev_res)
-        return (math.isfinite(confirm.score)
-                and check_pose.distance_to(confirm.pose) <= self.config.cross_check_confirm_m)
+        if (math.isfinite(confirm.score)
+                and check_pose.distance_to(confirm.pose) <= self.config.cross_check_confirm_m):
+            return confirm
+        return None
 
     def widened(self, search_m: float) -> MapMatcher:
         """A matcher for a larger search region (re-acquisition when lost): the same settings
@@ -405,7 +408,9 @@ class MapMatcher:
             computed = math.isfinite(check.score)
             check_m = pose.distance_to(check.pose) if computed else math.inf
             if computed and check_m <= cfg.cross_check_m and cfg.cross_check_confirm_m > 0:
-                computed = self._confirmed(cue, cue_valid, check.pose, bev_res)
+                confirmation = self._confirmation(cue, cue_valid, check.pose, bev_res)
+                computed = confirmation is not None
+                check = confirmation or check  # confirmed: the sharper luma peak pins it
             reasons += cross_check_reasons(pose, check.pose if computed else None,
                                            cfg.cross_check_m)
             if cfg.cross_check_refine and refine and computed and check_m <= cfg.cross_check_m:

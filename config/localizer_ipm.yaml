@@ -109,7 +109,7 @@
       cross_check_cue: 'render'
       # A fix that passes the cross-check takes the cross-check cue's peak as its position, with that peak's own covariance (cross_check_cov_scale, cross_check_min_sigma_m): the first cue finds the place, the second pins it. Only where the BEVs stand on the terrain (dem_path): on the plane of base_link that peak is biased on hilly ground.
       cross_check_refine: false
-      # With cross_check_cue 'ipm': the check counts only if the IPM view's luma peak, searched around the check cue's peak, lies within this of it (m; else gate 'cross_check'): the check's two IPM cues agree. 0 = off.
+      # With cross_check_cue 'ipm': the check counts only if the IPM view's luma peak, searched around the check cue's peak, lies within this of it (m; else gate 'cross_check'): the check's two IPM cues agree. With cross_check_refine the fix then takes that luma peak and its covariance. 0 = off.
       cross_check_confirm_m: 0.0
       # Factor on the standard deviations of the cross-check peak's softmax covariance, before the cross_check_min_sigma_m floor (used with cross_check_refine).
       cross_check_cov_scale: 0.5

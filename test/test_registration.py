@@ -571,7 +571,8 @@ def test_a_check_whose_luma_peak_lies_elsewhere_does_not_count():
     of it lies in shadows cast by something 2 m to the side (brightness x 0.25). Shadows keep
     the green share, so the check's peak is right and, unconfirmed, the fix passes and is
     refined; the view's luma peak is pulled 2 m towards the shadows, so confirmed within
-    0.5 m the check does not count and the fix is vetoed. Unshadowed, both cues agree."""
+    0.5 m the check does not count and the fix is vetoed. Unshadowed, both cues agree and the
+    fix takes the luma peak."""
     rgb = np.stack([texture(900, seed=s).astype(np.uint8) for s in (4, 6, 8)], -1)
     aerial = GeoMap.create(rgb, RES, (589000.0, 4477000.0), 'EPSG:32617')
     true = SE2(100.0, 100.0, 0.3)
@@ -591,6 +592,13 @@ def test_a_check_whose_luma_peak_lies_elsewhere_does_not_count():
     assert vetoed.reasons == ('cross_check',) and 0.9 < vetoed.pose.distance_to(true) < 1.3
     agreed = confirming.register(*beside, true, check_view=lambda: (right, valid))
     assert agreed.accepted and agreed.pose.distance_to(true) < 0.15
+    # Confirmed, the fix is the luma peak's, with that peak's covariance, not the green-share
+    # peak that the unconfirmed check gives.
+    green = MapMatcher(aerial, config).register(*beside, true, check_view=lambda: (right, valid))
+    luma = confirming._confirm_checker().register(right, valid, green.pose)  # as register does
+    assert agreed.pose.distance_to(luma.pose) < 1e-9
+    np.testing.assert_allclose(agreed.covariance, luma.covariance, rtol=1e-9)
+    assert agreed.pose.distance_to(green.pose) > 1e-3  # deterministic: a seeded texture
 
 
 def test_cross_check_config():
