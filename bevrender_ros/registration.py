@@ -410,7 +410,8 @@ class MapMatcher:
             if computed and check_m <= cfg.cross_check_m and cfg.cross_check_confirm_m > 0:
                 confirmation = self._confirmation(cue, cue_valid, check.pose, bev_res)
                 computed = confirmation is not None
-                check = confirmation or check  # confirmed: the sharper luma peak pins it
+                if confirmation is not None:  # the sharper luma peak pins the place; it too
+                    check = confirmation          # must lie within cross_check_m of the fix
             reasons += cross_check_reasons(pose, check.pose if computed else None,
                                            cfg.cross_check_m)
             if cfg.cross_check_refine and refine and computed and check_m <= cfg.cross_check_m:
