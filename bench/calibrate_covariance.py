@@ -28,6 +28,8 @@ Usage (validation worlds only: offroad seeds 107 and 130-139)::
     python bench/calibrate_covariance.py record --world /work/cache/trust/offroad-107 \
         --params config/localizer_ipm.yaml --out /work/cache/trust/rec/ipm-107.npz
     python bench/calibrate_covariance.py report /work/cache/trust/rec/ipm-*.npz
+    python bench/calibrate_covariance.py agreement /work/cache/trust/rec/ipm-*.npz \
+        --json bench/results/agreement-ipm-validation-DATE.json
 
 NEES is computed here with :func:`nees` (pure numpy); ``bevrender evaluate`` reports the same
 quantity for closed-loop runs.
