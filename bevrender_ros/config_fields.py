@@ -6,9 +6,8 @@ The config dataclasses (:class:`~bevrender_ros.matcher_config.MatcherConfig`,
 :class:`~bevrender_ros.supervisor_config.SupervisorConfig`) declare their fields with
 :func:`setting`; :func:`param_specs` turns those fields into the node's parameters
 (:mod:`bevrender_ros.params`), from which the node's declarations and descriptors, the shipped
-YAML files, the README table and
-``bevrender evaluate``'s flags are generated, and :func:`config_from_values` builds a config back
-from validated node values. ROS-free.
+YAML files, the README table and ``bevrender evaluate``'s flags are generated, and
+:func:`config_from_values` builds a config back from validated node values. ROS-free.
 
 A node parameter's name is the field's, or ``<prefix>.<field>`` for the settings that are
 grouped (``filter.robust_k``, ``supervisor.confirm_fixes``, ``matcher.temperature``); in a
