@@ -14,12 +14,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='bevrender',
         description='BEVRender localization against an aerial map: simulate worlds, evaluate, '
-                    'train, export, replay bags, calibrate a rig from a bag.')
+                    'train, export, replay bags, calibrate a rig from a bag, lift the shadows '
+                    'of an orthophoto.')
     sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     # Imported here so that `bevrender --help` stays fast and a broken optional part (e.g. the
     # network) cannot take the other subcommands down with it.
     from bevrender_ros.evaluation import cli as evaluation_cli
-    from bevrender_ros import calibrate, demo, replay
+    from bevrender_ros import calibrate, demo, replay, shadow_lifting
     from bevrender_ros.sim import cli as sim_cli
     from bevrender_ros.sim import orthophotos
     from bevrender_ros.training import cli as training_cli
@@ -28,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluation_cli.register(sub)
     replay.register(sub)
     calibrate.register(sub)
+    shadow_lifting.register(sub)
     training_cli.register(sub)
     demo.register(sub)
     return parser

@@ -2,7 +2,7 @@
 
 The deepforest package ships, beside each NEON image of the corpus, the tree crowns annotated
 on it (Pascal VOC XML). This script detects the trees of a corpus image
-(:func:`bevrender_ros.sim.canopy.detect_vegetation`, at the map resolution) and reports recall
+(:func:`bevrender_ros.canopy.detect_vegetation`, at the map resolution) and reports recall
 and precision of the detected tree centres within 2 m of the annotated crown centres, and the
 median crown radius ratio. Run after ``bevrender orthophotos fetch``::
 
@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 
 def main(argv: list[str] | None = None) -> int:
     from bevrender_ros.map_loading import load_map
-    from bevrender_ros.sim.canopy import detect_vegetation
+    from bevrender_ros.canopy import detect_vegetation
     from bevrender_ros.sim.orthophotos import DEFAULT_DIR, image_entry, load_sources
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--name', required=True, help='corpus image name')

@@ -1,7 +1,7 @@
 """A world on a user orthophoto (``bevrender simulate --map-image``): its ground and its trees.
 
 The orthophoto's pixels are the ground's albedo (its own pixel grid, row 0 north; RGB 0..1), the
-relief is gentle, and the trees and bushes :mod:`bevrender_ros.sim.canopy` finds in the image
+relief is gentle, and the trees and bushes :mod:`bevrender_ros.canopy` finds in the image
 stand there in 3D (:func:`objects_from_vegetation`), with the ground under their crowns filled
 from the open ground around them. The ``map`` frame (x east, y north, z up, metres) is anchored
 at the raster's south-west corner, as for a generated world.
@@ -14,8 +14,9 @@ import math
 import cv2
 import numpy as np
 
+from bevrender_ros.canopy import CanopyMasks, Vegetation
 from bevrender_ros.maps import GeoMap
-from bevrender_ros.sim.canopy import CanopyMasks, Vegetation
+from bevrender_ros.shadow_lifting import relight_shadows
 from bevrender_ros.sim.objects import BUSH, CROWN, far_from_path, Objects, TRUNK
 from bevrender_ros.sim.presets import WorldParams
 from bevrender_ros.sim.world import Ground, make_terrain
@@ -63,19 +64,8 @@ def _ground_under_vegetation(image: np.ndarray, masks: CanopyMasks, resolution: 
     canopy = cv2.dilate(masks.canopy.astype(np.uint8),
                         cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     shadow = masks.shadow & ~canopy.astype(bool)
-    img = image.astype(np.float32) / 255.0
-    luma = img @ np.array([0.299, 0.587, 0.114], np.float32)
-    lit = ~(canopy.astype(bool) | shadow)
-    win = max(3, int(round(6.0 / resolution))) | 1
-    lit_f = lit.astype(np.float32)
-    sh_f = shadow.astype(np.float32)
-    lit_n = np.maximum(cv2.blur(lit_f, (win, win)), 1e-3)
-    lit_rgb = cv2.blur(img * lit_f[..., None], (win, win)) / lit_n[..., None]
-    sh_luma = cv2.blur(luma * sh_f, (win, win)) / np.maximum(cv2.blur(sh_f, (win, win)), 1e-3)
-    # In shadow: the colour of the lit ground around it, with the shadow's own texture.
-    texture = np.clip(luma / np.maximum(sh_luma, 0.02), 0.5, 1.6)
-    relit = np.clip(lit_rgb * texture[..., None], 0.0, 1.0)
-    img = np.where(shadow[..., None], relit, img)
+    img = relight_shadows(image.astype(np.float32) / 255.0, canopy.astype(bool), shadow,
+                          resolution)
     # Inpainting at a quarter of the resolution is plenty for a smooth fill, and fast.
     small = cv2.resize(img, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
     small_mask = (cv2.resize(canopy.astype(np.float32), (small.shape[1], small.shape[0]),

@@ -40,7 +40,7 @@ from bevrender_ros.sim import bagwriter as bw
 from bevrender_ros.sim import styles
 from bevrender_ros.sim.aerial import render_aerial, sun_vector
 from bevrender_ros.sim.appearance import draw_appearance, ground_texture
-from bevrender_ros.sim.canopy import detect_vegetation
+from bevrender_ros.canopy import detect_vegetation
 from bevrender_ros.sim.image_world import ground_from_image, objects_from_vegetation
 from bevrender_ros.sim.noise import noise_1d
 from bevrender_ros.sim.objects import Objects, place_objects
@@ -174,7 +174,7 @@ def simulate(out_dir: str | Path, preset: str = 'offroad', seed: int = 0, frames
         progress: show a tqdm progress bar while rendering.
         log: where to report stages (default: nowhere).
         map_objects: with ``map_image``: detect the orthophoto's trees and bushes
-            (:mod:`bevrender_ros.sim.canopy`) and stand them in 3D where they are (False:
+            (:mod:`bevrender_ros.canopy`) and stand them in 3D where they are (False:
             the image is draped flat, nothing stands on it).
 
     Raises:

@@ -120,9 +120,13 @@ def _disk(diameter_px: float) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
 
 
-def vegetation_masks(image: np.ndarray, resolution: float, params: CanopyParams | None = None
+def vegetation_masks(image: np.ndarray, resolution: float, params: CanopyParams | None = None,
+                     anti_sun: tuple[float, float] | None = None
                      ) -> tuple[np.ndarray, np.ndarray, tuple[float, float] | None]:
     """Canopy and shadow masks, ``(H, W)`` bool each, and the anti-sun direction.
+
+    ``anti_sun`` (unit east, north) is estimated from the image when not given (tiles of one
+    map share the direction found on a larger part of it).
 
     Shadows are dark (relative to the local open ground) and bluish (lit by the sky only).
     A crown is vegetation that casts one: rough, green, not in shadow, with shadow just beyond
@@ -136,7 +140,8 @@ def vegetation_masks(image: np.ndarray, resolution: float, params: CanopyParams 
                               _disk(0.4 / resolution)).astype(bool)
     veg = (exg > p.min_excess_green) & ~shadow
     leafy = veg & (rough > p.min_roughness)
-    direction = estimate_shadow_direction(leafy, shadow, resolution, p.shadow_search_m)
+    direction = anti_sun or estimate_shadow_direction(leafy, shadow, resolution,
+                                                      p.shadow_search_m)
     if direction is None:
         canopy = leafy & (rel < p.canopy_darkness)
     else:

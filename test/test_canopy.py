@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from bevrender_ros.sim.canopy import detect_vegetation, estimate_shadow_direction
+from bevrender_ros.canopy import detect_vegetation, estimate_shadow_direction
 
 RES = 0.229
 TAN_EL = math.tan(math.radians(55.0))
