@@ -16,7 +16,10 @@ ortho      one world on a real orthophoto (``simulate --map-image``), seed 19, 6
            ``--vio-drift 2``, JPEG; needs ``--ortho FILE`` or ``BENCH_ORTHO=FILE`` and is
            skipped (with a note in the JSON) without one. ``--ortho-world DIR`` instead
            evaluates a finished world made on a real orthophoto by other tooling (e.g.
-           ``bevrender orthophotos worlds``), as it is
+           ``bevrender orthophotos worlds``), as it is. These worlds are matched against
+           their map with its shadows lifted (``bevrender lift-shadows``, what the README
+           asks of a real orthophoto; written to ``<worlds>/lifted/``) unless
+           ``--ortho-map as-simulated``
 =========  ===============================================================================
 
 ::
@@ -51,8 +54,10 @@ from typing import Any
 from bevrender_ros.errors import WorldError
 from bevrender_ros.evaluation.cli import evaluation_values
 from bevrender_ros.evaluation.runner import EvalSequence, evaluate_sequence, FILE_PARAMETERS
+from bevrender_ros.map_loading import load_map
 from bevrender_ros.params import SPECS
 from bevrender_ros.provenance import provenance
+from bevrender_ros.shadow_lifting import map_anti_sun, write_lifted_map
 from bevrender_ros.world_folder import WorldFolder
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -136,15 +141,34 @@ def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
             'dem': WorldFolder(world).dem_path.is_file()}
 
 
+def lifted_map(spec: WorldSpec, seq: EvalSequence, worlds_dir: Path) -> tuple[Path, str]:
+    """The world's map with its shadows lifted (made once, ``<worlds>/lifted/<name>.tif``) and
+    what the JSON records about it; the map as it is where it shows no cast shadows."""
+    out = worlds_dir / 'lifted' / f'{spec.name}.tif'
+    if out.is_file():
+        return out, f'shadows lifted ({out})'
+    geo_map = load_map(seq.map_path)
+    anti_sun = map_anti_sun(geo_map)
+    if anti_sun is None:
+        return seq.map_path, 'as simulated (no cast shadows found to lift)'
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_suffix('.partial.tif')
+    write_lifted_map(geo_map, partial, anti_sun)
+    partial.replace(out)
+    return out, f'shadows lifted ({out})'
+
+
 def results_path(config: str) -> Path:
     """``bench/results/benchmark-<config stem>.json``."""
     return RESULTS / f'benchmark-{Path(config).stem}.json'
 
 
 def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: int | None,
-               resume: bool, out: Path, notes: list[str], use_dem: bool = True) -> None:
+               resume: bool, out: Path, notes: list[str], use_dem: bool = True,
+               lift_ortho: bool = True) -> None:
     """Evaluate every world with one params file; the JSON is rewritten after each world.
-    ``use_dem`` False: on the plane of base_link although the worlds have a DEM."""
+    ``use_dem`` False: on the plane of base_link although the worlds have a DEM.
+    ``lift_ortho``: the ortho suite's worlds on their map with its shadows lifted."""
     values = evaluation_values(Path(config))
     renderer = str(values.get('renderer', SPECS['renderer'].default))
     node_parameters = {k: v for k, v in values.items() if k not in FILE_PARAMETERS}
@@ -172,6 +196,11 @@ def run_config(config: str, specs: list[WorldSpec], worlds_dir: Path, frames: in
         if not use_dem:
             seq = replace(seq, dem_path=None)
         info['dem'] = seq.dem_path is not None
+        if spec.suite == 'ortho' and lift_ortho:
+            map_path, info['map'] = lifted_map(spec, seq, worlds_dir)
+            seq = replace(seq, map_path=map_path)
+        else:
+            info['map'] = 'as simulated'
         runs = evaluate_sequence(seq, [renderer, 'vio'],
                                  max_frames=frames, progress=False, node_values=values)
         info['evaluate_s'] = round(time.perf_counter() - t0, 1)
@@ -255,6 +284,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--ortho-world', action='append', type=Path, default=[],
                    help='a finished world on a real orthophoto made elsewhere (repeatable; '
                         'evaluated as it is in the ortho suite)')
+    p.add_argument('--ortho-map', choices=('lifted', 'as-simulated'), default='lifted',
+                   help="the ortho suite's map: with its cast shadows lifted (bevrender "
+                        'lift-shadows, the default, what a user of a real orthophoto runs) or '
+                        'as the simulator wrote it')
     p.add_argument('--world', action='append', default=[],
                    help='only these worlds of the suites, by name (e.g. offroad-3, long-16)')
     p.add_argument('--frames', type=int, help='evaluate only the first N frames of each world')
@@ -283,7 +316,8 @@ def main(argv: list[str] | None = None) -> int:
         specs = [w for w in specs if w.name in args.world]
     for config in configs:
         run_config(config, specs, args.worlds, args.frames, args.resume,
-                   args.out or results_path(config), notes, use_dem=not args.no_dem)
+                   args.out or results_path(config), notes, use_dem=not args.no_dem,
+                   lift_ortho=args.ortho_map == 'lifted')
     return 0
 
 

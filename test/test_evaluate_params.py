@@ -9,6 +9,7 @@ import json
 from pathlib import Path
 import sys
 
+import numpy as np
 import pytest
 import yaml
 
@@ -140,3 +141,25 @@ def test_benchmark_on_a_short_jpeg_world(tmp_path: Path) -> None:
     assert {'provenance', 'config', 'node_parameters'} <= set(record)
     table = bench.render_table(record)
     assert '| mini |' in table and 'short: worst' in table
+
+
+def test_the_ortho_suite_matches_against_the_map_with_its_shadows_lifted(tmp_path: Path) -> None:
+    from bevrender_ros.map_loading import load_map
+    from bevrender_ros.map_writers import save_geotiff
+    from bevrender_ros.maps import GeoMap
+    from test.test_canopy import RES, synthetic_orthophoto
+    bench = _benchmark_module()
+    ortho = tmp_path / 'ortho.tif'
+    save_geotiff(ortho, GeoMap.create(synthetic_orthophoto(seed=4, size_m=130.0)[0], RES,
+                                      (500000.0, 4000000.0), 'EPSG:32612'))
+    spec = bench.WorldSpec('ortho', 'mini-ortho', ('--map-image', str(ortho), '--seed', '3',
+                                                   '--frames', '6'))
+    out = tmp_path / 'bench.json'
+    bench.run_config(str(SHIPPED[0]), [spec], tmp_path, None, False, out, [])
+    world = json.loads(out.read_text())['worlds']['mini-ortho']
+    lifted = tmp_path / 'lifted' / 'mini-ortho.tif'
+    assert world['map'] == f'shadows lifted ({lifted})'
+    as_simulated = np.asarray(load_map(tmp_path / 'mini-ortho' / 'map.tif').image)
+    assert not np.array_equal(np.asarray(load_map(lifted).image), as_simulated)
+    bench.run_config(str(SHIPPED[0]), [spec], tmp_path, None, False, out, [], lift_ortho=False)
+    assert json.loads(out.read_text())['worlds']['mini-ortho']['map'] == 'as simulated'
