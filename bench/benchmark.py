@@ -12,7 +12,7 @@ short      offroad, seeds 1-10, 150 frames (50 s), raw images (the issue's setti
 hard       hard preset, seeds 1-5, 150 frames
 long       offroad, seeds 16-18, 3600 frames (20 min, about 3.6 km) on a 1000 m map,
            ``--vio-drift 2``, JPEG (``CompressedImage``)
-ortho      one world on a real orthophoto (``simulate --map-image``), seed 19, 600 frames,
+ortho      worlds on a real orthophoto (``simulate --map-image``), seeds 19, 21-23, 600 frames,
            ``--vio-drift 2``, JPEG; needs ``--ortho FILE`` or ``BENCH_ORTHO=FILE`` and is
            skipped (with a note in the JSON) without one. ``--ortho-world DIR`` instead
            evaluates a finished world made on a real orthophoto by other tooling (e.g.
@@ -93,14 +93,17 @@ def suite_worlds(suite: str, ortho: str | None = None,
         given = [WorldSpec(suite, Path(w).name, (), Path(w)) for w in ortho_worlds]
         if not ortho:
             return given
-        made = WorldSpec(suite, 'ortho-19', ('--map-image', str(ortho), '--seed', '19',
-                                             '--frames', '600', '--vio-drift', '2',
-                                             '--image-format', 'jpeg'))
-        return [*given, made]
+        made = [WorldSpec(suite, f'ortho-{s}', ('--map-image', str(ortho), '--seed', str(s),
+                                                '--frames', '600', '--vio-drift', '2',
+                                                '--image-format', 'jpeg'))
+                for s in ORTHO_SEEDS]
+        return [*given, *made]
     raise ValueError(f'unknown suite {suite!r}; choose from {SUITES}')
 
 
 SUITES = ('short', 'hard', 'long', 'ortho')
+#: The ortho suite's seeds (19 alone until 2026-12-24: one world hid how much worlds differ).
+ORTHO_SEEDS = (19, 21, 22, 23)
 
 
 def _complete(world: Path, needs_dem: bool = True) -> bool:
