@@ -34,17 +34,50 @@ from bevrender_ros.canopy import CanopyParams, vegetation_masks
 from bevrender_ros.errors import MapError
 from bevrender_ros.maps import GeoMap
 
-RELIGHT_WINDOW_M = 6.0   # the lit ground whose colour a shadow pixel takes
 SAMPLE_M = 450.0         # side of the central square the map's anti-sun direction comes from
+
+
+@dataclass(frozen=True)
+class Relighting:
+    """Where a shadow pixel's new colour comes from (lengths in metres).
+
+    Attributes:
+        window_m: side of the window whose lit open ground gives the colour.
+        margin_m: lit ground nearer than this to a shadow or crown is left out (the penumbra
+            and the masks' rims are darker than open ground).
+        fallback_m: a wider window, blended in where ``window_m`` holds under 10 % lit ground
+            (inside large shadows); None: none.
+    """
+
+    window_m: float
+    margin_m: float = 0.0
+    fallback_m: float | None = None
+
+    @property
+    def reach_m(self) -> float:
+        """How far from a pixel its relighting looks."""
+        return max(self.window_m, self.fallback_m or 0.0) / 2 + self.margin_m
+
+
+#: The map's lifting (``bevrender lift-shadows``). Chosen on the training orthophoto
+#: (validation map ortho-541): the lifted shadows' luma against the open lit ground within
+#: 20 m, median 0.80 / 0.75 / 0.72 at 0-0.5 / 0.5-1.5 / 1.5-3 m inside a shadow with the
+#: simulator's settings below, 0.98 / 0.95 / 0.92 with these.
+MAP_RELIGHTING = Relighting(window_m=12.0, margin_m=0.5, fallback_m=30.0)
+#: The ground the simulator's cameras see under an orthophoto's shadows
+#: (:mod:`bevrender_ros.sim.image_world`); kept as the worlds measured so far were made.
+SIM_RELIGHTING = Relighting(window_m=6.0)
+TEXTURE_WINDOW_M = 6.0   # the shadow's local mean luma that its texture is taken against
 # Around a tile, what its masks and relighting depend on: the local ground level (two box means
 # of ground_window_m, half of it each side), the caster search, the masks' morphology (~1 m) and
-# the relighting window.
-HALO_M = CanopyParams.ground_window_m + CanopyParams.caster_reach_m + 1.0 + RELIGHT_WINDOW_M / 2
+# the relighting.
+HALO_M = CanopyParams.ground_window_m + CanopyParams.caster_reach_m + 1.0 \
+    + max(MAP_RELIGHTING.reach_m, TEXTURE_WINDOW_M / 2)
 LUMA = np.array([0.299, 0.587, 0.114], np.float32)
 
 
 def relight_shadows(rgb: np.ndarray, lit_away: np.ndarray, shadow: np.ndarray,
-                    resolution: float) -> np.ndarray:
+                    resolution: float, how: Relighting = MAP_RELIGHTING) -> np.ndarray:
     """Shadow pixels brightened to the colour of the lit ground around them.
 
     Args:
@@ -52,19 +85,34 @@ def relight_shadows(rgb: np.ndarray, lit_away: np.ndarray, shadow: np.ndarray,
         lit_away: ``(H, W)`` bool, pixels that are neither lit ground nor shadow (the crowns).
         shadow: ``(H, W)`` bool, the cast shadows to lift.
         resolution: metres per pixel.
+        how: the windows (:class:`Relighting`).
 
     Returns:
         ``(H, W, 3)`` float32 RGB 0..1: outside ``shadow`` the input; in it the mean colour of
-        the lit ground within :data:`RELIGHT_WINDOW_M`, times the pixel's luma relative to the
-        shadow's local mean (its texture, clipped to 0.5..1.6).
+        the lit ground around (``how``), times the pixel's luma relative to the shadow's mean
+        within :data:`TEXTURE_WINDOW_M` (its texture, clipped to 0.5..1.6).
     """
     luma = rgb @ LUMA
-    lit = ~(lit_away | shadow)
-    win = max(3, int(round(RELIGHT_WINDOW_M / resolution))) | 1
-    lit_f = lit.astype(np.float32)
+    away = lit_away | shadow
+    if how.margin_m > 0:
+        k = 2 * int(round(how.margin_m / resolution)) + 1
+        away = cv2.dilate(away.astype(np.uint8),
+                          cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))).astype(bool)
+    lit_f = (~away).astype(np.float32)
+
+    def lit_mean(window_m: float) -> tuple[np.ndarray, np.ndarray]:
+        win = max(3, int(round(window_m / resolution))) | 1
+        share = cv2.blur(lit_f, (win, win))
+        return cv2.blur(rgb * lit_f[..., None], (win, win)) / np.maximum(share, 1e-3)[..., None], \
+            share
+
+    lit_rgb, share = lit_mean(how.window_m)
+    if how.fallback_m is not None:
+        wide, _ = lit_mean(how.fallback_m)
+        weight = np.clip(share / 0.1, 0.0, 1.0)[..., None]
+        lit_rgb = weight * lit_rgb + (1.0 - weight) * wide
+    win = max(3, int(round(TEXTURE_WINDOW_M / resolution))) | 1
     sh_f = shadow.astype(np.float32)
-    lit_n = np.maximum(cv2.blur(lit_f, (win, win)), 1e-3)
-    lit_rgb = cv2.blur(rgb * lit_f[..., None], (win, win)) / lit_n[..., None]
     sh_luma = cv2.blur(luma * sh_f, (win, win)) / np.maximum(cv2.blur(sh_f, (win, win)), 1e-3)
     texture = np.clip(luma / np.maximum(sh_luma, 0.02), 0.5, 1.6)
     relit = np.clip(lit_rgb * texture[..., None], 0.0, 1.0)

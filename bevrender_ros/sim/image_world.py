@@ -16,7 +16,7 @@ import numpy as np
 
 from bevrender_ros.canopy import CanopyMasks, Vegetation
 from bevrender_ros.maps import GeoMap
-from bevrender_ros.shadow_lifting import relight_shadows
+from bevrender_ros.shadow_lifting import relight_shadows, SIM_RELIGHTING
 from bevrender_ros.sim.objects import BUSH, CROWN, far_from_path, Objects, TRUNK
 from bevrender_ros.sim.presets import WorldParams
 from bevrender_ros.sim.world import Ground, make_terrain
@@ -65,7 +65,7 @@ def _ground_under_vegetation(image: np.ndarray, masks: CanopyMasks, resolution: 
                         cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     shadow = masks.shadow & ~canopy.astype(bool)
     img = relight_shadows(image.astype(np.float32) / 255.0, canopy.astype(bool), shadow,
-                          resolution)
+                          resolution, SIM_RELIGHTING)
     # Inpainting at a quarter of the resolution is plenty for a smooth fill, and fast.
     small = cv2.resize(img, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
     small_mask = (cv2.resize(canopy.astype(np.float32), (small.shape[1], small.shape[0]),
