@@ -334,11 +334,17 @@ class Localizer:
         gate_cov = None if (prior_cov is None or lost) else prior_cov[:2, :2]
         check = self.check_renderer
 
-        def check_view() -> tuple[np.ndarray, np.ndarray]:
-            # Rendered only when the cross-check runs (the match passed the quality gates).
+        def check_view(at: SE2) -> tuple[np.ndarray, np.ndarray]:
+            # Rendered only when the cross-check runs (the match passed the quality gates), on
+            # the terrain under the fix it checks (a kidnapped start's search centre lies 80 m
+            # from the place its fixes claim: its terrain is not theirs).
             assert check is not None
             t_check = time.perf_counter()
-            view = _render(check, images, odom_pose, stamp_ns, ground)
+            on = ground
+            if ground is not None and self.terrain is not None and tilt is not None:
+                on = self.terrain.points(at, tilt)
+                on = ground if on is None else on
+            view = _render(check, images, odom_pose, stamp_ns, on)
             timings['check_render'] = 1e3 * (time.perf_counter() - t_check)
             return view
 
@@ -355,18 +361,21 @@ class Localizer:
         fix, fix_cov = None, None
         if self.use_filter:
             # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
-            # or contradicted, the cross-check too) is not fused but is evidence of where the
-            # vehicle is: a wrong initial pose is found by the luma peaks that the cross-check
-            # would veto. A vetoed fix that the prior's gates let through is no evidence
-            # against the estimate (the network's biased fused peaks near a right one declared
-            # it lost), nor is one while the state is lost only for want of fixes (validation
-            # long drive 143, IPM: lost after 200 m without a fix 1.3 m off, it re-acquired a
-            # run of vetoed peaks 11-13 m off).
+            # or contradicted, the cross-check on the renderer's own BEV too) is not fused but
+            # is evidence of where the vehicle is: a wrong initial pose is found by the luma
+            # peaks that the cross-check would veto. A vetoed fix that the prior's gates let
+            # through is no evidence against the estimate (the network's biased fused peaks
+            # near a right one declared it lost), nor is one while the state is lost only for
+            # want of fixes (validation long drive 143, IPM: lost after 200 m without a fix
+            # 1.3 m off, it re-acquired a run of vetoed peaks 11-13 m off), nor a network peak
+            # that the IPM view of its frame does not confirm (the held-out orthophoto, worlds
+            # 19 and 21, development data since: fused network peaks that agreed with each
+            # other declared a right, unconfirmed estimate lost and re-acquired 13-17 m off).
             sup = self.supervisor
             finding = (sup.state == 'lost' and not sup.lost_by_silence) or (
                 not sup.confirmed and any(r in PRIOR_GATES for r in match.reasons))
-            quality = bool(match.reasons) and passes_quality(
-                match.reasons, ('cross_check',) if finding else ())
+            relaxed = ('cross_check',) if finding and check is None else ()
+            quality = bool(match.reasons) and passes_quality(match.reasons, relaxed)
             if match.accepted or quality:
                 cov = self._fix_covariance(match, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.

@@ -297,7 +297,7 @@ class MapMatcher:
                  bev_res: float | None = None, prior_cov: np.ndarray | None = None,
                  prepared: PreparedSearch | None = None, fusion: SurfaceFusion | None = None,
                  odom_pose: SE2 | None = None,
-                 check_view: Callable[[], tuple[np.ndarray, np.ndarray | None]] | None = None,
+                 check_view: Callable[[SE2], tuple[np.ndarray, np.ndarray | None]] | None = None,
                  refine: bool = True) -> MatchResult:
         """Match one BEV image around ``prior`` and return the fix with its quality.
 
@@ -315,8 +315,10 @@ class MapMatcher:
                 score, sharpness and covariance are the fused surface's.
             odom_pose: ``T_odom_base`` of this frame; required with ``fusion``.
             check_view: returns ``(bev, valid)`` of this frame from another renderer, of the
-                same geometry, for the cross-check (``cross_check_m``; with ``fusion`` too);
-                called only when the cross-check runs (a fix that passed the quality gates).
+                same geometry, for the cross-check (``cross_check_m``; with ``fusion`` too),
+                given the fix ``T_map_base`` it checks (the renderer may project onto the
+                terrain there); called only when the cross-check runs (a fix that passed the
+                quality gates).
                 None: the cross-check matches ``bev`` itself, and only without ``fusion``.
             refine: whether a fix that passes the cross-check may take the check's peak
                 (``cross_check_refine``); the localizer says False for a frame whose BEVs lie
@@ -403,7 +405,7 @@ class MapMatcher:
                                 cfg.min_sharpness, cfg.min_peak_ratio)
         check_m = math.nan
         if cfg.cross_check_m > 0 and (fusion is None or check_view is not None) and not reasons:
-            cue, cue_valid = check_view() if check_view is not None else (bev, valid)
+            cue, cue_valid = check_view(pose) if check_view is not None else (bev, valid)
             check = self._cross_checker().register(cue, cue_valid, pose, bev_res)
             computed = math.isfinite(check.score)
             check_m = pose.distance_to(check.pose) if computed else math.inf

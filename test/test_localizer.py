@@ -147,18 +147,48 @@ def test_a_second_renderer_vetoes_biased_fused_fixes_without_declaring_lost(
     assert runs[False][-1][2].filtered.distance_to(runs[False][-1][0]) > 1.5
 
 
-def test_vetoed_fixes_re_acquire_only_when_fixes_declared_the_state_lost(
+def test_fixes_the_second_renderer_vetoes_never_re_acquire(small_map: GeoMap) -> None:
+    """With a second renderer (the network's IPM check), a fix it vetoes is no evidence of
+    where the vehicle is, neither while lost for want of fixes nor while lost because agreeing
+    fixes contradicted the estimate: a run of the render's own peaks 8 m off, all agreeing,
+    must not replace a right estimate (on the held-out orthophoto, fused network peaks did
+    that, 13-17 m off). The filtered pose stays with VIO."""
+    for silence in (True, False):
+        run = _biased_run(small_map, 8.0, lost_by_silence=silence)
+        assert {r.state for _, _, r in run} == {'lost'}, silence
+        assert all(r.fix is None for _, _, r in run)
+        assert max(r.filtered.distance_to(t) for t, _, r in run) < 0.5  # VIO is exact
+
+
+def test_the_check_view_stands_on_the_terrain_under_the_fix_it_checks(
         small_map: GeoMap) -> None:
-    """While lost because agreeing fixes contradicted the estimate, fixes that fail only the
-    cross-check are evidence and re-acquire where they agree (a kidnapped start); while lost
-    only for want of fixes they are not: the estimate was never contradicted, and a run of
-    vetoed peaks 8 m off must not replace it."""
-    runs = {silence: _biased_run(small_map, 8.0, lost_by_silence=silence)
-            for silence in (True, False)}
-    assert {r.state for _, _, r in runs[True]} == {'lost'}
-    assert max(r.filtered.distance_to(t) for t, _, r in runs[True]) < 0.5  # VIO is exact
-    assert runs[False][-1][2].state == 'localizing'
-    assert runs[False][-1][2].filtered.distance_to(runs[False][-1][0]) > 5.0
+    """The second renderer's BEV is projected onto the terrain under the fix being checked,
+    not under the search centre: on a kidnapped start the two lie 80 m apart."""
+    from bevrender_ros.geometry import Tilt
+
+    class Terrain:
+        def __init__(self) -> None:
+            self.asked: list[SE2] = []
+
+        def points(self, pose: SE2, tilt: Tilt) -> np.ndarray:
+            self.asked.append(pose)
+            return np.zeros((4, 4, 3))
+
+    truth, odom = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
+    check = MapCropRenderer(small_map)
+    biased = OffsetCropRenderer(small_map, check, SE2(1.0, 0.0, 0.0))
+    loc = Localizer(small_map, biased, MatcherConfig(search_m=120.0, cross_check_m=1.5,
+                                                     gray_weights=(0.0, 1.0, 0.0)),
+                    None, check_renderer=check)
+    loc.terrain = terrain = Terrain()
+    prior = truth @ SE2(0.0, 20.0, 0.0)   # the search centre 20 m beside the vehicle
+    loc.set_pose(prior, odom, np.diag([400.0, 400.0, 0.01]))
+    check.truth = truth
+    result = loc.process_images([], 1_000_000_000, odom, tilt=Tilt(0.0, 0.0))
+    assert result.match.pose.distance_to(truth) < 1.5, result.match.reasons
+    assert terrain.asked[0].distance_to(prior) < 1e-9             # the search's own BEV
+    assert terrain.asked[-1].distance_to(result.match.pose) < 2.0  # the check's, at the fix
+    assert len(terrain.asked) == 2
 
 
 def test_fixes_are_refined_by_the_check_only_on_the_terrain(small_map: GeoMap) -> None:

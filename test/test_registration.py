@@ -524,13 +524,16 @@ def test_a_second_renderers_bev_cross_checks_a_fused_fix():
     unchecked = matcher.register(bev, valid, true, fusion=SurfaceFusion(5), odom_pose=odom)
     assert unchecked.accepted and unchecked.pose.distance_to(true) > 2.0
     assert math.isnan(unchecked.cross_check_m)
-    # The second renderer puts the ground 4.6 m from the fused fix: rejected.
+    # The second renderer puts the ground 4.6 m from the fused fix: rejected. It is asked for
+    # its view at the fix it checks (where it finds the terrain to project onto).
+    asked: list[SE2] = []
     vetoed = matcher.register(bev, valid, true, fusion=SurfaceFusion(5), odom_pose=odom,
-                              check_view=lambda: right)
+                              check_view=lambda fix: (asked.append(fix), right)[1])
     assert vetoed.reasons == ('cross_check',) and vetoed.cross_check_m > 2.0
+    assert len(asked) == 1 and asked[0].distance_to(vetoed.pose) < 1e-9
     # Where both see the same ground, the fused fix passes.
     agreed = matcher.register(*right, true, fusion=SurfaceFusion(5), odom_pose=odom,
-                              check_view=lambda: right)
+                              check_view=lambda _fix: right)
     assert agreed.accepted and agreed.cross_check_m < 0.5
 
 
@@ -546,14 +549,14 @@ def test_a_refined_fix_takes_the_second_cues_peak_and_covariance():
     right = bev_at(aerial, true)
     config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0), cross_check_m=2.0,
                            cross_check_min_sigma_m=0.07)
-    plain = MapMatcher(aerial, config).register(*beside, true, check_view=lambda: right)
+    plain = MapMatcher(aerial, config).register(*beside, true, check_view=lambda _fix: right)
     assert plain.accepted and 0.9 < plain.pose.distance_to(true) < 1.3
     refined = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
-        *beside, true, check_view=lambda: right)
+        *beside, true, check_view=lambda _fix: right)
     assert refined.accepted and refined.pose.distance_to(true) < 0.15
     # A caller that says the check's BEV does not stand on the terrain keeps the fix.
     kept = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
-        *beside, true, check_view=lambda: right, refine=False)
+        *beside, true, check_view=lambda _fix: right, refine=False)
     assert kept.accepted and kept.pose.distance_to(plain.pose) < 1e-9
     assert refined.pose.yaw == plain.pose.yaw
     sigmas = np.sqrt(np.linalg.eigvalsh(refined.covariance))
@@ -562,7 +565,7 @@ def test_a_refined_fix_takes_the_second_cues_peak_and_covariance():
     # Beyond cross_check_m the fix is vetoed and keeps the first cue's position.
     far = bev_at(aerial, true @ SE2(0.0, 3.0, 0.0))
     vetoed = MapMatcher(aerial, replace(config, cross_check_refine=True)).register(
-        *far, true, check_view=lambda: right)
+        *far, true, check_view=lambda _fix: right)
     assert vetoed.reasons == ('cross_check',) and vetoed.pose.distance_to(true) > 2.5
 
 
@@ -585,16 +588,17 @@ def test_a_check_whose_luma_peak_lies_elsewhere_does_not_count():
     config = MatcherConfig(search_m=80.0, gray_weights=(0.0, 1.0, 0.0), cross_check_m=2.0,
                            cross_check_cue='ipm', cross_check_refine=True)
     unconfirmed = MapMatcher(aerial, config).register(*beside, true,
-                                                      check_view=lambda: (shaded, valid))
+                                                      check_view=lambda _fix: (shaded, valid))
     assert unconfirmed.accepted and unconfirmed.pose.distance_to(true) < 0.15
     confirming = MapMatcher(aerial, replace(config, cross_check_confirm_m=0.5))
-    vetoed = confirming.register(*beside, true, check_view=lambda: (shaded, valid))
+    vetoed = confirming.register(*beside, true, check_view=lambda _fix: (shaded, valid))
     assert vetoed.reasons == ('cross_check',) and 0.9 < vetoed.pose.distance_to(true) < 1.3
-    agreed = confirming.register(*beside, true, check_view=lambda: (right, valid))
+    agreed = confirming.register(*beside, true, check_view=lambda _fix: (right, valid))
     assert agreed.accepted and agreed.pose.distance_to(true) < 0.15
     # Confirmed, the fix is the luma peak's, with that peak's covariance, not the green-share
     # peak that the unconfirmed check gives.
-    green = MapMatcher(aerial, config).register(*beside, true, check_view=lambda: (right, valid))
+    green = MapMatcher(aerial, config).register(*beside, true,
+                                                check_view=lambda _fix: (right, valid))
     luma = confirming._confirm_checker().register(right, valid, green.pose)  # as register does
     assert agreed.pose.distance_to(luma.pose) < 1e-9
     np.testing.assert_allclose(agreed.covariance, luma.covariance, rtol=1e-9)
