@@ -12,14 +12,15 @@ short      offroad, seeds 1-10, 150 frames (50 s), raw images (the issue's setti
 hard       hard preset, seeds 1-5, 150 frames
 long       offroad, seeds 16-18, 3600 frames (20 min, about 3.6 km) on a 1000 m map,
            ``--vio-drift 2``, JPEG (``CompressedImage``)
-ortho      worlds on a real orthophoto (``simulate --map-image``), seeds 19, 21-23, 600 frames,
+ortho      worlds on a real orthophoto (``simulate --map-image``), seeds 19, 21-27, 600 frames,
            ``--vio-drift 2``, JPEG; needs ``--ortho FILE`` or ``BENCH_ORTHO=FILE`` and is
            skipped (with a note in the JSON) without one. ``--ortho-world DIR`` instead
            evaluates a finished world made on a real orthophoto by other tooling (e.g.
            ``bevrender orthophotos worlds``), as it is. These worlds are matched against
            their map with its shadows lifted (``bevrender lift-shadows``, what the README
            asks of a real orthophoto; written to ``<worlds>/lifted/``) unless
-           ``--ortho-map as-simulated``
+           ``--ortho-map as-simulated``. Seeds 19 and 21-23 have informed decisions since
+           2026-12-24 (development data; the JSON marks them), 24-27 are held out
 =========  ===============================================================================
 
 ::
@@ -103,7 +104,10 @@ def suite_worlds(suite: str, ortho: str | None = None,
 
 SUITES = ('short', 'hard', 'long', 'ortho')
 #: The ortho suite's seeds (19 alone until 2026-12-24: one world hid how much worlds differ).
-ORTHO_SEEDS = (19, 21, 22, 23)
+#: 19 and 21-23 are development data since 2026-12-24 (their results, run once each, led to
+#: the map's relighting and the network's finding rule); 24-27 were held out from those.
+ORTHO_SEEDS = (19, 21, 22, 23, 24, 25, 26, 27)
+ORTHO_DEVELOPMENT_SEEDS = (19, 21, 22, 23)
 
 
 def _complete(world: Path, needs_dem: bool = True) -> bool:
@@ -131,7 +135,9 @@ def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
         print(f'simulating {spec.name}: {shlex.join(command[1:])}', flush=True)
         subprocess.run(command, check=True, cwd=ROOT)
     meta = WorldFolder(world).meta()
-    return {'suite': spec.suite, 'path': str(world),
+    development = spec.suite == 'ortho' and spec.path is None and meta.get('seed') in \
+        ORTHO_DEVELOPMENT_SEEDS
+    return {'suite': spec.suite, 'path': str(world), 'development_data': development,
             'simulate': ('bevrender ' + shlex.join(command[3:])) if spec.path is None
             else f'made elsewhere (see {WorldFolder(world).meta_path})',
             'preset': meta.get('preset'), 'seed': meta.get('seed'), 'frames': meta.get('frames'),
@@ -145,17 +151,16 @@ def ensure_world(spec: WorldSpec, world: Path) -> dict[str, Any]:
 
 
 def lifted_map(spec: WorldSpec, seq: EvalSequence, worlds_dir: Path) -> tuple[Path, str]:
-    """The world's map with its shadows lifted (made once, ``<worlds>/lifted/<name>.tif``) and
-    what the JSON records about it; the map as it is where it shows no cast shadows."""
+    """The world's map with its shadows lifted (``<worlds>/lifted/<name>.tif``, made anew each
+    run: a few seconds, and never a stale copy of an older lifting) and what the JSON records
+    about it; the map as it is where it shows no cast shadows."""
     out = worlds_dir / 'lifted' / f'{spec.name}.tif'
-    if out.is_file():
-        return out, f'shadows lifted ({out})'
     geo_map = load_map(seq.map_path)
     anti_sun = map_anti_sun(geo_map)
     if anti_sun is None:
         return seq.map_path, 'as simulated (no cast shadows found to lift)'
     out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_suffix('.partial.tif')
+    partial = out.with_suffix(f'.{os.getpid()}.partial.tif')  # two configs may run at once
     write_lifted_map(geo_map, partial, anti_sun)
     partial.replace(out)
     return out, f'shadows lifted ({out})'
@@ -238,9 +243,10 @@ def table_rows(record: dict[str, Any]) -> list[str]:
         m, vio = w['methods'][renderer], w['methods']['vio']['filtered']
         filt, fix = m['filtered'], m['fix']
         delta = filt['mean_m'] - vio['mean_m']
-        by_suite.setdefault(w['suite'], []).append((filt['mean_m'], vio['mean_m'], delta))
+        dev = ' (development data)' if w.get('development_data') else ''
+        by_suite.setdefault(w['suite'] + dev, []).append((filt['mean_m'], vio['mean_m'], delta))
         rows.append(
-            f'| {name} | {w["length_m"]:.0f} m, {w["duration_s"] / 60:.1f} min | '
+            f'| {name}{dev} | {w["length_m"]:.0f} m, {w["duration_s"] / 60:.1f} min | '
             f'{_f(vio["mean_m"])} / {_f(vio["max_m"])} | {m["fixes"]} / {m["frames"]} | '
             f'{_f(fix["mean_m"])} / {_f(fix["median_m"])} | '
             f'**{_f(filt["mean_m"])}** / {_f(filt["max_m"])} | {delta:+.2f} | '
