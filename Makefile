@@ -94,7 +94,8 @@ evaluate: eval-worlds
 # The held-out closed-loop benchmark (opt-in, not in `make test`; many hours on 2 cores): the
 # shipped configs (BENCH_CONFIGS, through `bevrender evaluate --params`) on short offroad worlds
 # (seeds 1-10), hard worlds (1-5), three 20-minute drives with 2 % VIO drift and JPEG images
-# (seeds 16-18) and, with BENCH_ORTHO=FILE, one world on that real orthophoto (seed 19).
+# (seeds 16-18) and, with BENCH_ORTHO=FILE, eight worlds on that real orthophoto (seeds 19,
+# 21-27; matched against the map with its shadows lifted, bevrender lift-shadows).
 # Worlds are made when missing (BENCH_WORLDS); JSON in bench/results/benchmark-<config>.json,
 # one entry per world, written as it finishes (BENCH_ARGS=--resume continues a run).
 # `make benchmark-table` prints the README tables from that JSON.

@@ -4,10 +4,10 @@ An orthophoto shows the shadows of the hour it was flown: dark bands beside ever
 falling the same way (the anti-sun direction). The cameras on the ground see the shadows of
 their own hour, or none under cloud. The matcher's cues follow the dark bands, so on a real
 orthophoto they agree with each other and are wrong together: on the validation worlds on the
-training orthophoto (ortho-541-131..133) IPM fixes whose two cues agreed within 0.3 m were still
-0.48 / 0.22 / 0.28 m off in the median, 17 % of them over 2 m on one world, pulled along the
-image's anti-sun direction. With the shadows lifted from the map (this module), the same fixes
-were 0.31 / 0.22 / 0.21 m off and none over 2 m; on procedural maps it changed nothing.
+training orthophoto (ortho-541-131..135) IPM fixes whose two cues agreed within 0.3 m were still
+0.16-1.68 m off in the median, up to 42 % of them over 2 m, pulled along the image's anti-sun
+direction. With the shadows lifted from the map (this module), the same fixes were 0.12-0.26 m
+off and none over 2 m; on procedural maps it changed nothing (README, "Real orthophotos").
 
 Lifting: the canopy and shadow masks of :func:`bevrender_ros.canopy.vegetation_masks`, then
 each shadow pixel takes the colour of the lit open ground around it (within ~6 m), times the

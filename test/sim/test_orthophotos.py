@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from test_canopy import RES, synthetic_orthophoto
+from test.test_canopy import RES, synthetic_orthophoto
 
 from bevrender_ros.map_loading import load_map
 from bevrender_ros.sim import orthophotos as op
