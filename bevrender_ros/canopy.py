@@ -1,8 +1,10 @@
 """Trees and shrubs found in an RGB orthophoto: where they stand, how wide and how tall.
 
 A world built on a real orthophoto (``bevrender simulate --map-image``) should show the ground
-cameras what is there: trunks and crowns from the side, not crowns painted flat on the ground.
-This module finds the woody vegetation in the image from three cues:
+cameras what is there: trunks and crowns from the side, not crowns painted flat on the ground;
+and a map made from one is matched better with its cast shadows lifted
+(:mod:`bevrender_ros.shadow_lifting`). This module finds the woody vegetation in the image and
+the shadows it casts from three cues:
 
 * colour: vegetation is green-dominant (excess green), canopy is darker than the open ground
   (meadow, soil) around it;

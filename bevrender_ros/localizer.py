@@ -369,7 +369,7 @@ class Localizer:
             # want of fixes (validation long drive 143, IPM: lost after 200 m without a fix
             # 1.3 m off, it re-acquired a run of vetoed peaks 11-13 m off), nor a network peak
             # that the IPM view of its frame does not confirm (the held-out orthophoto, worlds
-            # 19 and 21, development data since: fused network peaks that agreed with each
+            # 19, 21 and 22, development data since: fused network peaks that agreed with each
             # other declared a right, unconfirmed estimate lost and re-acquired 13-17 m off).
             sup = self.supervisor
             finding = (sup.state == 'lost' and not sup.lost_by_silence) or (

@@ -10,8 +10,9 @@ direction. With the shadows lifted from the map (this module), the same fixes we
 off and none over 2 m; on procedural maps it changed nothing (README, "Real orthophotos").
 
 Lifting: the canopy and shadow masks of :func:`bevrender_ros.canopy.vegetation_masks`, then
-each shadow pixel takes the colour of the lit open ground around it (within ~6 m), times the
-shadow's own texture (:func:`relight_shadows`). Crowns are kept: the cameras see trees.
+each shadow pixel takes the colour of the open lit ground around it (:data:`MAP_RELIGHTING`:
+within 12 m, the penumbra left out, a wider window inside large shadows), times the shadow's
+own texture (:func:`relight_shadows`). Crowns are kept: the cameras see trees.
 :func:`write_lifted_map` does it tile by tile with a halo wide enough that every tile sees
 what the whole image would show around it (bounded memory, any map size), with one anti-sun
 direction for the whole map (:func:`map_anti_sun`, from its central part).
@@ -130,9 +131,12 @@ def lift_shadows(image: np.ndarray, resolution: float, anti_sun: tuple[float, fl
 
     Returns:
         ``(H, W, 3)`` uint8 RGB and the ``(H, W)`` bool shadow mask that was lifted (all False,
-        and the image unchanged, where no shadow direction is found).
+        and the image unchanged, where no shadow direction is found: without one, dark pixels
+        cannot be told from cast shadows).
     """
-    canopy, shadow, _ = vegetation_masks(image, resolution, anti_sun=anti_sun)
+    canopy, shadow, direction = vegetation_masks(image, resolution, anti_sun=anti_sun)
+    if direction is None:
+        return image.copy(), np.zeros(image.shape[:2], bool)
     rgb = image.astype(np.float32) / 255.0
     out = relight_shadows(rgb, canopy, shadow, resolution)
     return (out * 255.0 + 0.5).astype(np.uint8), shadow
