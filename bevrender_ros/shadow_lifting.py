@@ -228,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out.resolve() == args.map.resolve():
         raise MapError('--out must not be the input map')
     geo_map = load_map(args.map)
+    anti_sun: tuple[float, float] | None
     if args.anti_sun is not None:
         east, north = args.anti_sun
         norm = math.hypot(east, north)
@@ -236,9 +237,9 @@ def run(args: argparse.Namespace) -> int:
         anti_sun = (east / norm, north / norm)
     else:
         anti_sun = map_anti_sun(geo_map)
-        if anti_sun is None:
-            raise MapError(f'{args.map}: no cast shadows found (no anti-sun direction in its '
-                           'central part); the map needs no lifting, or give --anti-sun')
+    if anti_sun is None:
+        raise MapError(f'{args.map}: no cast shadows found (no anti-sun direction in its '
+                       'central part); the map needs no lifting, or give --anti-sun')
     tile_px = 512
     total = math.ceil(geo_map.height_px / tile_px) * math.ceil(geo_map.width_px / tile_px)
     with tqdm(total=total, unit='tile', desc='lifting shadows', disable=args.quiet,
