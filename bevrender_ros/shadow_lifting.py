@@ -36,6 +36,7 @@ from bevrender_ros.errors import MapError
 from bevrender_ros.maps import GeoMap
 
 SAMPLE_M = 450.0         # side of the central square the map's anti-sun direction comes from
+TILE_PX = 512            # side of the tiles the lifted map is written in
 
 
 @dataclass(frozen=True)
@@ -163,8 +164,13 @@ class LiftReport:
     tiles: int
 
 
+def tile_count(geo_map: GeoMap, tile_px: int = TILE_PX) -> int:
+    """How many ``tile_px`` tiles :func:`write_lifted_map` lifts for ``geo_map``."""
+    return math.ceil(geo_map.height_px / tile_px) * math.ceil(geo_map.width_px / tile_px)
+
+
 def write_lifted_map(geo_map: GeoMap, out: str | Path, anti_sun: tuple[float, float],
-                     tile_px: int = 512, on_tile: Callable[[], None] | None = None
+                     tile_px: int = TILE_PX, on_tile: Callable[[], None] | None = None
                      ) -> LiftReport:
     """Write ``geo_map`` with its shadows lifted as a tiled GeoTIFF (same grid and CRS).
 
@@ -196,8 +202,7 @@ def write_lifted_map(geo_map: GeoMap, out: str | Path, anti_sun: tuple[float, fl
 
     write_geotiff_tiles(out, h, w, tile, geo_map.resolution, geo_map.corner_utm, geo_map.crs,
                         tile_px=tile_px, nodata=0 if masked else None)
-    n_tiles = math.ceil(h / tile_px) * math.ceil(w / tile_px)
-    return LiftReport(anti_sun, counts[0] / max(1, counts[1]), n_tiles)
+    return LiftReport(anti_sun, counts[0] / max(1, counts[1]), tile_count(geo_map, tile_px))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -240,11 +245,9 @@ def run(args: argparse.Namespace) -> int:
     if anti_sun is None:
         raise MapError(f'{args.map}: no cast shadows found (no anti-sun direction in its '
                        'central part); the map needs no lifting, or give --anti-sun')
-    tile_px = 512
-    total = math.ceil(geo_map.height_px / tile_px) * math.ceil(geo_map.width_px / tile_px)
-    with tqdm(total=total, unit='tile', desc='lifting shadows', disable=args.quiet,
-              dynamic_ncols=True) as bar:
-        report = write_lifted_map(geo_map, args.out, anti_sun, tile_px, on_tile=bar.update)
+    with tqdm(total=tile_count(geo_map), unit='tile', desc='lifting shadows',
+              disable=args.quiet, dynamic_ncols=True) as bar:
+        report = write_lifted_map(geo_map, args.out, anti_sun, on_tile=bar.update)
     bearing = math.degrees(math.atan2(anti_sun[0], anti_sun[1])) % 360.0
     print(f'{args.out}: {geo_map.width_px} x {geo_map.height_px} px, shadows falling towards '
           f'(E {anti_sun[0]:.2f}, N {anti_sun[1]:.2f}) (bearing {bearing:.0f} deg), '
