@@ -57,9 +57,9 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   filter (a run of confident wrong fixes cannot drag it), the localizer widens the search
   (``lost_search_m``) and restarts the surface fusion, and ``reacquire_fixes`` mutually
   consistent fixes (a share of the window as above), spread over
-  ``reacquire_min_distance_m`` and each at least N / 2 frames after the previous one (mostly
-  independent evidence, not one fused peak repeated: the exponential fusion weighs frames
-  N / 2 back by about 0.6), reset the filter to their correction: ``lost -> localizing``.
+  ``reacquire_min_distance_m`` and each at least N / 2 frames after the previous one (N of
+  its own surface: a per-frame peak counts as 1; mostly independent evidence, not one fused
+  peak repeated: the exponential fusion weighs frames N / 2 back by about 0.6), reset the filter to their correction: ``lost -> localizing``.
   When agreeing rejected fixes declared the state lost, they stay in the window: the next
   fix re-acquires where they say when they pass that test (starting the widened search from
   nothing had, on validation world 135 with the network started 80 m off, lost the true
@@ -106,6 +106,7 @@ class _Evidence:
     cov: np.ndarray             # (2, 2) honest fix covariance (m^2)
     travel_m: float             # odometer reading at the fix (m)
     frame: int                  # frame counter at the fix
+    fusion_frames: float        # effective frames of the NCC surface it came from
 
 
 class FixSupervisor:
@@ -206,7 +207,8 @@ class FixSupervisor:
         """The frame gave no quality fix: only the state is re-evaluated."""
         self._update_state()
 
-    def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True) -> bool:
+    def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True,
+              fusion_frames: float | None = None) -> bool:
         """Offer a fix that passed the per-frame quality gates; returns whether it was fused.
 
         Args:
@@ -217,9 +219,13 @@ class FixSupervisor:
                 prior; or the cross-check, while the estimate is unconfirmed or lost by
                 disagreeing fixes) rejected it: it still counts as evidence that the estimate
                 is wrong (towards lost) and joins the window, but is not fused.
+            fusion_frames: effective frames of the NCC surface the fix came from (default
+                the config's ``fusion_frames``; 1 for a per-frame peak): a fix is independent
+                of an earlier one half that many frames back.
         """
         cov = np.asarray(cov, float)[:2, :2]
-        ev = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame)
+        ev = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame,
+                       self.config.fusion_frames if fusion_frames is None else fusion_frames)
         self._window.append(ev)
         self._trim(self._window)
         if self._state == 'lost':
@@ -350,11 +356,12 @@ class FixSupervisor:
     def _independent(self, spacing_m: float = 0.0, evidence: list[_Evidence] | None = None
                      ) -> list[_Evidence]:
         """Of ``evidence`` (default: the window; oldest first), the fixes at least
-        ``fusion_frames / 2`` frames and ``spacing_m`` metres apart, newest first."""
+        ``spacing_m`` metres and half the newer one's ``fusion_frames`` frames apart, newest
+        first."""
         out: list[_Evidence] = []
-        gap = max(1, int(math.ceil(self.config.fusion_frames / 2)))
         for ev in reversed(list(self._window) if evidence is None else evidence):
-            if not out or (out[-1].frame - ev.frame >= gap
+            if not out or (out[-1].frame - ev.frame >= max(1, math.ceil(out[-1].fusion_frames
+                                                                        / 2))
                            and out[-1].travel_m - ev.travel_m >= spacing_m):
                 out.append(ev)
         return out

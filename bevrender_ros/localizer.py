@@ -139,6 +139,10 @@ class Localizer:
         check_renderer: a second renderer of the same geometry whose BEV of each frame the
             cross-check matches (``cross_check_cue: ipm``; used while ``cross_check_m`` > 0);
             None: the cross-check matches the renderer's own BEV.
+        finder_config: with ``check_renderer``, the matching of that renderer's own search
+            (IPM's; ``matcher.cross_check_finds``), run while the estimate is unconfirmed or
+            lost on frames whose own match gave no fix: its fixes are offered in their place.
+            None: no such search.
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
@@ -147,7 +151,8 @@ class Localizer:
                  overlap_search: bool = True,
                  supervisor_config: SupervisorConfig | None = None,
                  terrain: ElevationModel | None = None,
-                 check_renderer: BevRenderer | None = None) -> None:
+                 check_renderer: BevRenderer | None = None,
+                 finder_config: MatcherConfig | None = None) -> None:
         self.geo_map = geo_map
         self.geometry = renderer.geometry
         self.renderer = renderer
@@ -173,6 +178,12 @@ class Localizer:
                              if overlap_search else None)
         self._full_bev = True  # whether the last BEV was all valid (the network's always is)
         self.fusion = SurfaceFusion(fusion_frames) if fusion_frames > 1 else None
+        #: The check view's own matcher (``finder_config``), its widened copy while lost, and
+        #: the fixes of it that were fused.
+        self.finder = (MapMatcher(geo_map, finder_config, self.geometry)
+                       if finder_config is not None and check_renderer is not None else None)
+        self._wide_finder: MapMatcher | None = None
+        self.finder_fixes = 0
 
     #: Matcher settings baked into the map copy made at start-up: they cannot change later.
     FIXED_MATCHER_FIELDS = ('gray_weights', 'gray_chromaticity', 'map_blur_m',
@@ -186,8 +197,10 @@ class Localizer:
             raise ValueError(f'{", ".join(fixed)} cannot change while running (the map copy '
                              'is made at start-up)')
 
-    def update_matcher(self, config: MatcherConfig) -> None:
-        """Use new matcher settings (gates, search size, fusion window) from the next frame on.
+    def update_matcher(self, config: MatcherConfig,
+                       finder_config: MatcherConfig | None = None) -> None:
+        """Use new matcher settings (gates, search size, fusion window) from the next frame on,
+        and ``finder_config`` for the check view's own search where there is one.
 
         Call between frames. A new ``fusion_frames`` starts the surface fusion afresh.
         """
@@ -195,6 +208,9 @@ class Localizer:
         old = self.matcher.config
         self.matcher.config = config
         self._wide = None  # the widened matcher copies the settings: made afresh when needed
+        if self.finder is not None and finder_config is not None:
+            self.finder.config = finder_config
+            self._wide_finder = None
         if config.fusion_frames != old.fusion_frames:
             self.fusion = SurfaceFusion(config.fusion_frames) if config.fusion_frames > 1 else None
             # The supervisor discounts fused fixes by the frames they share.
@@ -230,6 +246,8 @@ class Localizer:
                 'fixes_fused': str(sup.n_fused), 'fixes_gated': str(sup.n_gated),
                 'fixes_inconsistent': str(sup.n_inconsistent),
                 'reacquisitions': str(sup.n_reacquired),
+                **({'fixes_fused_from_check_view': str(self.finder_fixes)}
+                   if self.finder is not None else {}),
                 **({'terrain_frames': str(self.terrain_frames),
                     'flat_ground_frames': str(self.flat_frames)}
                    if self.terrain is not None else {}),
@@ -250,6 +268,7 @@ class Localizer:
         self.supervisor.set_pose(map_pose, odom_pose, np.asarray(covariance, dtype=float))
         self._vio_correction = map_pose @ odom_pose.inverse()
         self._last_stamp_ns = None
+        self.finder_fixes = 0  # counted since the initial pose, as the supervisor's are
         self._forget_history()
         self.warm_up(map_pose)
 
@@ -360,27 +379,27 @@ class Localizer:
             timings['search_prep'] = 1e3 * prepared.elapsed_s
         fix, fix_cov = None, None
         if self.use_filter:
-            # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
-            # or contradicted, the cross-check on the renderer's own BEV too) is not fused but
-            # is evidence of where the vehicle is: a wrong initial pose is found by the luma
-            # peaks that the cross-check would veto. A vetoed fix that the prior's gates let
-            # through is no evidence against the estimate (the network's biased fused peaks
-            # near a right one declared it lost), nor is one while the state is lost only for
-            # want of fixes (validation long drive 143, IPM: lost after 200 m without a fix
-            # 1.3 m off, it re-acquired a run of vetoed peaks 11-13 m off), nor a network peak
-            # that the IPM view of its frame does not confirm (the held-out orthophoto, worlds
-            # 19, 21 and 22, development data since: fused network peaks that agreed with each
-            # other declared a right, unconfirmed estimate lost and re-acquired 13-17 m off).
             sup = self.supervisor
-            finding = (sup.state == 'lost' and not sup.lost_by_silence) or (
-                not sup.confirmed and any(r in PRIOR_GATES for r in match.reasons))
-            relaxed = ('cross_check',) if finding and check is None else ()
-            quality = bool(match.reasons) and passes_quality(match.reasons, relaxed)
-            if match.accepted or quality:
-                cov = self._fix_covariance(match, prior_cov)
+            offered: MatchResult | None = match if self._is_fix(match, check is None) else None
+            if offered is None and self.finder is not None and (
+                    sup.state == 'lost' or not sup.confirmed):
+                # The IPM view's own per-frame peaks find a vehicle that the renderer's fused
+                # ones cannot (a kidnapped start 80 m off); once confirmed, only its own count.
+                t_find = time.perf_counter()
+                view, view_valid = check_view(prior)
+                found = self._finder_now(matcher).register(
+                    view, view_valid, prior, self.geometry.map_resolution, prior_cov=gate_cov,
+                    odom_pose=odom_pose, refine=ground is not None)
+                timings['find'] = 1e3 * (time.perf_counter() - t_find)
+                offered = found if self._is_fix(found, True) else None
+            if offered is not None:
+                cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
-                if sup.offer(match.pose, cov[:2, :2], odom_pose, prior_ok=match.accepted):
-                    fix, fix_cov = match.pose, cov
+                if sup.offer(offered.pose, cov[:2, :2], odom_pose, prior_ok=offered.accepted,
+                             fusion_frames=(None if offered is match
+                                            else self.finder.config.fusion_frames)):
+                    fix, fix_cov = offered.pose, cov
+                    self.finder_fixes += int(offered is not match)
             else:
                 sup.no_fix()
             if (sup.search_m is not None) != lost and self.fusion is not None:
@@ -397,6 +416,41 @@ class Localizer:
             or 'no match')
         return FrameResult(stamp_ns, odom_pose, prior, match, fix, fix_cov, filtered,
                            filtered_cov, bev, valid, timings, self.state, rejection)
+
+    def _is_fix(self, match: MatchResult, own_cue_check: bool) -> bool:
+        """Whether ``match`` goes to the supervisor: accepted, or failed only the prior's gates
+        (or, while the estimate is unconfirmed or contradicted, ``own_cue_check``: a
+        cross-check on the same renderer's BEV, too) and so is evidence of where the vehicle
+        is (see :meth:`process_images`)."""
+        if match.accepted:
+            return True
+        # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
+        # or contradicted, the cross-check on the renderer's own BEV too) is not fused but
+        # is evidence of where the vehicle is: a wrong initial pose is found by the luma
+        # peaks that the cross-check would veto. A vetoed fix that the prior's gates let
+        # through is no evidence against the estimate (the network's biased fused peaks
+        # near a right one declared it lost), nor is one while the state is lost only for
+        # want of fixes (validation long drive 143, IPM: lost after 200 m without a fix
+        # 1.3 m off, it re-acquired a run of vetoed peaks 11-13 m off), nor a network peak
+        # that the IPM view of its frame does not confirm (the held-out orthophoto, worlds
+        # 19, 21 and 22, development data since: fused network peaks that agreed with each
+        # other declared a right, unconfirmed estimate lost and re-acquired 13-17 m off).
+        sup = self.supervisor
+        finding = (sup.state == 'lost' and not sup.lost_by_silence) or (
+            not sup.confirmed and any(r in PRIOR_GATES for r in match.reasons))
+        relaxed = ('cross_check',) if finding and own_cue_check else ()
+        return bool(match.reasons) and passes_quality(match.reasons, relaxed)
+
+    def _finder_now(self, matcher: MapMatcher) -> MapMatcher:
+        """The check view's own matcher, widened as the renderer's ``matcher`` of this frame
+        is."""
+        assert self.finder is not None
+        if matcher is self.matcher:
+            return self.finder
+        wide_m = matcher.config.search_m
+        if self._wide_finder is None or self._wide_finder.config.search_m != wide_m:
+            self._wide_finder = self.finder.widened(wide_m)
+        return self._wide_finder
 
     def _matcher_now(self) -> MapMatcher:
         """The matcher of this frame: the widened one while lost, else the configured one."""

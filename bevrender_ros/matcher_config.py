@@ -155,6 +155,16 @@ class MatcherConfig:
         "'cross_check'): the check's two IPM cues agree. With cross_check_refine the fix then "
         'takes that luma peak and its covariance. 0 = off.',
         min_value=0.0, max_value=100.0, live=True, param='matcher.cross_check_confirm_m')
+    # The network's fused peaks cannot find a vehicle whose initial pose is 80 m off (its
+    # all-valid 51 m template reaches 74 m from the search centre of a 200 m search, and its
+    # fused evidence is N / 2 frames a fix): validation 131-136, 0 of 6 kidnapped starts
+    # re-acquired within 60 s; the IPM view's per-frame peaks find it as IPM's config does.
+    cross_check_finds: bool = setting(
+        True, "With cross_check_cue 'ipm': while the estimate is unconfirmed or lost, a frame "
+        "whose own match is no fix is also searched on the IPM view with IPM's matching "
+        '(luma, per frame, its green-share check): its fixes can confirm the initial pose or '
+        're-acquire, as IPM\'s would; once fixes confirm the estimate only the renderer\'s '
+        'fixes count.', param='matcher.cross_check_finds')
     cross_check_cov_scale: float = setting(
         0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "
         'before the cross_check_min_sigma_m floor (used with cross_check_refine).',

@@ -130,7 +130,7 @@ class LocalizerNode(Node):
         if staged is None or not any(p.name in SPECS for p in params):
             return
         with self._lock:
-            self.localizer.update_matcher(staged.matcher)
+            self.localizer.update_matcher(staged.matcher, staged.finder)
             self.settings = staged
         self.get_logger().info('applied ' + ', '.join(
             f'{p.name}={p.value}' for p in params if p.name in SPECS))

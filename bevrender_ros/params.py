@@ -183,6 +183,9 @@ class NodeSettings:
     matcher: MatcherConfig
     filter: FilterConfig | None
     supervisor: SupervisorConfig
+    #: The IPM view's own matching while the estimate is unconfirmed or lost
+    #: (``matcher.cross_check_finds``; :func:`finder_matching`); None without it.
+    finder: MatcherConfig | None = None
 
     def __getitem__(self, name: str) -> Any:
         return self.values[name]
@@ -250,8 +253,20 @@ def settings_from_values(values: dict[str, Any], node_name: str = '') -> NodeSet
     supervisor = config_from_values(SupervisorConfig, checked, 'supervisor.',
                                     fusion_frames=matcher.fusion_frames)
     filter_config = config_from_values(FilterConfig, checked, 'filter.')
+    finder = (finder_matching(checked, drivers)
+              if matcher.cross_check_cue == 'ipm' and matcher.cross_check_finds else None)
     return NodeSettings(checked, matcher, filter_config if checked['use_filter'] else None,
-                        supervisor)
+                        supervisor, finder)
+
+
+def finder_matching(checked: dict[str, Any], drivers: dict[str, Any]) -> MatcherConfig:
+    """The matcher settings of the IPM view's own search (``matcher.cross_check_finds``):
+    the node's, with those that follow the renderer (:data:`DEPENDENT_DEFAULTS`) at their
+    IPM defaults, so that it matches as ``config/localizer_ipm.yaml`` does."""
+    ipm = {**drivers, 'renderer': 'ipm'}
+    follow = {name for by_value in DEPENDENT_DEFAULTS['renderer'].values() for name in by_value}
+    return config_from_values(MatcherConfig, {**checked, **{
+        name: default_for(name, ipm) for name in follow if name in SPECS}})
 
 
 def missing_parameter_message(name: str, node_name: str = '') -> str:

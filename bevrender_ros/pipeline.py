@@ -149,7 +149,8 @@ def localizer_from_parts(settings: NodeSettings, geo_map: GeoMap, renderer: BevR
     return Localizer(geo_map, renderer, settings.matcher, settings.filter,
                      overlap_search=overlap_search, supervisor_config=settings.supervisor,
                      terrain=terrain,
-                     check_renderer=make_check_renderer(settings.matcher, renderer, cameras))
+                     check_renderer=make_check_renderer(settings.matcher, renderer, cameras),
+                     finder_config=settings.finder)
 
 
 def terrain_description(settings: NodeSettings, localizer: Localizer) -> str:

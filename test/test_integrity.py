@@ -423,3 +423,47 @@ def test_kidnapped_start_recovers_within_60_s_and_reports_it(wide_map, scale_sig
     assert loc.diagnostics()['reacquisitions'] == '1'
     assert ('vio_scale' in loc.diagnostics()) == (scale_sigma > 0)
     print(f'lost at frame {states.index("lost")}, localizing again at frame {len(states) - 1}')
+
+
+class BlindRenderer(NoisyCropRenderer):
+    """A renderer whose BEV never matches (uniform gray): all it can offer is nothing."""
+
+    name = 'blind'
+
+    def render(self, images, odom_pose=None, stamp_ns=None):
+        size = self.geometry.render_size
+        return np.full((size, size, 3), 128, np.uint8), np.ones((size, size), bool)
+
+
+@pytest.mark.parametrize('finds', [True, False])
+def test_the_check_views_own_search_finds_a_kidnapped_vehicle_the_renderer_cannot(
+        wide_map, finds):
+    """The network's case in miniature: its own matches give no fix, its IPM check view's
+    own per-frame search (``finder_config``) re-acquires a start 80 m off within 60 s, and
+    its fixes count as per-frame evidence."""
+    check = NoisyCropRenderer(wide_map)
+    loc = Localizer(wide_map, BlindRenderer(wide_map),
+                    MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
+                                  cross_check_cue='ipm'),
+                    FilterConfig(), overlap_search=False, check_renderer=check,
+                    finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5)
+                    if finds else None)
+    truth, odom = SE2(300.0, 400.0, 0.0), SE2()
+    loc.set_pose(truth @ SE2(80.0, 0.0, 0.0), odom, np.diag([9.0, 9.0, 0.0025]))
+    states, step = [], SE2(1.0, 0.0, 0.004)
+    for k in range(180):  # 60 s at 3 Hz, 3 m/s
+        truth, odom = truth @ step, odom @ step
+        check.truth = truth
+        result = loc.process_images([], (k + 1) * 333_333_333, odom)
+        states.append(result.state)
+        if result.state == 'localizing' and 'lost' in states:
+            break
+    if not finds:
+        assert 'lost' not in states and result.fix is None
+        assert 'fixes_fused_from_check_view' not in loc.diagnostics()
+        return
+    assert 'lost' in states and states[-1] == 'localizing', states
+    # Per-frame evidence: lost at frame 97 here; spaced as fused fixes (10 frames), at 132.
+    assert states.index('lost') < 110, states.index('lost')
+    assert result.filtered.distance_to(truth) < 3.0
+    assert int(loc.diagnostics()['fixes_fused_from_check_view']) >= 1

@@ -175,3 +175,17 @@ def test_grouped_parameters_are_written_nested_as_rcl_reads_them() -> None:
     data = yaml.safe_load(yaml_template(REQUIRED))['/**']['ros__parameters']
     assert data['filter']['robust_k'] == 2.0 and data['supervisor']['confirm_fixes'] == 2
     assert data['matcher']['cov_scale'] == 1.5 and 'filter.robust_k' not in data
+
+
+def test_the_network_finds_with_its_check_views_own_matching_as_ipm_matches() -> None:
+    """``matcher.cross_check_finds``: the IPM view's search uses exactly the matcher that
+    ``renderer: ipm`` gets, with the node's other settings (search, gates) kept."""
+    paths = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
+    net = settings_from_values({**paths, 'search_m': 150.0, 'min_score': 0.35})
+    ipm = settings_from_values({**paths, 'renderer': 'ipm', 'search_m': 150.0,
+                                'min_score': 0.35})
+    assert net.finder == ipm.matcher and ipm.finder is None
+    assert net.finder is not None and net.finder.fusion_frames == 1.0
+    assert net.finder.cross_check_cue == 'render' and net.finder.search_m == 150.0
+    off = settings_from_values({**paths, 'matcher.cross_check_finds': False})
+    assert off.finder is None and not off.matcher.cross_check_finds
