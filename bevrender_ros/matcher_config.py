@@ -158,9 +158,11 @@ class MatcherConfig:
     # The network's fused peaks cannot find a vehicle whose initial pose is 80 m off (its
     # all-valid 51 m template reaches 74 m from the search centre of a 200 m search, and its
     # fused evidence is N / 2 frames a fix): validation 131-136, 0 of 6 kidnapped starts
-    # re-acquired within 60 s; the IPM view's per-frame peaks find it as IPM's config does.
+    # re-acquired within 60 s; the IPM view's per-frame peaks find it as IPM's config does
+    # (6 of 6). Off by default: on the held-out worlds its fixes near a right but unconfirmed
+    # start made two worlds worse than VIO alone (README "The check view finds").
     cross_check_finds: bool = setting(
-        True, "With cross_check_cue 'ipm': while the estimate is unconfirmed or lost, a frame "
+        False, "With cross_check_cue 'ipm': while the estimate is unconfirmed or lost, a frame "
         "whose own match is no fix is also searched on the IPM view with IPM's matching "
         '(luma, per frame, its green-share check): its fixes can confirm the initial pose or '
         're-acquire, as IPM\'s would; once fixes confirm the estimate only the renderer\'s '

@@ -10,13 +10,20 @@ import subprocess
 import sys
 
 
+#: Result files, not source: a benchmark rewrites its own results file world by world, and
+#: that made every world after the first ``+dirty``.
+RESULTS_PATHSPEC = ':(top,exclude)bench/results'
+
+
 def git_revision(cwd: Path | None = None) -> str:
-    """Short git revision of the source tree (``+dirty`` if modified), or ``unknown``."""
+    """Short git revision of the source tree (``+dirty`` if a tracked file is modified,
+    the results under ``bench/results/`` aside), or ``unknown``."""
     where = cwd or Path(__file__).resolve().parent
     try:
         rev = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=where,
                              capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no', '--',
+                                ':(top)', RESULTS_PATHSPEC],
                                cwd=where, capture_output=True, text=True, timeout=10).stdout
     except (OSError, subprocess.SubprocessError):
         return 'unknown'

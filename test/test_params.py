@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -181,11 +182,12 @@ def test_the_network_finds_with_its_check_views_own_matching_as_ipm_matches() ->
     """``matcher.cross_check_finds``: the IPM view's search uses exactly the matcher that
     ``renderer: ipm`` gets, with the node's other settings (search, gates) kept."""
     paths = {'map_path': 'm.tif', 'cameras_file': 'c.yaml'}
-    net = settings_from_values({**paths, 'search_m': 150.0, 'min_score': 0.35})
+    net = settings_from_values({**paths, 'search_m': 150.0, 'min_score': 0.35,
+                                'matcher.cross_check_finds': True})
     ipm = settings_from_values({**paths, 'renderer': 'ipm', 'search_m': 150.0,
-                                'min_score': 0.35})
-    assert net.finder == ipm.matcher and ipm.finder is None
+                                'min_score': 0.35, 'matcher.cross_check_finds': True})
+    assert net.finder == replace(ipm.matcher, cross_check_finds=True) and ipm.finder is None
     assert net.finder is not None and net.finder.fusion_frames == 1.0
     assert net.finder.cross_check_cue == 'render' and net.finder.search_m == 150.0
-    off = settings_from_values({**paths, 'matcher.cross_check_finds': False})
-    assert off.finder is None and not off.matcher.cross_check_finds
+    default = settings_from_values(paths)  # off unless asked for (README "The check view finds")
+    assert default.finder is None and not default.matcher.cross_check_finds
