@@ -59,7 +59,8 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   consistent fixes (a share of the window as above), spread over
   ``reacquire_min_distance_m`` and each at least N / 2 frames after the previous one (N of
   its own surface: a per-frame peak counts as 1; mostly independent evidence, not one fused
-  peak repeated: the exponential fusion weighs frames N / 2 back by about 0.6), reset the filter to their correction: ``lost -> localizing``.
+  peak repeated: the exponential fusion weighs frames N / 2 back by about 0.6), reset the
+  filter to their correction: ``lost -> localizing``.
   When agreeing rejected fixes declared the state lost, they stay in the window: the next
   fix re-acquires where they say when they pass that test (starting the widened search from
   nothing had, on validation world 135 with the network started 80 m off, lost the true

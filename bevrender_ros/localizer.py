@@ -381,6 +381,7 @@ class Localizer:
         if self.use_filter:
             sup = self.supervisor
             offered: MatchResult | None = match if self._is_fix(match, check is None) else None
+            offered_frames: float | None = None  # the supervisor's default: the matcher's
             if offered is None and self.finder is not None and (
                     sup.state == 'lost' or not sup.confirmed):
                 # The IPM view's own per-frame peaks find a vehicle that the renderer's fused
@@ -391,13 +392,13 @@ class Localizer:
                     view, view_valid, prior, self.geometry.map_resolution, prior_cov=gate_cov,
                     odom_pose=odom_pose, refine=ground is not None)
                 timings['find'] = 1e3 * (time.perf_counter() - t_find)
-                offered = found if self._is_fix(found, True) else None
+                if self._is_fix(found, True):
+                    offered, offered_frames = found, self.finder.config.fusion_frames
             if offered is not None:
                 cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
                 if sup.offer(offered.pose, cov[:2, :2], odom_pose, prior_ok=offered.accepted,
-                             fusion_frames=(None if offered is match
-                                            else self.finder.config.fusion_frames)):
+                             fusion_frames=offered_frames):
                     fix, fix_cov = offered.pose, cov
                     self.finder_fixes += int(offered is not match)
             else:
