@@ -422,7 +422,7 @@ class Localizer:
         """Whether ``match`` goes to the supervisor: accepted, or failed only the prior's gates
         (or, while the estimate is unconfirmed or contradicted, ``own_cue_check``: a
         cross-check on the same renderer's BEV, too) and so is evidence of where the vehicle
-        is (see :meth:`process_images`)."""
+        is (the comment below says which vetoed fixes are not)."""
         if match.accepted:
             return True
         # A fix that failed only the prior's gates (or, while the estimate is unconfirmed
@@ -448,9 +448,7 @@ class Localizer:
         assert self.finder is not None
         if matcher is self.matcher:
             return self.finder
-        wide_m = matcher.config.search_m
-        if self._wide_finder is None or self._wide_finder.config.search_m != wide_m:
-            self._wide_finder = self.finder.widened(wide_m)
+        self._wide_finder = _widened(self.finder, self._wide_finder, matcher.config.search_m)
         return self._wide_finder
 
     def _matcher_now(self) -> MapMatcher:
@@ -458,8 +456,7 @@ class Localizer:
         wide_m = self.supervisor.search_m if self.use_filter else None
         if wide_m is None or wide_m <= self.matcher.config.search_m:
             return self.matcher
-        if self._wide is None or self._wide.config.search_m != wide_m:
-            self._wide = self.matcher.widened(wide_m)
+        self._wide = _widened(self.matcher, self._wide, wide_m)
         return self._wide
 
     @staticmethod
@@ -475,6 +472,14 @@ class Localizer:
         else:
             cov[2, 2] = math.radians(1.0) ** 2  # VIO heading, which the paper takes as exact
         return cov
+
+
+def _widened(base: MapMatcher, cached: MapMatcher | None, search_m: float) -> MapMatcher:
+    """``base`` widened to ``search_m`` (:meth:`MapMatcher.widened`): ``cached`` if it is that
+    already, else made anew."""
+    if cached is None or cached.config.search_m != search_m:
+        return base.widened(search_m)
+    return cached
 
 
 def _render(renderer: BevRenderer, images: list[np.ndarray], odom_pose: SE2, stamp_ns: int,

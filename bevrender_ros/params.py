@@ -266,7 +266,7 @@ def finder_matching(checked: dict[str, Any], drivers: dict[str, Any]) -> Matcher
     ipm = {**drivers, 'renderer': 'ipm'}
     follow = {name for by_value in DEPENDENT_DEFAULTS['renderer'].values() for name in by_value}
     return config_from_values(MatcherConfig, {**checked, **{
-        name: default_for(name, ipm) for name in follow if name in SPECS}})
+        name: default_for(name, ipm) for name in follow}})
 
 
 def missing_parameter_message(name: str, node_name: str = '') -> str:
