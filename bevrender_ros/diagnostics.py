@@ -67,6 +67,7 @@ def status_report(counters: Counters, assembler: FrameAssembler, input_clock: In
         'dropped_reset': c.dropped_reset, 'dropped_stale': c.dropped_stale,
         'dropped_unsynchronised': sync.stats.dropped_unmatched,
         'dropped_no_odom': assembler.stats.dropped_no_odom,
+        'odometry_received': c.odometry_received,
         'bad_odometry': c.bad_odom, 'fixes_published': c.fixes,
         'fixes_rejected': c.rejected, 'resets': c.resets,
         'bev_images_published': c.bev_images,

@@ -27,7 +27,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Float32
 
@@ -50,6 +50,13 @@ from bevrender_ros.pipeline import (build_localizer, Counters, covariance6, Fram
                                     pose_msg_fields, terrain_description)
 from bevrender_ros.time_policy import (after_reset, anchor_odom, Decision, grown,
                                        InitialPoseRequest, InputClock, JUMP_NS, late_vio_warning)
+
+#: VIO subscription: best effort like the sensor-data profile (it matches reliable and
+#: best-effort publishers alike) but 100 deep instead of 5, so a VIO at 200 Hz survives half a
+#: second in which the executor thread does not take messages. Every VIO message lost changes
+#: the interpolated VIO pose of the frames beside it (counted in ``odometry_received``).
+VIO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                     reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class LocalizerNode(Node):
@@ -89,7 +96,7 @@ class LocalizerNode(Node):
                                      functools.partial(self._on_image, index),
                                      qos_profile_sensor_data)
         self.create_subscription(Odometry, self.settings['odom_topic'], self._on_odom,
-                                 qos_profile_sensor_data)
+                                 VIO_QOS)
         self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                  self._on_initialpose, reliable)
         # On the steady clock: under use_sim_time a paused or finished bag stops /clock, and a
@@ -186,6 +193,7 @@ class LocalizerNode(Node):
 
     def _on_odom(self, msg: Any) -> None:
         topic = self.settings['odom_topic']
+        self.counters.odometry_received += 1
         with self.guard.entry(topic):
             stamp = checked_stamp(msg.header.stamp, topic, 'bad_odom')
             pose = checked_pose(msg.pose.pose, topic, self.limits, 'bad_odom',

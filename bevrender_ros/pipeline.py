@@ -35,6 +35,9 @@ BACKWARD_JUMP_NS = JUMP_NS
 class Counters:
     """Everything counted for /diagnostics; received = processed + dropped (+ in flight)."""
 
+    #: Messages that reached the VIO callback (good or bad): a transport that loses VIO under
+    #: load shows here against the publisher's count.
+    odometry_received: int = 0
     frames_received: int = 0
     frames_processed: int = 0
     dropped_busy: int = 0

@@ -18,7 +18,7 @@ import pytest
 
 from bevrender_ros.calibration import load_cameras
 from bevrender_ros.pipeline import localizer_status
-from bevrender_ros.recording import read_frames, read_truth, RecordingTopics
+from bevrender_ros.recording import open_recording, read_frames, read_truth, RecordingTopics
 from test.ros_harness import Peer, ros_env, start_node, stop_node, VENV_BIN
 
 rclpy = pytest.importorskip('rclpy')
@@ -46,6 +46,14 @@ def fixes(peer: Peer, since: int) -> list[tuple[int, float, float]]:
              m.pose.position.y) for m in peer.received[FIX][since:]]
 
 
+def message_count(bag: Path, topic: str) -> int:
+    reader = open_recording(bag)
+    try:
+        return sum(c.msgcount for c in reader.connections if c.topic == topic)
+    finally:
+        reader.close()
+
+
 def settle(peer: Peer) -> dict[str, str]:
     """Spin until every received frame was processed or dropped."""
     def done() -> bool:
@@ -66,6 +74,7 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     # initial_pose holds at the first image's stamp (the earliest camera of the first frame).
     first = min(m.header.stamp.sec * NS + m.header.stamp.nanosec for m in frames[0].images)
     gt = read_truth(tiny_world / 'bag').lookup(first)
+    vio_sent = message_count(tiny_world / 'bag', rec.odom)
     params: dict[str, Any] = {'map_path': str(tiny_world / 'map.tif'),
                               'cameras_file': str(tiny_world / 'cameras.yaml'),
                               'set_initial_pose': True, 'initial_pose': [gt.x, gt.y, gt.yaw],
@@ -84,11 +93,16 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
             try:
                 assert peer.spin_until(lambda: bool(peer.received['/diagnostics']), 30.0), \
                     (node_dir / 'node.log').read_text()
+                vio_before = 0
                 for _ in range(passes):
                     since = len(peer.received[FIX])
                     replay(tiny_world, topics)
                     diag = settle(peer)
                     runs.append(fixes(peer, since))
+                    # Identical fixes need identical inputs: no VIO message lost on the way.
+                    vio = int(diag['odometry_received'])
+                    assert vio - vio_before == vio_sent, (vio - vio_before, vio_sent)
+                    vio_before = vio
                     # Identical fixes need every frame processed: the queue holds them all.
                     assert int(diag['dropped_busy']) == 0, diag
                 log = (node_dir / 'node.log').read_text()
@@ -99,15 +113,16 @@ def test_replaying_a_world_twice_gives_identical_fixes(tiny_world: Path, tmp_pat
     finally:
         peer.close()
     assert len(runs[0]) > len(frames) // 3
+    # Every run anchored at the first image (checked first: another anchor moves every fix).
+    anchors = [line.rsplit(' at ', 1)[1] for node in ('node0', 'node2')
+               for line in (tmp_path / node / 'node.log').read_text().splitlines()
+               if 'initial pose set' in line]
+    assert anchors == [f'{first * 1e-9:.3f} s'] * 3, anchors
     # The same node after the loop, and a fresh node: bit for bit (to 1e-6 m).
     for index, run in enumerate(runs[1:], 1):
         assert [s for s, *_ in run] == [s for s, *_ in runs[0]], index
         worst = max(max(abs(x - x0), abs(y - y0))
                     for (_, x, y), (_, x0, y0) in zip(run, runs[0]))
         assert worst <= 1e-6, (index, worst)
-    anchors = [line.rsplit(' at ', 1)[1] for node in ('node0', 'node2')
-               for line in (tmp_path / node / 'node.log').read_text().splitlines()
-               if 'initial pose set' in line]
-    assert anchors == [f'{first * 1e-9:.3f} s'] * 3, anchors
     assert 'the recording restarted: re-applying initial_pose' in \
         (tmp_path / 'node0' / 'node.log').read_text()
