@@ -61,4 +61,16 @@ def to_map_covariance(cov_uv: np.ndarray, yaw: float, min_sigma: float, scale: f
     return (vecs * vals) @ vecs.T
 
 
-__all__ = ['softmax_covariance', 'to_map_covariance']
+def score_variance_factor(score: float, reference: float) -> float:
+    """Factor (>= 1) on the covariance of a peak of NCC ``score`` below ``reference``.
+
+    The inverse signal-to-noise ratio of a correlation ``rho``, ``(1 - rho^2) / rho^2``,
+    relative to its value at ``reference``; 1 at or above it, or when ``reference`` is 0.
+    """
+    if not (reference > 0 and score < reference):
+        return 1.0
+    rho = max(float(score), 1e-3)
+    return ((1.0 - rho * rho) / (rho * rho)) / ((1.0 - reference ** 2) / reference ** 2)
+
+
+__all__ = ['score_variance_factor', 'softmax_covariance', 'to_map_covariance']

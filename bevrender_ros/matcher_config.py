@@ -203,6 +203,15 @@ class MatcherConfig:
         1.5, 'Factor on the standard deviations of the softmax covariance, before the '
         'min_sigma_m floor (calibrated: bench/calibrate_covariance.py).', min_value=0.01,
         max_value=100.0, param='matcher.cov_scale')
+    # The softmax width sees the shape of the peak, not how much of the template agrees with
+    # the map: the position variance of a correlation peak grows like (1 - rho^2) / rho^2 for
+    # a correlation rho (the inverse signal-to-noise ratio of correlation registration). IPM
+    # uses 0.5 (params.IPM_MATCHING); the network's fused scores did not predict its NEES on
+    # the validation long drives 141-142, so it stays off there.
+    score_cov_reference: float = setting(
+        0.0, 'Peak NCC below which the covariance grows as (1 - s^2) / s^2 does from this '
+        'score to the peak score s (0 = off).', min_value=0.0, max_value=0.99,
+        param='matcher.score_cov_reference')
     # A window gives the precision of the peak *if it is the right one*; competing peaks
     # elsewhere are the gates' and the integrity supervisor's business, not a wide Gaussian's
     # (over the whole surface, the covariance of right IPM fixes on the validation world

@@ -134,9 +134,12 @@ NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m
 #: 2026-12-24 (1.5 m before; the validation worlds on a real orthophoto, ortho-541 131-133,
 #: README "Where the two IPM cues disagree"); the fixes that pass are right within ~0.2 m, and
 #: their covariance is calibrated on them (pooled NEES 1.14, 99 % inside the 95 % bound;
-#: bench/calibrate_covariance.py).
+#: bench/calibrate_covariance.py). Fixes with a peak NCC below 0.5 get a wider covariance
+#: (matcher.score_cov_reference, since 2026-12-24): on the validation long drives 141-143 the
+#: fused fixes scoring 0.30-0.35 had a NEES mean of 11.8 (0.5-0.7: 1.5-1.7), and a run of
+#: them 3-4 m off made long-141's maximum (4.34 -> 3.66 m; README "Weak peaks").
 IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 0.5, 'matcher.cov_scale': 0.5,
-                                'matcher.min_sigma_m': 0.1}
+                                'matcher.min_sigma_m': 0.1, 'matcher.score_cov_reference': 0.5}
 #: The network's fused fixes carry region-wise biases of 2-4 m: each is kept only where an
 #: IPM projection of the same frame, matched on the green share 30 m around it, puts the
 #: vehicle within 2 m (validation worlds 131-136, README "Cross-check"), and then takes that

@@ -39,8 +39,9 @@ about 15 ms, 27 ms with a non-rectangular mask, 49 ms with a 7-step yaw search):
 * Sub-pixel peak: least-squares quadratic on the 3x3 neighbourhood, 1D parabolas as fallback.
 * Quality: peak score, peak-to-sidelobe ratio (PSR) and the ratio of the peak to the best score
   outside an exclusion radius; covariance: second moment of ``softmax(surface / temperature)``
-  about the peak, rotated into ``map``, scaled by the calibrated ``cov_scale`` and floored at
-  ``min_sigma_m``.
+  about the peak, rotated into ``map``, scaled by the calibrated ``cov_scale``, floored at
+  ``min_sigma_m``, and grown for a peak score below ``score_cov_reference``
+  (:func:`~bevrender_ros.match_covariance.score_variance_factor`).
 * Gates: template (valid share, texture), score, PSR, peak ratio, peak on the search border,
   jump from the prior, Mahalanobis distance to the prior given its covariance.
 * Optional cross-check (``cross_check_m``): a fix that passed the quality gates is matched
@@ -78,8 +79,8 @@ from bevrender_ros.gates import (cross_check_reasons, peak_reasons, prior_reason
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.images import LUMA_WEIGHTS, to_gray
 from bevrender_ros.maps import crop_heading_up, decimated_map, GeoMap, MapError, matching_map
-from bevrender_ros.match_covariance import (softmax_covariance, to_map_covariance,
-                                            UNMEASURED_VARIANCE)
+from bevrender_ros.match_covariance import (score_variance_factor, softmax_covariance,
+                                            to_map_covariance, UNMEASURED_VARIANCE)
 from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.ncc import MaskSpectra, SearchImage
 from bevrender_ros.peaks import (integer_peak, peak_ratio, sidelobes, subpixel_peak,
@@ -399,6 +400,7 @@ class MapMatcher:
 
         scale = cfg.cov_scale * (cfg.fused_cov_scale if fusion is not None else 1.0)
         cov = to_map_covariance(peak.cov_px * res_map ** 2, prior.yaw, cfg.min_sigma_m, scale)
+        cov = cov * score_variance_factor(best.score, cfg.score_cov_reference)
 
         reasons = list(peak.reasons)
         reasons += peak_reasons(best.score, peak.psr, peak.peak_ratio, cfg.score_threshold,

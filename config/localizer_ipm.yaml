@@ -121,6 +121,8 @@
       fft_workers: 1
       # Factor on the standard deviations of the softmax covariance, before the min_sigma_m floor (calibrated: bench/calibrate_covariance.py).
       cov_scale: 0.5
+      # Peak NCC below which the covariance grows as (1 - s^2) / s^2 does from this score to the peak score s (0 = off).
+      score_cov_reference: 0.5
       # Half-side of the square around the peak over which the softmax covariance is taken (m); 0 = the whole surface.
       cov_window_m: 5.0
       # A further factor on the standard deviations when the surface was fused over frames (fusion_frames > 1): the mean of the surfaces locates the peak better than its width says.

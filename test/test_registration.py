@@ -9,7 +9,7 @@ import pytest
 
 from bevrender_ros.geometry import BevGeometry, SE2
 from bevrender_ros.maps import crop_heading_up, GeoMap
-from bevrender_ros.match_covariance import UNMEASURED_VARIANCE
+from bevrender_ros.match_covariance import score_variance_factor, UNMEASURED_VARIANCE
 from bevrender_ros.matcher_config import MatcherConfig
 from bevrender_ros.ncc import masked_ncc
 from bevrender_ros.registration import MapMatcher
@@ -252,6 +252,31 @@ def test_covariance_grows_on_flat_surface():
     r = MapMatcher(gmap, MatcherConfig(search_m=100.0)).register(
         *bev_at(gmap, SE2(110.0, 115.0, 0.3)), SE2(106.0, 118.0, 0.3))
     assert np.linalg.eigvalsh(r.covariance).min() == pytest.approx(0.25)
+
+
+def test_a_weak_peak_gets_the_covariance_its_score_allows(geo_map):
+    """Below score_cov_reference the covariance grows as (1 - s^2) / s^2 does; above it, and
+    with the setting off, it is the softmax covariance alone."""
+    assert score_variance_factor(0.6, 0.5) == 1.0 and score_variance_factor(0.3, 0.0) == 1.0
+    assert score_variance_factor(0.3, 0.5) == pytest.approx((0.91 / 0.09) / (0.75 / 0.25))
+    factors = [score_variance_factor(s, 0.5) for s in (0.2, 0.3, 0.4, 0.49)]
+    assert factors == sorted(factors, reverse=True) and factors[-1] > 1.0
+    true = SE2(137.3, 141.1, 0.7)
+    bev, valid = bev_at(geo_map, true)
+    rng = np.random.default_rng(5)
+    noisy = np.clip(bev.astype(float) + rng.normal(0, 90, bev.shape), 0, 255).astype(np.uint8)
+    base = MatcherConfig(search_m=80.0, min_sharpness=0.0, min_peak_ratio=1.0, min_score=0.0)
+    off = MapMatcher(geo_map, base).register(noisy, valid, SE2(135.0, 143.0, 0.7))
+    assert off.score < 0.5 and off.pose.distance_to(true) < 1.0
+    on = MapMatcher(geo_map, replace(base, score_cov_reference=0.5)).register(
+        noisy, valid, SE2(135.0, 143.0, 0.7))
+    np.testing.assert_allclose(on.covariance,
+                               off.covariance * score_variance_factor(off.score, 0.5))
+    clean = MapMatcher(geo_map, replace(base, score_cov_reference=0.5)).register(
+        bev, valid, SE2(135.0, 143.0, 0.7))
+    assert clean.score > 0.5  # untouched
+    np.testing.assert_allclose(clean.covariance, MapMatcher(geo_map, base).register(
+        bev, valid, SE2(135.0, 143.0, 0.7)).covariance)
 
 
 @pytest.mark.parametrize('yaw', [0.0, 0.6, -1.9])
