@@ -4,7 +4,9 @@
 stamp (the first image's, or ``initial_pose_stamp``) instead of at whichever VIO message came
 first. Three replays of the tiny world: two into one node (the second is a backward jump, a
 restart of the recording, so ``initial_pose`` is re-applied) and one into a fresh node:
-identical fixes, stamp for stamp, the initial pose anchored at the first image every time.
+identical fixes, stamp for stamp, the initial pose anchored at the first image every time,
+every VIO message of the bag received in every pass (``odometry_received``: a message lost
+under load would change the interpolated VIO poses, CI stop 32).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def fixes(peer: Peer, since: int) -> list[tuple[int, float, float]]:
 
 
 def message_count(bag: Path, topic: str) -> int:
+    """Messages of ``topic`` in the recording ``bag``."""
     reader = open_recording(bag)
     try:
         return sum(c.msgcount for c in reader.connections if c.topic == topic)
