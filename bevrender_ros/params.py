@@ -135,7 +135,7 @@ NETWORK_MATCHING: dict[str, Any] = {'gray_weights': [1.0, 0.0, 0.0], 'map_blur_m
 #: README "Where the two IPM cues disagree"); the fixes that pass are right within ~0.2 m, and
 #: their covariance is calibrated on them (pooled NEES 1.14, 99 % inside the 95 % bound;
 #: bench/calibrate_covariance.py). Fixes with a peak NCC below 0.5 get a wider covariance
-#: (matcher.score_cov_reference, since 2026-12-24): on the validation long drives 141-143 the
+#: (matcher.score_cov_reference, since 2026-12-24): on the validation long drives 141-142 the
 #: fused fixes scoring 0.30-0.35 had a NEES mean of 11.8 (0.5-0.7: 1.5-1.7), and a run of
 #: them 3-4 m off made long-141's maximum (4.34 -> 3.66 m; README "Weak peaks").
 IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 0.5, 'matcher.cov_scale': 0.5,
