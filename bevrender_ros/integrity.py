@@ -135,6 +135,9 @@ class FixSupervisor:
         self._frame = 0
         self._last_used_travel: float | None = None
         self._last_used_frame: int | None = None
+        #: Frame of the initial pose (None without one): it counts as a fused fix for the
+        #: jump test until a fix is fused.
+        self._pose_frame: int | None = None
         self._rejected: deque[_Evidence] = deque()  # quality fixes rejected since the last used
         self._last_odom: SE2 | None = None
         self._window.clear()
@@ -186,6 +189,7 @@ class FixSupervisor:
         self.reset_counts()
         self._last_odom = odom_pose
         self._last_used_travel = 0.0  # the operator's pose counts as a fix for the state
+        self._pose_frame = self._frame  # ... and for the jump test
         self._set('localizing', 'initial pose')
 
     def declare_lost(self, reason: str, silence: bool = False) -> None:
@@ -329,12 +333,13 @@ class FixSupervisor:
         only those spread over ``confirm_span_m``."""
         cfg = self.config
         evidence, spacing_m = list(self._window), 0.0
-        if self._last_used_frame is not None and self.filter.initialized:
+        last_frame = self._pose_frame if self._last_used_frame is None else self._last_used_frame
+        if last_frame is not None and self.filter.initialized:
             pred = self.filter.map_pose(odom_pose)
             d = np.array([fix.x - pred.x, fix.y - pred.y])
             gate = self.filter.gate(2)
             if float(d @ np.linalg.solve(cov, d)) > gate:
-                evidence = [e for e in evidence if e.frame > self._last_used_frame]
+                evidence = [e for e in evidence if e.frame > last_frame]
                 # Beyond what the VIO may drift over the span too: a jump, to be confirmed
                 # by fixes of other terrain.
                 span_var = self.filter.config.drift_xy_per_sqrt_m ** 2 * cfg.confirm_span_m

@@ -140,6 +140,20 @@ def test_neighbouring_fixes_stuck_on_one_feature_do_not_confirm_a_jump():
     assert any(fused) and sup.filter.map_pose(odom).distance_to(truth) < 0.5
 
 
+def test_the_initial_pose_counts_as_a_fused_fix_for_the_jump_test():
+    """A long drive (IPM, seed 62): started at the truth with 3 m sigma, two fixes 0.6 m apart,
+    both 5.3 m off with sigmas of 0.4-0.7 m, confirmed each other; the estimate stayed 4-8 m
+    off for 350 m. A jump from the operator's pose needs the same spread-out confirmation as
+    one from a fused fix."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    _, fused, odom, truth = drive(sup, 4, lambda k, t: t @ SE2(0.0, 5.3, 0.0),
+                                  step=SE2(0.6, 0.0, 0.0))
+    assert not any(fused) and sup.last_rejection == 'unconfirmed'
+    _, fused, odom, truth = drive(sup, 10, lambda k, t: t, odom=odom, truth=truth)
+    assert any(fused) and sup.filter.map_pose(odom).distance_to(truth) < 0.5
+
+
 def test_a_jump_within_the_vio_drift_over_the_span_needs_no_span():
     """Validation world 132 (IPM): right fixes 0.7 m from the estimate, outside their own
     tight covariance, waited 7 m for a span and were lost to the cross-check. A move within
@@ -270,18 +284,18 @@ def test_window_fixes_are_compared_at_the_filters_scale_now():
     assert sup.filter.map_pose(odom).distance_to(truth) < 0.5
 
 
-def _kidnapped(true_every: int, seed: int):
+def _kidnapped(true_every: int, seed: int, wrong_frames: int = 3):
     """A supervisor started 80 m off, and a fix source: nothing for 62 frames (1 m each: the
-    state degrades), then three frames of a wrong place 8 m from the (wrong) estimate, which
-    the filter's gate passes; from frame 65 every ``true_every``-th frame the truth (0.5 m
-    noise), the others a wrong peak anywhere in the 200 m search."""
+    state degrades), then ``wrong_frames`` frames of a wrong place 8 m from the (wrong)
+    estimate, which the filter's gate passes; after them every ``true_every``-th frame the
+    truth (0.5 m noise), the others a wrong peak anywhere in the 200 m search."""
     rng = np.random.default_rng(seed)
     sup = FixSupervisor(FilterConfig(), SupervisorConfig())
     start = SE2(80.0, 0.0, 0.0)
     sup.set_pose(start, SE2(), np.diag([9.0, 9.0, 0.0025]))
 
     def fix_of(k, truth):
-        if k < 65:
+        if k < 62 + wrong_frames:
             return start @ truth @ SE2(8.0, 0.0, 0.0) if k >= 62 else None
         if k % true_every == 0:
             return truth @ SE2(*rng.normal(0, 0.5, 2), 0.0)
@@ -293,10 +307,11 @@ def test_a_wrong_fix_near_a_wrong_initial_pose_neither_confirms_nor_blinds_it():
     """Validation world 131 (IPM), started 80 m off: one wrong fix 16 m from the estimate was
     fused, the state went back to 'localizing' 70 m off, and the VIO bound that the fused
     fix switched on kept the true place from declaring the state lost. Fused fixes that have
-    not confirmed the estimate do neither."""
-    sup, fix_of = _kidnapped(2, seed=3)
+    not confirmed the estimate do neither. (An 8 m move is a jump from the initial pose: the
+    wrong place must hold for confirm_span_m to be fused.)"""
+    sup, fix_of = _kidnapped(2, seed=3, wrong_frames=14)
     states, fused, odom, truth = drive(sup, 220, fix_of)
-    assert states[61] == 'degraded' and any(fused[62:65])  # wrong fixes are fused ...
+    assert states[61] == 'degraded' and any(fused[62:76])  # wrong fixes are fused ...
     assert not sup.confirmed or sup.n_reacquired
     first_lost = states.index('lost')
     back = first_lost + states[first_lost:].index('localizing')
