@@ -25,10 +25,13 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   allows (its innovation outside the filter's gate under that covariance alone; a *jump*) is
   confirmed only by fixes offered since the last fused one, and one that would move it
   further than that covariance plus the VIO drift over ``confirm_span_m`` allows only by such
-  fixes spread over ``confirm_span_m``. After a stretch without fixes the drift model widens
-  an old fused fix until it agrees with almost anything (validation long drive 143, the
-  network: one fused peak 8.7 m off, after 60 frames of vetoed fixes, moved the estimate from
-  3 to 8 m off; it drifted on to 18.6 m, beyond VIO alone's 13 m), and two neighbouring
+  fixes spread over ``confirm_span_m``. The operator's initial pose counts as a fused fix
+  here (long drive of seed 62, IPM: started at the truth with 3 m sigma, two fixes 0.6 m
+  apart, both 5.3 m off, confirmed each other and held the estimate 4-8 m off for 350 m).
+  After a stretch without fixes the drift model widens an old fused fix until it agrees with
+  almost anything (validation long drive 143, the network: one fused peak 8.7 m off, after
+  60 frames of vetoed fixes, moved the estimate from 3 to 8 m off; it drifted on to 18.6 m,
+  beyond VIO alone's 13 m), and two neighbouring
   frames see the same terrain and share its error (validation long drive 142, IPM: after
   88 m without a fix, two fixes 1 m apart, both 6.5 m off, moved the estimate from 0.3 to
   6 m off; it stayed there for 55 m). The drift allowance spares small moves the span
