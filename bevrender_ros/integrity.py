@@ -31,12 +31,12 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   After a stretch without fixes the drift model widens an old fused fix until it agrees with
   almost anything (validation long drive 143, the network: one fused peak 8.7 m off, after
   60 frames of vetoed fixes, moved the estimate from 3 to 8 m off; it drifted on to 18.6 m,
-  beyond VIO alone's 13 m), and two neighbouring
-  frames see the same terrain and share its error (validation long drive 142, IPM: after
-  88 m without a fix, two fixes 1 m apart, both 6.5 m off, moved the estimate from 0.3 to
-  6 m off; it stayed there for 55 m). The drift allowance spares small moves the span
-  (validation world 132, IPM: a span for every move outside the fix's covariance had kept
-  eight right fixes over 7 m, 0.7 m from the estimate, from being fused).
+  beyond VIO alone's 13 m), and two neighbouring frames see the same terrain and share its
+  error (validation long drive 142, IPM: after 88 m without a fix, two fixes 1 m apart, both
+  6.5 m off, moved the estimate from 0.3 to 6 m off; it stayed there for 55 m). The drift
+  allowance spares small moves the span (validation world 132, IPM: a span for every move
+  outside the fix's covariance had kept eight right fixes over 7 m, 0.7 m from the estimate,
+  from being fused).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
