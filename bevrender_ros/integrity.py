@@ -36,7 +36,16 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   6.5 m off, moved the estimate from 0.3 to 6 m off; it stayed there for 55 m). The drift
   allowance spares small moves the span (validation world 132, IPM: a span for every move
   outside the fix's covariance had kept eight right fixes over 7 m, 0.7 m from the estimate,
-  from being fused).
+  from being fused). Such a jump also needs the matcher's cross-check to have passed at least
+  ``min_check_share`` of the peaks it judged since the last fused fix that agree with it
+  (:meth:`FixSupervisor.note_check`): a map-to-world disagreement held over a stretch
+  looks like VIO drift, but the second cue disagrees with it nearly everywhere (fresh long
+  drive 64, IPM: the luma peaks lay 3.5-7 m off for 100 m, the cross-check vetoed 95 of
+  them, and three it passed by chance over 80 m confirmed each other and moved the estimate
+  from 1.4 to 5.3 m off; on that drive and 62 it passed 39-49 % of the peaks within 1.5 m
+  of the truth, 2-3 % of those 3-8 m off). The localizer reports the verdicts only where the
+  fix is the peak the cross-check judged (not with ``cross_check_refine``, where it is the
+  second cue's own: ``Localizer._weighs_checks``).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
@@ -68,7 +77,11 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   fix re-acquires where they say when they pass that test (starting the widened search from
   nothing had, on validation world 135 with the network started 80 m off, lost the true
   place that declared it and re-acquired a fused wrong peak 118 m off). Lost only for want
-  of fixes, a fix that passes the filter's gate also ends it.
+  of fixes, a fix that passes the filter's gate also ends it, unless it is a jump beyond
+  the drift over ``confirm_span_m`` that the cross-check's share (above) does not support
+  (fresh long drive 64, IPM, with that share for confirmation alone: the jump above was
+  held back, the state was lost after 200 m without a fused fix, and a fix 5.6 m off, of
+  the place whose peaks the cross-check had vetoed, ended it alone; max 7.0 m).
 * **VIO bound.** VIO does not jump; a wrong match does. Once fixes have confirmed the estimate
   (as above), a fix that would move the vehicle further than the filter's covariance allows
   (grown by the VIO drift model since the last fused fix; chi-square
@@ -142,6 +155,8 @@ class FixSupervisor:
         #: jump test until a fix is fused.
         self._pose_frame: int | None = None
         self._rejected: deque[_Evidence] = deque()  # quality fixes rejected since the last used
+        #: Quality peaks the matcher's cross-check judged, and whether they passed it.
+        self._checks: deque[tuple[_Evidence, bool]] = deque()
         self._last_odom: SE2 | None = None
         self._window.clear()
         #: Counts since the last initial pose: fused, rejected by the gate, rejected as part
@@ -150,6 +165,9 @@ class FixSupervisor:
         self.n_gated = 0
         self.n_inconsistent = 0
         self.n_reacquired = 0
+        #: Peaks the matcher's cross-check judged, and those it passed.
+        self.n_checked = 0
+        self.n_check_passed = 0
         #: Fixes fused since the initial pose while it was unconfirmed, and the odometer at
         #: the first of them (m).
         self._confirming = 0
@@ -215,6 +233,27 @@ class FixSupervisor:
         """The frame gave no quality fix: only the state is re-evaluated."""
         self._update_state()
 
+    def note_check(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, passed: bool) -> None:
+        """Record the matcher's cross-check verdict on a peak that passed its quality gates
+        (before :meth:`offer`, which a peak that passed goes on to): module docstring,
+        "Sequence consistency".
+
+        Args:
+            fix: ``T_map_base`` of the peak.
+            cov: ``(2, 2)`` its position covariance (m^2).
+            odom_pose: ``T_odom_base`` at the peak.
+            passed: whether the second cue agreed with it.
+        """
+        ev = _Evidence(fix, odom_pose, np.asarray(cov, float)[:2, :2], self._travel_m,
+                       self._frame, 1.0)
+        self._checks.append((ev, passed))
+        self.n_checked += 1
+        self.n_check_passed += int(passed)
+        cfg = self.config
+        while self._checks and (self._travel_m - self._checks[0][0].travel_m > cfg.window_m
+                                or len(self._checks) > cfg.window_fixes):
+            self._checks.popleft()
+
     def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True,
               fusion_frames: float | None = None) -> bool:
         """Offer a fix that passed the per-frame quality gates; returns whether it was fused.
@@ -239,7 +278,9 @@ class FixSupervisor:
         if self._state == 'lost':
             fused = self._try_reacquire()
             inflation = self._inflation()
-            if not fused and self._lost_by_silence and prior_ok and self.filter.update(
+            if not fused and self._lost_by_silence and prior_ok and not (
+                    self._jump(fix, cov, odom_pose) == 2
+                    and not self._checks_agree(fix, cov, odom_pose)) and self.filter.update(
                     fix, cov, odom_pose, inflation=inflation):
                 # Lost only for want of fixes, and this one agrees with the estimate.
                 self._used(inflation)
@@ -336,19 +377,54 @@ class FixSupervisor:
         only those spread over ``confirm_span_m``."""
         cfg = self.config
         evidence, spacing_m = list(self._window), 0.0
-        last_frame = self._pose_frame if self._last_used_frame is None else self._last_used_frame
-        if last_frame is not None and self.filter.initialized:
-            pred = self.filter.map_pose(odom_pose)
-            d = np.array([fix.x - pred.x, fix.y - pred.y])
-            gate = self.filter.gate(2)
-            if float(d @ np.linalg.solve(cov, d)) > gate:
-                evidence = [e for e in evidence if e.frame > last_frame]
-                # Beyond what the VIO may drift over the span too: a jump, to be confirmed
-                # by fixes of other terrain.
-                span_var = self.filter.config.drift_xy_per_sqrt_m ** 2 * cfg.confirm_span_m
-                if float(d @ np.linalg.solve(cov + span_var * np.eye(2), d)) > gate:
-                    spacing_m = cfg.confirm_span_m / max(1, cfg.confirm_fixes - 1)
+        jump = self._jump(fix, cov, odom_pose)
+        if jump:
+            last_frame = self._last_fused_frame()
+            evidence = [e for e in evidence if last_frame is None or e.frame > last_frame]
+        if jump == 2:
+            # Beyond what the VIO may drift over the span too: to be confirmed by fixes of
+            # other terrain, and by the cross-check's verdicts on the peaks that agree.
+            if not self._checks_agree(fix, cov, odom_pose):
+                return False
+            spacing_m = cfg.confirm_span_m / max(1, cfg.confirm_fixes - 1)
         return len(self._independent(spacing_m, evidence)) >= cfg.confirm_fixes
+
+    def _last_fused_frame(self) -> int | None:
+        """Frame of the last fused fix, or of the initial pose before one (None: neither)."""
+        return self._pose_frame if self._last_used_frame is None else self._last_used_frame
+
+    def _jump(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> int:
+        """How far ``fix`` would move the estimate: 0 within the filter's gate under ``cov``
+        alone, 1 outside it (a jump), 2 outside it under ``cov`` plus the VIO drift over
+        ``confirm_span_m`` too (0 before a fused fix or an initial pose)."""
+        if self._last_fused_frame() is None or not self.filter.initialized:
+            return 0
+        pred = self.filter.map_pose(odom_pose)
+        d = np.array([fix.x - pred.x, fix.y - pred.y])
+        gate = self.filter.gate(2)
+        if float(d @ np.linalg.solve(cov, d)) <= gate:
+            return 0
+        span_var = self.filter.config.drift_xy_per_sqrt_m ** 2 * self.config.confirm_span_m
+        return 2 if float(d @ np.linalg.solve(cov + span_var * np.eye(2), d)) > gate else 1
+
+    def _checks_agree(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Whether at least ``min_check_share`` of the cross-checked peaks since the last fused
+        fix whose implied corrections agree with ``fix``'s (pairwise chi-square test under both
+        covariances and the VIO drift between them) passed the cross-check (True when none
+        was checked)."""
+        last_frame = self._last_fused_frame()
+        checks = [(e, p) for e, p in self._checks if last_frame is None or e.frame > last_frame]
+        if not checks:
+            return True
+        here = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame, 1.0)
+        pts = self._corrections([e for e, _ in checks] + [here])
+        d = pts[:-1] - pts[-1]
+        drift = np.array([self._drift_var(e.travel_m) for e, _ in checks])
+        pair = np.array([e.cov for e, _ in checks]) + cov + drift[:, None, None] * np.eye(2)
+        m2 = np.einsum('ki,ki->k', d, np.linalg.solve(pair, d[..., None])[..., 0])
+        agree = m2 <= chi2_quantile(self.config.consistency_probability, 2)
+        passed = np.array([p for _, p in checks])
+        return int(passed[agree].sum()) >= self.config.min_check_share * int(agree.sum())
 
     def _window_consistent(self) -> bool:
         if len(self._window) < 2:

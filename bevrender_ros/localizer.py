@@ -218,6 +218,16 @@ class Localizer:
                                              fusion_frames=config.fusion_frames)
 
     @property
+    def _weighs_checks(self) -> bool:
+        """Whether the cross-check's verdicts go to the supervisor (``min_check_share``): where
+        the fix is the first cue's own peak. With ``cross_check_refine`` it is the second cue's,
+        and the first cue's vetoed peaks near it say nothing of it (validation world 135, the
+        network: its fused peaks, 4-6 m off and vetoed for 100 m, had held back the IPM-pinned
+        right fix that ended a state lost for want of fixes)."""
+        config = self.matcher.config
+        return config.cross_check_m > 0 and not config.cross_check_refine
+
+    @property
     def initialized(self) -> bool:
         """Whether an initial pose is known."""
         return self._vio_correction is not None
@@ -246,6 +256,8 @@ class Localizer:
                 'fixes_fused': str(sup.n_fused), 'fixes_gated': str(sup.n_gated),
                 'fixes_inconsistent': str(sup.n_inconsistent),
                 'reacquisitions': str(sup.n_reacquired),
+                **({'cross_check_passed': f'{sup.n_check_passed} of {sup.n_checked}'}
+                   if self._weighs_checks else {}),
                 **({'fixes_fused_from_check_view': str(self.finder_fixes)}
                    if self.finder is not None else {}),
                 **({'terrain_frames': str(self.terrain_frames),
@@ -380,6 +392,9 @@ class Localizer:
         fix, fix_cov = None, None
         if self.use_filter:
             sup = self.supervisor
+            if self._weighs_checks and not math.isnan(match.cross_check_m):
+                sup.note_check(match.pose, match.covariance, odom_pose,
+                               passed='cross_check' not in match.reasons)
             offered: MatchResult | None = match if self._is_fix(match, check is None) else None
             offered_frames: float | None = None  # the supervisor's default: the matcher's
             if offered is None and self.finder is not None and (

@@ -92,6 +92,18 @@ class SupervisorConfig:
         're-acquisition) that the agreeing cluster must hold.', min_value=0.01,
         max_value=1.0)
 
+    # Development data (fresh long drives 62 and 64, IPM): the cross-check passed 39-49 % of
+    # the luma peaks within 1.5 m of the truth, 2-3 % of those 3-8 m off that a map-to-world
+    # disagreement held over 100 m; the threshold sits between the two (geometric mean).
+    min_check_share: float = setting(
+        0.1, "Of the peaks the matcher's cross-check judged since the last fused fix, the "
+        'share of those that agree with a jump beyond the VIO drift over confirm_span_m that '
+        'must have passed it for the jump to be fused (and to end a state lost for want of '
+        'fixes): a few chance passes among many vetoed peaks of one biased place do not move '
+        'the estimate. Not with matcher.cross_check_refine, whose fix is the second cue\'s '
+        'peak.', min_value=0.001,
+        max_value=1.0)
+
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
@@ -99,9 +111,10 @@ class SupervisorConfig:
                     value > 0 and math.isfinite(value)):
                 raise ValueError(f'SupervisorConfig.{f.name}: expected a positive number, '
                                  f'got {value!r}')
-        if not self.min_agree_share <= 1.0:
-            raise ValueError('SupervisorConfig.min_agree_share: expected a number in (0, 1], '
-                             f'got {self.min_agree_share!r}')
+        for name in ('min_agree_share', 'min_check_share'):
+            if not getattr(self, name) <= 1.0:
+                raise ValueError(f'SupervisorConfig.{name}: expected a number in (0, 1], '
+                                 f'got {getattr(self, name)!r}')
         for name in ('consistency_probability', 'vio_bound_probability'):
             if not getattr(self, name) < 1.0:
                 raise ValueError(f'SupervisorConfig.{name}: expected a number in (0, 1), '

@@ -185,3 +185,5 @@
       vio_bound_probability: 0.999999
       # Share of the candidate fixes (rejected ones for lost, the window's for re-acquisition) that the agreeing cluster must hold.
       min_agree_share: 0.34
+      # Of the peaks the matcher's cross-check judged since the last fused fix, the share of those that agree with a jump beyond the VIO drift over confirm_span_m that must have passed it for the jump to be fused (and to end a state lost for want of fixes): a few chance passes among many vetoed peaks of one biased place do not move the estimate. Not with matcher.cross_check_refine, whose fix is the second cue's peak.
+      min_check_share: 0.1

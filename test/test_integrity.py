@@ -154,6 +154,75 @@ def test_the_initial_pose_counts_as_a_fused_fix_for_the_jump_test():
     assert any(fused) and sup.filter.map_pose(odom).distance_to(truth) < 0.5
 
 
+def drive_checked(sup: FixSupervisor, n: int, peak_of, passes, odom: SE2, truth: SE2,
+                  step: SE2 = SE2(1.0, 0.0, 0.0)):
+    """Drive ``n`` frames with a quality peak each, ``peak_of(k, truth)``, which the matcher's
+    cross-check passes when ``passes(k)`` (and is then offered). Returns the fused flags and the
+    final (odom, truth)."""
+    fused = []
+    for k in range(n):
+        odom, truth = odom @ step, truth @ step
+        sup.predict(odom, 1.0 / 3.0)
+        peak = peak_of(k, truth)
+        sup.note_check(peak, FIX_COV, odom, passed=passes(k))
+        fused.append(sup.offer(peak, FIX_COV, odom) if passes(k) else False)
+        if not passes(k):
+            sup.no_fix()
+    return fused, odom, truth
+
+
+def test_a_jump_the_cross_check_vetoes_at_most_peaks_of_is_not_fused():
+    """Fresh long drive 64 (IPM; development data): the luma peaks lay 3.5-7 m off for 100 m,
+    the cross-check vetoed 95 of them, and three it let through by chance, spread over 80 m,
+    confirmed each other and moved the estimate from 1.4 to 5.3 m off. Where the cross-check
+    passes its usual share of the peaks that agree with the jump (there: 39-49 % of the right
+    ones), the same jump is fused."""
+    assert SupervisorConfig().min_check_share == 0.1
+    for every, expect in ((30, False), (2, True)):
+        sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+        sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+        _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+        _, _, odom, truth = drive(sup, 60, lambda k, t: None, odom=odom, truth=truth)
+        before = sup.filter.map_pose(odom)
+        fused, odom, truth = drive_checked(sup, 90, lambda k, t: t @ SE2(0.0, 7.0, 0.0),
+                                           lambda k: k % every == every - 1, odom, truth)
+        assert any(fused) is expect, every
+        moved = sup.filter.map_pose(odom).distance_to(before @ SE2(90.0, 0.0, 0.0))
+        assert (moved > 5.0) if expect else (moved < 1e-6)
+
+
+def test_vetoed_peaks_elsewhere_do_not_count_against_a_jump():
+    """The share counts only the checked peaks that agree with the jump: vetoed noise far from
+    it (most peaks of a stretch without fixes) does not hold back a right correction."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+    rng = np.random.default_rng(3)
+    _, odom, truth = drive_checked(
+        sup, 60, lambda k, t: t @ SE2(*rng.uniform(-60.0, 60.0, 2), 0.0), lambda k: False,
+        odom, truth)
+    # VIO has drifted 7 m meanwhile: the right peaks are a jump from the estimate.
+    fused, odom, truth = drive_checked(sup, 20, lambda k, t: t @ SE2(0.0, 7.0, 0.0),
+                                       lambda k: k % 3 == 0, odom, truth)
+    assert any(fused)
+    assert sup.filter.map_pose(odom).distance_to(truth @ SE2(0.0, 7.0, 0.0)) < 1.0
+
+
+def test_lost_for_want_of_fixes_a_lone_jump_the_cross_check_mostly_vetoes_stays_out():
+    """Fresh long drive 64 (IPM; development data), with the share tested for confirmation
+    alone: lost for want of fixes after the biased jump was held back, one fix 5.6 m off of the
+    place whose peaks the cross-check had vetoed ended the state alone (max 7.0 m)."""
+    for share, expect in ((SupervisorConfig().min_check_share, False), (0.001, True)):
+        sup = FixSupervisor(FilterConfig(), SupervisorConfig(lost_after_m=50.0,
+                                                             min_check_share=share))
+        sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+        _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+        fused, odom, truth = drive_checked(sup, 60, lambda k, t: t @ SE2(0.0, 7.0, 0.0),
+                                           lambda k: k == 59, odom, truth)
+        assert fused[:59] == [False] * 59 and fused[59] is expect, share
+        assert sup.state == ('localizing' if expect else 'lost')
+
+
 def test_a_jump_within_the_vio_drift_over_the_span_needs_no_span():
     """Validation world 132 (IPM): right fixes 0.7 m from the estimate, outside their own
     tight covariance, waited 7 m for a span and were lost to the cross-check. A move within
@@ -378,6 +447,9 @@ def test_config_validation():
         SupervisorConfig(reacquire_fixes=1)
     with pytest.raises(ValueError, match='vio_bound_probability'):
         SupervisorConfig(vio_bound_probability=1.0)
+    for share in (0.0, 1.5):
+        with pytest.raises(ValueError, match='min_check_share'):
+            SupervisorConfig(min_check_share=share)
     with pytest.raises(ValueError, match='unknown supervisor keys'):
         SupervisorConfig.from_dict({'window': 3})
 

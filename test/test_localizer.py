@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Iterator
 
 import numpy as np
@@ -117,6 +118,16 @@ def _biased_run(geo_map: GeoMap, offset_m: float, checked: bool = True,
     """40 frames of a render biased ``offset_m`` ahead, its fused fixes cross-checked (with
     ``checked``) against an exact second renderer; ``lost_by_silence`` (True / False):
     declared lost first, for want of fixes / by disagreeing fixes."""
+    loc, check, truth0, odom0 = _biased_localizer(geo_map, offset_m, checked)
+    if lost_by_silence is not None:
+        loc.supervisor.declare_lost('test', silence=lost_by_silence)
+    return list(_drive(loc, check, truth0, odom0, 40))
+
+
+def _biased_localizer(geo_map: GeoMap, offset_m: float, checked: bool
+                      ) -> tuple[Localizer, MapCropRenderer, SE2, SE2]:
+    """The localizer of :func:`_biased_run` at its initial pose, the exact renderer, and the
+    start's truth and odom poses."""
     from bevrender_ros.filtering import FilterConfig
     truth0, odom0 = SE2(200.0, 250.0, 0.5), SE2(10.0, -4.0, 1.0)
     config = MatcherConfig(search_m=120.0, fusion_frames=5, cross_check_m=1.5,
@@ -126,9 +137,33 @@ def _biased_run(geo_map: GeoMap, offset_m: float, checked: bool = True,
     loc = Localizer(geo_map, biased, config, FilterConfig(),
                     check_renderer=check if checked else None)
     loc.set_pose(truth0, odom0, np.diag([9.0, 9.0, 0.01]))
-    if lost_by_silence is not None:
-        loc.supervisor.declare_lost('test', silence=lost_by_silence)
-    return list(_drive(loc, check, truth0, odom0, 40))
+    return loc, check, truth0, odom0
+
+
+def test_every_cross_check_verdict_reaches_the_supervisor(small_map: GeoMap) -> None:
+    """The supervisor weighs a jump by the share of its peaks that passed the cross-check
+    (``supervisor.min_check_share``): each verdict reaches it, and /diagnostics counts them."""
+    from bevrender_ros.filtering import FilterConfig
+    for offset_m in (0.0, 3.0):
+        loc, check, truth0, odom0 = _biased_localizer(small_map, offset_m, True)
+        run = [r for _, _, r in _drive(loc, check, truth0, odom0, 20)]
+        judged = [r for r in run if not math.isnan(r.match.cross_check_m)]
+        passed = sum('cross_check' not in r.match.reasons for r in judged)
+        assert len(judged) >= 15 and (passed >= 15 if offset_m == 0 else passed == 0)
+        assert loc.diagnostics()['cross_check_passed'] == f'{passed} of {len(judged)}'
+    loc, *_ = _biased_localizer(small_map, 0.0, False)
+    assert 'cross_check_passed' in loc.diagnostics()
+    # None without a cross-check, nor where the fix takes the second cue's peak (refine).
+    for config in (MatcherConfig(search_m=120.0),
+                   MatcherConfig(search_m=120.0, cross_check_m=1.5, cross_check_refine=True)):
+        renderer = MapCropRenderer(small_map)
+        other = Localizer(small_map, renderer, config, FilterConfig())
+        renderer.truth = SE2(200.0, 250.0, 0.5)
+        other.set_pose(renderer.truth, SE2(), np.diag([9.0, 9.0, 0.01]))
+        result = other.process_images([], 1_000_000_000, SE2())
+        assert math.isnan(result.match.cross_check_m) != (config.cross_check_m > 0)
+        assert 'cross_check_passed' not in other.diagnostics()
+        assert other.supervisor.n_checked == 0
 
 
 def test_a_second_renderer_vetoes_biased_fused_fixes_without_declaring_lost(
