@@ -19,6 +19,7 @@ Thread-safe: the localizer crops from a second thread while the main one may cro
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections import OrderedDict
 import threading
 from typing import Any
@@ -38,7 +39,7 @@ DEFAULT_MAX_PIXELS = 400_000_000
 Tile = tuple[np.ndarray, 'np.ndarray | None']
 
 
-class WindowedRaster:
+class WindowedRaster(ABC):
     """A read-only raster in the working grid, decoded tile by tile into an LRU cache.
 
     Subclasses implement :meth:`_load_tile`. ``shape`` is ``(H, W, C)`` or ``(H, W)`` for
@@ -213,6 +214,6 @@ class WindowedRaster:
             return {'hits': self.hits, 'misses': self.misses, 'tiles': len(self._cache),
                     'bytes': int(held)}
 
+    @abstractmethod
     def _load_tile(self, v0: int, v1: int, u0: int, u1: int) -> Tile:
         """Decode working rows ``v0:v1``, columns ``u0:u1`` (one tile, clipped to the raster)."""
-        raise NotImplementedError

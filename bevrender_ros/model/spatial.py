@@ -41,10 +41,10 @@ class GlobalViewKeys(nn.Module):
 
     Buffers (M = number of valid reference points of the view, at least 1; A = pillars holding
     them): ``pillars`` ``(A,)`` flat cell indices, ``key_grid`` ``(M, 2)`` normalised
-    feature-map coordinates, ``key_mask`` ``(M,)`` (False only for the placeholder of a view
-    without valid points), ``key_point`` ``(M,)`` flat index into the ``(A, h)`` offsets,
-    ``key_rpe`` ``(M,)`` / ``query_rpe`` ``(l w,)`` whose sum is the flat index of
-    ``rpe_table[head, k', r - r' + l - 1, c - c' + w - 1]``.
+    feature-map coordinates, ``key_mask`` ``(M,)`` (False only for the one masked-out point
+    that stands in for a view without valid points), ``key_point`` ``(M,)`` flat index into
+    the ``(A, h)`` offsets, ``key_rpe`` ``(M,)`` / ``query_rpe`` ``(l w,)`` whose sum is the
+    flat index of ``rpe_table[head, k', r - r' + l - 1, c - c' + w - 1]``.
     """
 
     if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)

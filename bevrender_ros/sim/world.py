@@ -77,7 +77,8 @@ class Ground:
     """The ground layers of a world before objects are placed.
 
     Attributes:
-        geo_map: georeference (its image is a placeholder until :func:`render_aerial`).
+        geo_map: georeference (its image is left blank until :func:`render_aerial`
+            paints it).
         albedo: ``(H, W, 3)`` float32 ground reflectance RGB 0..1, no shading, shadows, objects.
         vegetation: ``(H, W)`` float32 0..1, how much of a pixel is live vegetation (grass,
             scrub): where a season shift acts.
