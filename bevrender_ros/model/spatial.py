@@ -25,6 +25,7 @@ Shared by both variants:
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import List, TYPE_CHECKING
 
 import numpy as np
@@ -110,8 +111,8 @@ class LocalViewKeys(nn.Module):
         self.register_buffer('ref_valid', torch.from_numpy(ref_valid.copy()))
 
 
-class _SpatialBase(nn.Module):
-    """Projections shared by both variants."""
+class _SpatialBase(nn.Module, ABC):
+    """Projections shared by both variants; each supplies :meth:`attend_views`."""
 
     if TYPE_CHECKING:  # buffers set by register_buffer (mypy only; TorchScript never sees them)
         feat_to_norm: Tensor
@@ -137,9 +138,9 @@ class _SpatialBase(nn.Module):
         """``query`` ``(B, C, l, w)``, ``feats`` ``(B, V, C, Hf, Wf)`` -> ``(B, C, l, w)``."""
         return self.proj_out(self.attend_views(query, feats).flatten(1, 2))
 
+    @abstractmethod
     def attend_views(self, query: Tensor, feats: Tensor) -> Tensor:
         """Per-view attention results ``(B, V, C, l, w)`` before the view-mixing conv."""
-        raise NotImplementedError
 
     def _kv_maps(self, feats: Tensor) -> Tensor:
         """``(B, V, C, Hf, Wf)`` -> ``(B, V, 2C, Hf, Wf)`` keys and values on the feature maps."""
