@@ -124,6 +124,7 @@ class _Evidence:
     travel_m: float             # odometer reading at the fix (m)
     frame: int                  # frame counter at the fix
     fusion_frames: float        # effective frames of the NCC surface it came from
+    passed: bool = True         # the cross-check's verdict (:meth:`FixSupervisor.note_check`)
 
 
 class FixSupervisor:
@@ -155,8 +156,8 @@ class FixSupervisor:
         #: jump test until a fix is fused.
         self._pose_frame: int | None = None
         self._rejected: deque[_Evidence] = deque()  # quality fixes rejected since the last used
-        #: Quality peaks the matcher's cross-check judged, and whether they passed it.
-        self._checks: deque[tuple[_Evidence, bool]] = deque()
+        #: Quality peaks the matcher's cross-check judged, each with its verdict.
+        self._checks: deque[_Evidence] = deque()
         self._last_odom: SE2 | None = None
         self._window.clear()
         #: Counts since the last initial pose: fused, rejected by the gate, rejected as part
@@ -244,15 +245,11 @@ class FixSupervisor:
             odom_pose: ``T_odom_base`` at the peak.
             passed: whether the second cue agreed with it.
         """
-        ev = _Evidence(fix, odom_pose, np.asarray(cov, float)[:2, :2], self._travel_m,
-                       self._frame, 1.0)
-        self._checks.append((ev, passed))
+        self._checks.append(_Evidence(fix, odom_pose, np.asarray(cov, float)[:2, :2],
+                                      self._travel_m, self._frame, 1.0, passed))
+        self._trim(self._checks)
         self.n_checked += 1
         self.n_check_passed += int(passed)
-        cfg = self.config
-        while self._checks and (self._travel_m - self._checks[0][0].travel_m > cfg.window_m
-                                or len(self._checks) > cfg.window_fixes):
-            self._checks.popleft()
 
     def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True,
               fusion_frames: float | None = None) -> bool:
@@ -413,17 +410,17 @@ class FixSupervisor:
         covariances and the VIO drift between them) passed the cross-check (True when none
         was checked)."""
         last_frame = self._last_fused_frame()
-        checks = [(e, p) for e, p in self._checks if last_frame is None or e.frame > last_frame]
+        checks = [e for e in self._checks if last_frame is None or e.frame > last_frame]
         if not checks:
             return True
         here = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame, 1.0)
-        pts = self._corrections([e for e, _ in checks] + [here])
+        pts = self._corrections(checks + [here])
         d = pts[:-1] - pts[-1]
-        drift = np.array([self._drift_var(e.travel_m) for e, _ in checks])
-        pair = np.array([e.cov for e, _ in checks]) + cov + drift[:, None, None] * np.eye(2)
+        drift = np.array([self._drift_var(e.travel_m) for e in checks])
+        pair = np.array([e.cov for e in checks]) + cov + drift[:, None, None] * np.eye(2)
         m2 = np.einsum('ki,ki->k', d, np.linalg.solve(pair, d[..., None])[..., 0])
         agree = m2 <= chi2_quantile(self.config.consistency_probability, 2)
-        passed = np.array([p for _, p in checks])
+        passed = np.array([e.passed for e in checks])
         return int(passed[agree].sum()) >= self.config.min_check_share * int(agree.sum())
 
     def _window_consistent(self) -> bool:
