@@ -141,7 +141,9 @@ class Localizer:
             None: the cross-check matches the renderer's own BEV.
         finder_config: with ``check_renderer``, the matching of that renderer's own search
             (IPM's; ``matcher.cross_check_finds``), run while the estimate is unconfirmed or
-            lost on frames whose own match gave no fix: its fixes are offered in their place.
+            lost by disagreeing fixes, on frames whose own match gave no fix. Its fixes are
+            evidence only: offered in their place where they disagree with the estimate
+            (towards lost) or while lost (re-acquisition), dropped where they agree with it.
             None: no such search.
     """
 
@@ -397,8 +399,9 @@ class Localizer:
                                passed='cross_check' not in match.reasons)
             offered: MatchResult | None = match if self._is_fix(match, check is None) else None
             offered_frames: float | None = None  # the supervisor's default: the matcher's
+            prior_ok = offered is not None and offered.accepted
             if offered is None and self.finder is not None and (
-                    sup.state == 'lost' or not sup.confirmed):
+                    not sup.confirmed or (sup.state == 'lost' and not sup.lost_by_silence)):
                 # The IPM view's own per-frame peaks find a vehicle that the renderer's fused
                 # ones cannot (a kidnapped start 80 m off); once confirmed, only its own count.
                 t_find = time.perf_counter()
@@ -407,12 +410,16 @@ class Localizer:
                     view, view_valid, prior, self.geometry.map_resolution, prior_cov=gate_cov,
                     odom_pose=odom_pose, refine=ground is not None)
                 timings['find'] = 1e3 * (time.perf_counter() - t_find)
-                if self._is_fix(found, True):
+                # Evidence only: outside a lost state the finder's fixes say that the estimate
+                # is wrong or nothing; one that agrees with it is not fused (a heading taken
+                # from a short run of them carried the estimate off over the gap after).
+                if self._is_fix(found, True) and (sup.state == 'lost' or not found.accepted):
                     offered, offered_frames = found, self.finder.config.fusion_frames
+                    prior_ok = found.accepted
             if offered is not None:
                 cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
-                if sup.offer(offered.pose, cov[:2, :2], odom_pose, prior_ok=offered.accepted,
+                if sup.offer(offered.pose, cov[:2, :2], odom_pose, prior_ok=prior_ok,
                              fusion_frames=offered_frames):
                     fix, fix_cov = offered.pose, cov
                     self.finder_fixes += int(offered is not match)

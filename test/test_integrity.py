@@ -554,3 +554,28 @@ def test_the_check_views_own_search_finds_a_kidnapped_vehicle_the_renderer_canno
     assert states.index('lost') < 110, states.index('lost')
     assert result.filtered.distance_to(truth) < 3.0
     assert int(loc.diagnostics()['fixes_fused_from_check_view']) >= 1
+
+
+def test_the_check_views_fixes_never_move_an_estimate_they_agree_with(wide_map):
+    """Started on the truth, the check view's own search finds the vehicle where the estimate
+    already is: those fixes are evidence only (towards lost and re-acquisition), so nothing is
+    fused and the estimate stays the VIO's (a heading taken from a short run of them had
+    carried the estimate off over the gap after, on the held-out orthophoto world 24)."""
+    check = NoisyCropRenderer(wide_map)
+    loc = Localizer(wide_map, BlindRenderer(wide_map),
+                    MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
+                                  cross_check_cue='ipm'),
+                    FilterConfig(), overlap_search=False, check_renderer=check,
+                    finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5))
+    truth, odom = SE2(300.0, 400.0, 0.0), SE2()
+    loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.0025]))
+    step, found = SE2(1.0, 0.0, 0.004), 0
+    for k in range(60):
+        truth, odom = truth @ step, odom @ step
+        check.truth = truth
+        result = loc.process_images([], (k + 1) * 333_333_333, odom)
+        found += 'find' in result.timings_ms
+        assert result.fix is None and result.state != 'lost'
+        assert result.filtered.distance_to(truth) < 1e-6
+    assert found == 60  # the finder ran on every frame: the estimate is not confirmed
+    assert loc.diagnostics()['fixes_fused_from_check_view'] == '0'
