@@ -81,7 +81,14 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   the drift over ``confirm_span_m`` that the cross-check's share (above) does not support
   (fresh long drive 64, IPM, with that share for confirmation alone: the jump above was
   held back, the state was lost after 200 m without a fused fix, and a fix 5.6 m off, of
-  the place whose peaks the cross-check had vetoed, ended it alone; max 7.0 m).
+  the place whose peaks the cross-check had vetoed, ended it alone; max 7.0 m). A
+  re-acquisition needs the cross-check's cue near the place it would move to: of the judged
+  peaks that agree with it, at least half must have that cue's peak within
+  ``reacquire_check_m``, where chance puts it all over the cue's search (fresh world 71,
+  IPM started 80 m off: 21 luma peaks of one wrong place, their cue's peaks 15-31 m away,
+  agreed over 40 m and re-acquired 117 m off). Its pass/fail verdict is too strict for
+  this: validation world 131's true place had its cue's peak within the check's 0.5 m on 1
+  of 33 peaks, within 10 m on 28.
 * **VIO bound.** VIO does not jump; a wrong match does. Once fixes have confirmed the estimate
   (as above), a fix that would move the vehicle further than the filter's covariance allows
   (grown by the VIO drift model since the last fused fix; chi-square
@@ -125,6 +132,7 @@ class _Evidence:
     frame: int                  # frame counter at the fix
     fusion_frames: float        # effective frames of the NCC surface it came from
     passed: bool = True         # the cross-check's verdict (:meth:`FixSupervisor.note_check`)
+    check_m: float = math.nan   # distance of the cross-check cue's peak from the fix (m)
 
 
 class FixSupervisor:
@@ -234,7 +242,8 @@ class FixSupervisor:
         """The frame gave no quality fix: only the state is re-evaluated."""
         self._update_state()
 
-    def note_check(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, passed: bool) -> None:
+    def note_check(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, passed: bool,
+                   check_m: float = math.nan) -> None:
         """Record the matcher's cross-check verdict on a peak that passed its quality gates
         (before :meth:`offer`, which a peak that passed goes on to): module docstring,
         "Sequence consistency".
@@ -244,9 +253,10 @@ class FixSupervisor:
             cov: ``(2, 2)`` its position covariance (m^2).
             odom_pose: ``T_odom_base`` at the peak.
             passed: whether the second cue agreed with it.
+            check_m: distance of the second cue's peak from it (m; nan: not known).
         """
         self._checks.append(_Evidence(fix, odom_pose, np.asarray(cov, float)[:2, :2],
-                                      self._travel_m, self._frame, 1.0, passed))
+                                      self._travel_m, self._frame, 1.0, passed, check_m))
         self._trim(self._checks)
         self.n_checked += 1
         self.n_check_passed += int(passed)
@@ -404,15 +414,14 @@ class FixSupervisor:
         span_var = self.filter.config.drift_xy_per_sqrt_m ** 2 * self.config.confirm_span_m
         return 2 if float(d @ np.linalg.solve(cov + span_var * np.eye(2), d)) > gate else 1
 
-    def _checks_agree(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
-        """Whether at least ``min_check_share`` of the cross-checked peaks since the last fused
-        fix whose implied corrections agree with ``fix``'s (pairwise chi-square test under both
-        covariances and the VIO drift between them) passed the cross-check (True when none
-        was checked)."""
+    def _agreeing_checks(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> list[_Evidence]:
+        """The cross-checked peaks since the last fused fix whose implied corrections agree
+        with ``fix``'s (pairwise chi-square test under both covariances and the VIO drift
+        between them)."""
         last_frame = self._last_fused_frame()
         checks = [e for e in self._checks if last_frame is None or e.frame > last_frame]
         if not checks:
-            return True
+            return []
         here = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame, 1.0)
         pts = self._corrections(checks + [here])
         d = pts[:-1] - pts[-1]
@@ -420,8 +429,21 @@ class FixSupervisor:
         pair = np.array([e.cov for e in checks]) + cov + drift[:, None, None] * np.eye(2)
         m2 = np.einsum('ki,ki->k', d, np.linalg.solve(pair, d[..., None])[..., 0])
         agree = m2 <= chi2_quantile(self.config.consistency_probability, 2)
-        passed = np.array([e.passed for e in checks])
-        return int(passed[agree].sum()) >= self.config.min_check_share * int(agree.sum())
+        return [e for e, a in zip(checks, agree) if a]
+
+    def _checks_agree(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Whether at least ``min_check_share`` of the cross-checked peaks that agree with
+        ``fix`` (:meth:`_agreeing_checks`) passed the cross-check (True when none did)."""
+        agree = self._agreeing_checks(fix, cov, odom_pose)
+        return sum(e.passed for e in agree) >= self.config.min_check_share * len(agree)
+
+    def _check_cue_near(self, ev: _Evidence) -> bool:
+        """Whether at least half of the cross-checked peaks that agree with ``ev``
+        (:meth:`_agreeing_checks`) had the cross-check cue's peak within
+        ``reacquire_check_m`` (True when none was checked, or none says how far)."""
+        dist = [e.check_m for e in self._agreeing_checks(ev.fix, ev.cov, ev.odom)
+                if not math.isnan(e.check_m)]
+        return not dist or 2 * sum(d <= self.config.reacquire_check_m for d in dist) >= len(dist)
 
     def _window_consistent(self) -> bool:
         if len(self._window) < 2:
@@ -492,7 +514,7 @@ class FixSupervisor:
         cfg = self.config
         ind = self._agreeing(self._within_vio_bound(list(self._window)), cfg.reacquire_fixes,
                              cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
-        if not ind:
+        if not ind or not self._check_cue_near(ind[0]):
             self.last_rejection = 'reacquiring'
             return False
         pts = self._corrections(ind)

@@ -396,7 +396,8 @@ class Localizer:
             sup = self.supervisor
             if self._weighs_checks and not math.isnan(match.cross_check_m):
                 sup.note_check(match.pose, match.covariance, odom_pose,
-                               passed='cross_check' not in match.reasons)
+                               passed='cross_check' not in match.reasons,
+                               check_m=match.cross_check_m)
             offered: MatchResult | None = match if self._is_fix(match, check is None) else None
             offered_frames: float | None = None  # the supervisor's default: the matcher's
             prior_ok = offered is not None and offered.accepted
@@ -410,6 +411,10 @@ class Localizer:
                     view, view_valid, prior, self.geometry.map_resolution, prior_cov=gate_cov,
                     odom_pose=odom_pose, refine=ground is not None)
                 timings['find'] = 1e3 * (time.perf_counter() - t_find)
+                if not math.isnan(found.cross_check_m):  # its fix is the peak it judged
+                    sup.note_check(found.pose, found.covariance, odom_pose,
+                                   passed='cross_check' not in found.reasons,
+                                   check_m=found.cross_check_m)
                 # Evidence only: outside a lost state the finder's fixes say that the estimate
                 # is wrong or nothing; one that agrees with it is not fused (a heading taken
                 # from a short run of them carried the estimate off over the gap after).

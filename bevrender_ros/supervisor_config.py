@@ -77,6 +77,18 @@ class SupervisorConfig:
     reacquire_min_distance_m: float = setting(
         15.0, 'Travel the re-acquiring fixes must span (m).', min_value=0.1,
         max_value=10_000.0)
+    # The cross-check searches its cue 30 m around the peak (registration.CROSS_CHECK_RADIUS_M):
+    # a chance peak there lies within 10 m of the centre 9 % of the time, 24 m off in median.
+    # Fresh world 71 (IPM started 80 m off; development data): 21 luma peaks of one wrong place
+    # re-acquired 117 m off, their green-share peaks 15-31 m from them (median 24 m);
+    # validation world 131's true place: 0.4-36 m, median 2.6 m, only one within the
+    # check's 0.5 m.
+    reacquire_check_m: float = setting(
+        10.0, "Of the peaks the matcher's cross-check judged since the last fused fix that "
+        "agree with a re-acquisition's place, at least half must have the cross-check cue's "
+        'peak within this (m) for it to re-acquire: its cue then bears out the place, where a '
+        "wrong place's peaks see noise all over the cue's search.", min_value=0.1,
+        max_value=1000.0)
     # chi-square(2) 0.999999 = 27.6, i.e. 5.3 sigma: long-17 (IPM) re-acquired a place 167 m
     # off, over 20 sigma, then followed it for 2 km.
     vio_bound_probability: float = setting(

@@ -306,6 +306,36 @@ def test_disagreeing_fixes_lose_then_reacquire_the_truth():
     assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
 
 
+@pytest.mark.parametrize('cue_m, reacquires', [((15.0, 31.0), False), ((0.4, 6.0), True)])
+def test_a_place_whose_check_cue_lies_all_over_its_search_declares_lost_but_is_not_reacquired(
+        cue_m, reacquires):
+    """Fresh world 71 (IPM started 80 m off; development data): luma peaks of one wrong place,
+    each vetoed by the cross-check with its cue's peak 15-31 m away (chance, over the cue's
+    30 m search), agreed over 40 m; counted as evidence while the estimate is unconfirmed,
+    they declared it lost (right: it was 80 m off) and re-acquired there, 117 m off. The true
+    place of validation world 131 is vetoed as often, but its cue's peak lies 0.4-6 m away:
+    that one re-acquires."""
+    assert SupervisorConfig().reacquire_check_m == 10.0
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(80.0, 0.0, 0.0), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    rng = np.random.default_rng(2)
+    odom = truth = SE2()
+    states = []
+    for k in range(90):
+        odom, truth = odom @ SE2(1.0, 0.0, 0.0), truth @ SE2(1.0, 0.0, 0.0)
+        sup.predict(odom, 1.0 / 3.0)
+        peak = truth @ SE2(*rng.normal(0, 0.7, 2), 0.0)
+        sup.note_check(peak, FIX_COV, odom, passed=False, check_m=float(rng.uniform(*cue_m)))
+        if sup.confirmed and sup.state != 'lost':
+            sup.no_fix()  # vetoed peaks are evidence only while finding (Localizer._is_fix)
+        else:
+            sup.offer(peak, FIX_COV, odom, prior_ok=False)
+        states.append(sup.state)
+    assert 'lost' in states and sup.n_reacquired == int(reacquires)
+    assert ('localizing' in states[states.index('lost'):]) is reacquires
+    assert (sup.filter.map_pose(odom).distance_to(truth) < 2.0) is reacquires
+
+
 @pytest.mark.parametrize('odom_x', [0.0, 1000.0])
 def test_a_reacquired_pose_has_one_fixs_covariance_wherever_the_odom_origin_is(odom_x):
     """Re-acquisition sets the vehicle's position covariance to one fix's and keeps the heading's
