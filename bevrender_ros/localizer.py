@@ -143,8 +143,8 @@ class Localizer:
             (IPM's; ``matcher.cross_check_finds``), run while the estimate is unconfirmed or
             lost by disagreeing fixes, on frames whose own match gave no fix. Its fixes are
             evidence only: offered in their place where they disagree with the estimate
-            (towards lost) or while lost (re-acquisition), dropped where they agree with it.
-            None: no such search.
+            (towards lost) or while lost (re-acquisition, not the one fix that ends a state
+            lost for want of fixes), dropped where they agree with it. None: no such search.
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
@@ -417,10 +417,13 @@ class Localizer:
                                    check_m=found.cross_check_m)
                 # Evidence only: outside a lost state the finder's fixes say that the estimate
                 # is wrong or nothing; one that agrees with it is not fused (a heading taken
-                # from a short run of them carried the estimate off over the gap after).
+                # from a short run of them carried the estimate off over the gap after). While
+                # lost they re-acquire, but never end a state lost for want of fixes alone:
+                # after 200 m without a fix the filter's gate passes peaks 70 m off (held-out
+                # orthophoto worlds 24 and 25, development data since).
                 if self._is_fix(found, True) and (sup.state == 'lost' or not found.accepted):
                     offered, offered_frames = found, self.finder.config.fusion_frames
-                    prior_ok = found.accepted
+                    prior_ok = found.accepted and not sup.lost_by_silence
             if offered is not None:
                 cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.

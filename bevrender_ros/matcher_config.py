@@ -160,14 +160,17 @@ class MatcherConfig:
     # fused evidence is N / 2 frames a fix): validation 131-136, 0 of 6 kidnapped starts
     # re-acquired within 60 s; the IPM view's per-frame peaks find it as IPM's config does
     # (6 of 6). Evidence only: fused near a right but unconfirmed start, a short run of them
-    # set a heading that made two held-out worlds worse than VIO alone (README "The check
-    # view finds"). The network's default (params.NETWORK_CROSS_CHECK).
+    # set a heading that made two held-out worlds worse than VIO alone. Off by default: on
+    # the held-out orthophoto one of its fixes 70 m off ended a state lost for want of fixes
+    # (worlds 24, 25; now closed, not yet measured on unseen worlds: README "The check view
+    # finds").
     cross_check_finds: bool = setting(
         False, "With cross_check_cue 'ipm': while the estimate is unconfirmed (or lost by "
         'fixes that disagree with it), a frame whose own match is no fix is also searched on '
         "the IPM view with IPM's matching (luma, per frame, its green-share check). Its fixes "
         'are evidence only: one that disagrees with the estimate counts towards lost, and '
-        'while lost they re-acquire as IPM\'s would; one that agrees with it is not fused.',
+        'while lost they re-acquire as IPM\'s would (they do not end a state lost for want '
+        'of fixes alone); one that agrees with it is not fused.',
         param='matcher.cross_check_finds')
     cross_check_cov_scale: float = setting(
         0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "

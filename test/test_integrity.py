@@ -609,3 +609,47 @@ def test_the_check_views_fixes_never_move_an_estimate_they_agree_with(wide_map):
         assert result.filtered.distance_to(truth) < 1e-6
     assert found == 60  # the finder ran on every frame: the estimate is not confirmed
     assert loc.diagnostics()['fixes_fused_from_check_view'] == '0'
+
+
+class DarkCropRenderer(NoisyCropRenderer):
+    """:class:`NoisyCropRenderer` that shows nothing (uniform gray) while ``dark``."""
+
+    dark = True
+
+    def render(self, images, odom_pose=None, stamp_ns=None):
+        if not self.dark:
+            return super().render(images, odom_pose, stamp_ns)
+        size = self.geometry.render_size
+        return np.full((size, size, 3), 128, np.uint8), np.ones((size, size), bool)
+
+
+def test_the_check_views_fixes_never_end_a_state_lost_for_want_of_fixes_alone(wide_map):
+    """Held-out orthophoto worlds 24 and 25 (development data since): the network fused no fix
+    for 200 m, the state was lost for want of fixes, and one of the check view's per-frame
+    peaks, 70 m off, ended it alone (the filter's gate had grown past it). Its fixes end such a
+    state only as a re-acquisition: agreeing fixes spread over 15 m."""
+    check = DarkCropRenderer(wide_map)
+    loc = Localizer(wide_map, BlindRenderer(wide_map),
+                    MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
+                                  cross_check_cue='ipm'),
+                    FilterConfig(), overlap_search=False, check_renderer=check,
+                    finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5))
+    truth, odom = SE2(300.0, 400.0, 0.0), SE2()
+    loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.0025]))
+    step, k = SE2(1.0, 0.0, 0.002), 0
+    while loc.state != 'lost':
+        truth, odom, k = truth @ step, odom @ step, k + 1
+        check.truth = truth
+        loc.process_images([], k * 333_333_333, odom)
+        assert k < 260, loc.state_reason
+    assert 'no fix' in loc.state_reason
+    check.dark = False
+    for seen in range(60):
+        truth, odom, k = truth @ step, odom @ step, k + 1
+        check.truth = truth
+        result = loc.process_images([], k * 333_333_333, odom)
+        if result.fix is not None:
+            break
+    assert result.fix is not None and loc.state == 'localizing'
+    assert loc.diagnostics()['reacquisitions'] == '1' and seen >= 10, seen
+    assert result.filtered.distance_to(truth) < 3.0
