@@ -433,7 +433,7 @@ class FixSupervisor:
 
     def _checks_agree(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
         """Whether at least ``min_check_share`` of the cross-checked peaks that agree with
-        ``fix`` (:meth:`_agreeing_checks`) passed the cross-check (True when none did)."""
+        ``fix`` (:meth:`_agreeing_checks`) passed the cross-check (True when none agrees)."""
         agree = self._agreeing_checks(fix, cov, odom_pose)
         return sum(e.passed for e in agree) >= self.config.min_check_share * len(agree)
 

@@ -420,7 +420,7 @@ class Localizer:
                 # from a short run of them carried the estimate off over the gap after). While
                 # lost they re-acquire, but never end a state lost for want of fixes alone:
                 # after 200 m without a fix the filter's gate passes peaks 70 m off (held-out
-                # orthophoto worlds 24 and 25, development data since).
+                # orthophoto world 24, development data since).
                 if self._is_fix(found, True) and (sup.state == 'lost' or not found.accepted):
                     offered, offered_frames = found, self.finder.config.fusion_frames
                     prior_ok = found.accepted and not sup.lost_by_silence

@@ -161,9 +161,9 @@ class MatcherConfig:
     # re-acquired within 60 s; the IPM view's per-frame peaks find it as IPM's config does
     # (6 of 6). Evidence only: fused near a right but unconfirmed start, a short run of them
     # set a heading that made two held-out worlds worse than VIO alone. Off by default: on
-    # the held-out orthophoto one of its fixes 70 m off ended a state lost for want of fixes
-    # (worlds 24, 25; now closed, not yet measured on unseen worlds: README "The check view
-    # finds").
+    # the held-out orthophoto its fixes about 70 m off were fused on two of four worlds (24:
+    # one ended a state lost for want of fixes, now closed; 25: a run of them re-acquired an
+    # unconfirmed start, still open; README "The check view finds").
     cross_check_finds: bool = setting(
         False, "With cross_check_cue 'ipm': while the estimate is unconfirmed (or lost by "
         'fixes that disagree with it), a frame whose own match is no fix is also searched on '

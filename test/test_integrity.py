@@ -624,7 +624,7 @@ class DarkCropRenderer(NoisyCropRenderer):
 
 
 def test_the_check_views_fixes_never_end_a_state_lost_for_want_of_fixes_alone(wide_map):
-    """Held-out orthophoto worlds 24 and 25 (development data since): the network fused no fix
+    """Held-out orthophoto world 24 (development data since): the network fused no fix
     for 200 m, the state was lost for want of fixes, and one of the check view's per-frame
     peaks, 70 m off, ended it alone (the filter's gate had grown past it). Its fixes end such a
     state only as a re-acquisition: agreeing fixes spread over 15 m."""
