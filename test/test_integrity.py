@@ -552,6 +552,19 @@ class BlindRenderer(NoisyCropRenderer):
         return np.full((size, size, 3), 128, np.uint8), np.ones((size, size), bool)
 
 
+def _network_with_finder(wide_map: GeoMap, check: NoisyCropRenderer,
+                         finds: bool = True) -> Localizer:
+    """The network's case in miniature: a renderer whose own matches are never a fix, fused
+    over 20 frames and cross-checked on the IPM view ``check``, and with ``finds`` that
+    view's own per-frame search (``finder_config``)."""
+    return Localizer(wide_map, BlindRenderer(wide_map),
+                     MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
+                                   cross_check_cue='ipm'),
+                     FilterConfig(), overlap_search=False, check_renderer=check,
+                     finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5)
+                     if finds else None)
+
+
 @pytest.mark.parametrize('finds', [True, False])
 def test_the_check_views_own_search_finds_a_kidnapped_vehicle_the_renderer_cannot(
         wide_map, finds):
@@ -559,12 +572,7 @@ def test_the_check_views_own_search_finds_a_kidnapped_vehicle_the_renderer_canno
     own per-frame search (``finder_config``) re-acquires a start 80 m off within 60 s, and
     its fixes count as per-frame evidence."""
     check = NoisyCropRenderer(wide_map)
-    loc = Localizer(wide_map, BlindRenderer(wide_map),
-                    MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
-                                  cross_check_cue='ipm'),
-                    FilterConfig(), overlap_search=False, check_renderer=check,
-                    finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5)
-                    if finds else None)
+    loc = _network_with_finder(wide_map, check, finds)
     truth, odom = SE2(300.0, 400.0, 0.0), SE2()
     loc.set_pose(truth @ SE2(80.0, 0.0, 0.0), odom, np.diag([9.0, 9.0, 0.0025]))
     states, step = [], SE2(1.0, 0.0, 0.004)
@@ -592,11 +600,7 @@ def test_the_check_views_fixes_never_move_an_estimate_they_agree_with(wide_map):
     fused and the estimate stays the VIO's (a heading taken from a short run of them had
     carried the estimate off over the gap after, on the held-out orthophoto world 24)."""
     check = NoisyCropRenderer(wide_map)
-    loc = Localizer(wide_map, BlindRenderer(wide_map),
-                    MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
-                                  cross_check_cue='ipm'),
-                    FilterConfig(), overlap_search=False, check_renderer=check,
-                    finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5))
+    loc = _network_with_finder(wide_map, check)
     truth, odom = SE2(300.0, 400.0, 0.0), SE2()
     loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.0025]))
     step, found = SE2(1.0, 0.0, 0.004), 0
@@ -629,11 +633,7 @@ def test_the_check_views_fixes_never_end_a_state_lost_for_want_of_fixes_alone(wi
     peaks, 70 m off, ended it alone (the filter's gate had grown past it). Its fixes end such a
     state only as a re-acquisition: agreeing fixes spread over 15 m."""
     check = DarkCropRenderer(wide_map)
-    loc = Localizer(wide_map, BlindRenderer(wide_map),
-                    MatcherConfig(search_m=200.0, fusion_frames=20.0, cross_check_m=2.0,
-                                  cross_check_cue='ipm'),
-                    FilterConfig(), overlap_search=False, check_renderer=check,
-                    finder_config=MatcherConfig(search_m=200.0, cross_check_m=0.5))
+    loc = _network_with_finder(wide_map, check)
     truth, odom = SE2(300.0, 400.0, 0.0), SE2()
     loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.0025]))
     step, k = SE2(1.0, 0.0, 0.002), 0
