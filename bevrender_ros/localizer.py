@@ -394,10 +394,8 @@ class Localizer:
         fix, fix_cov = None, None
         if self.use_filter:
             sup = self.supervisor
-            if self._weighs_checks and not math.isnan(match.cross_check_m):
-                sup.note_check(match.pose, match.covariance, odom_pose,
-                               passed='cross_check' not in match.reasons,
-                               check_m=match.cross_check_m)
+            if self._weighs_checks:
+                self._note_check(match, odom_pose)
             offered: MatchResult | None = match if self._is_fix(match, check is None) else None
             offered_frames: float | None = None  # the supervisor's default: the matcher's
             prior_ok = offered is not None and offered.accepted
@@ -411,10 +409,7 @@ class Localizer:
                     view, view_valid, prior, self.geometry.map_resolution, prior_cov=gate_cov,
                     odom_pose=odom_pose, refine=ground is not None)
                 timings['find'] = 1e3 * (time.perf_counter() - t_find)
-                if not math.isnan(found.cross_check_m):  # its fix is the peak it judged
-                    sup.note_check(found.pose, found.covariance, odom_pose,
-                                   passed='cross_check' not in found.reasons,
-                                   check_m=found.cross_check_m)
+                self._note_check(found, odom_pose)  # its fix is the peak its check judged
                 # Evidence only: outside a lost state the finder's fixes say that the estimate
                 # is wrong or nothing; one that agrees with it is not fused (a heading taken
                 # from a short run of them carried the estimate off over the gap after). While
@@ -447,6 +442,14 @@ class Localizer:
             or 'no match')
         return FrameResult(stamp_ns, odom_pose, prior, match, fix, fix_cov, filtered,
                            filtered_cov, bev, valid, timings, self.state, rejection)
+
+    def _note_check(self, judged: MatchResult, odom_pose: SE2) -> None:
+        """Give the supervisor the cross-check's verdict on ``judged`` and how far its cue's
+        peak lay, where the check ran (it runs on peaks that passed the quality gates)."""
+        if not math.isnan(judged.cross_check_m):
+            self.supervisor.note_check(judged.pose, judged.covariance, odom_pose,
+                                       passed='cross_check' not in judged.reasons,
+                                       check_m=judged.cross_check_m)
 
     def _is_fix(self, match: MatchResult, own_cue_check: bool) -> bool:
         """Whether ``match`` goes to the supervisor: accepted, or failed only the prior's gates
