@@ -337,12 +337,7 @@ class CorrectionFilter:
             return True
         self.predict(odom_pose)
         dof = cov.shape[0]
-        h = self._jacobian(odom_pose)[:dof]
-        pred = self.map_pose(odom_pose)
-        innov = np.array([fix_pose.x - pred.x, fix_pose.y - pred.y,
-                          wrap_angle(fix_pose.yaw - pred.yaw)])[:dof]
-        s = h @ self._p @ h.T + cov
-        d2 = float(innov @ np.linalg.solve(s, innov))
+        h, innov, d2 = self._innovation(fix_pose, cov, odom_pose)
         self.last_mahalanobis_sq = d2
         if not d2 <= self._gate[dof]:
             self.n_rejected += 1
@@ -359,7 +354,27 @@ class CorrectionFilter:
         self.n_accepted += 1
         return True
 
+    def within_gate(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Whether :meth:`update` would pass the position fix ``fix_pose`` (``(2, 2)``
+        covariance, m^2) at ``odom_pose``, the filter predicted there; changes nothing."""
+        if not self._initialized:
+            return True
+        cov = np.asarray(fix_cov, float)[:2, :2]
+        return self._innovation(fix_pose, cov, odom_pose)[2] <= self._gate[2]
+
     # --- helpers -----------------------------------------------------------------------------
+    def _innovation(self, fix_pose: SE2, cov: np.ndarray, odom_pose: SE2
+                    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """The measurement Jacobian ``(dof, 4)``, the innovation ``(dof,)`` and its squared
+        Mahalanobis distance under the filter's and ``cov``'s ``(dof, dof)`` covariance."""
+        dof = cov.shape[0]
+        h = self._jacobian(odom_pose)[:dof]
+        pred = self.map_pose(odom_pose)
+        innov = np.array([fix_pose.x - pred.x, fix_pose.y - pred.y,
+                          wrap_angle(fix_pose.yaw - pred.yaw)])[:dof]
+        s = h @ self._p @ h.T + cov
+        return h, innov, float(innov @ np.linalg.solve(s, innov))
+
     def _jacobian(self, odom_pose: SE2) -> np.ndarray:
         """d(C @ O)/dc: (3, 4), rows (x, y, yaw) of the map pose, columns (x, y, yaw, scale)."""
         rp = _rot(self._c[2]) @ np.array([odom_pose.x, odom_pose.y])

@@ -51,7 +51,11 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
   kidnapped robot). The estimate counts as *confirmed* once ``reacquire_fixes`` fixes spread
   over ``reacquire_min_distance_m`` have been fused since the initial pose, or after a
-  re-acquisition (which needs as many agreeing fixes). Until then fused fixes do not turn
+  re-acquisition (which needs as many agreeing fixes). Fixes that agree with the estimate but
+  are not to be fused (the opt-in finder's; :meth:`FixSupervisor.corroborate`) count too,
+  each within the filter's gate: on the held-out orthophoto world 25 (development data
+  since) nothing else confirmed a right start for 190 m, and the finder's fixes of a wrong
+  place 70 m off then declared it lost and re-acquired there. Until then fused fixes do not turn
   ``degraded`` into ``localizing`` (one wrong fix near a wrong initial pose must not claim
   it), the VIO bound is off, and the rejected fixes that agree with each other declare the
   state lost without the ``min_agree_share`` test: a correct initial pose is confirmed
@@ -315,6 +319,21 @@ class FixSupervisor:
         self._update_state()
         return True
 
+    def corroborate(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Take a fix that agrees with the estimate but is not to be fused (the opt-in finder's:
+        module docstring, "Confirmation") as confirmation; returns whether it counted.
+
+        While the estimate is unconfirmed and not lost, a fix within the filter's gate under
+        ``cov`` (``(2, 2)``, m^2) at ``odom_pose`` counts towards confirmation as a fused one
+        does; nothing else changes: the estimate, its covariance and the age of the last
+        fused fix stay as they were.
+        """
+        if self.confirmed or self._state == 'lost' or not self.filter.within_gate(
+                fix, cov, odom_pose):
+            return False
+        self._count_confirming()
+        return True
+
     # --- internals ---------------------------------------------------------------------------
     def _set(self, state: str, reason: str) -> None:
         self._state, self._reason = state, reason
@@ -342,13 +361,18 @@ class FixSupervisor:
         self.n_fused += 1
         self.last_inflation = inflation
         self.last_rejection = ''
-        if not self.confirmed:
-            if self._confirming == 0:
-                self._confirm_from_m = self._travel_m
-            self._confirming += 1
-            cfg = self.config
-            self.confirmed = (self._confirming >= cfg.reacquire_fixes and self._travel_m
-                              - self._confirm_from_m >= cfg.reacquire_min_distance_m)
+        self._count_confirming()
+
+    def _count_confirming(self) -> None:
+        """One more fix agreed with the unconfirmed estimate (fused, or corroborating)."""
+        if self.confirmed:
+            return
+        if self._confirming == 0:
+            self._confirm_from_m = self._travel_m
+        self._confirming += 1
+        cfg = self.config
+        self.confirmed = (self._confirming >= cfg.reacquire_fixes and self._travel_m
+                          - self._confirm_from_m >= cfg.reacquire_min_distance_m)
 
     def _inflation(self) -> float:
         cfg = self.config

@@ -144,7 +144,8 @@ class Localizer:
             lost by disagreeing fixes, on frames whose own match gave no fix. Its fixes are
             evidence only: offered in their place where they disagree with the estimate
             (towards lost) or while lost (re-acquisition, not the one fix that ends a state
-            lost for want of fixes), dropped where they agree with it. None: no such search.
+            lost for want of fixes); where they agree with it they confirm it, unfused
+            (:meth:`FixSupervisor.corroborate`). None: no such search.
     """
 
     def __init__(self, geo_map: GeoMap, renderer: BevRenderer,
@@ -411,14 +412,20 @@ class Localizer:
                 timings['find'] = 1e3 * (time.perf_counter() - t_find)
                 self._note_check(found, odom_pose)  # its fix is the peak its check judged
                 # Evidence only: outside a lost state the finder's fixes say that the estimate
-                # is wrong or nothing; one that agrees with it is not fused (a heading taken
-                # from a short run of them carried the estimate off over the gap after). While
-                # lost they re-acquire, but never end a state lost for want of fixes alone:
-                # after 200 m without a fix the filter's gate passes peaks 70 m off (held-out
-                # orthophoto world 24, development data since).
+                # is wrong or that it is right; one that agrees with it is not fused (a
+                # heading taken from a short run of them carried the estimate off over the
+                # gap after). While lost they re-acquire, but never end a state lost for want
+                # of fixes alone: after 200 m without a fix the filter's gate passes peaks
+                # 70 m off (held-out orthophoto world 24, development data since).
                 if self._is_fix(found, True) and (sup.state == 'lost' or not found.accepted):
                     offered, offered_frames = found, self.finder.config.fusion_frames
                     prior_ok = found.accepted and not sup.lost_by_silence
+                elif found.accepted:
+                    # ... but it confirms the estimate (turning the VIO bound on): else
+                    # nothing confirmed a right start for 190 m, and wrong finder fixes that
+                    # agreed declared it lost (orthophoto world 25, development data since).
+                    sup.corroborate(found.pose, self._fix_covariance(found, prior_cov)[:2, :2],
+                                    odom_pose)
             if offered is not None:
                 cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.

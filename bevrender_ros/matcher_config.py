@@ -160,17 +160,18 @@ class MatcherConfig:
     # fused evidence is N / 2 frames a fix): validation 131-136, 0 of 6 kidnapped starts
     # re-acquired within 60 s; the IPM view's per-frame peaks find it as IPM's config does
     # (6 of 6). Evidence only: fused near a right but unconfirmed start, a short run of them
-    # set a heading that made two held-out worlds worse than VIO alone. Off by default: on
-    # the held-out orthophoto its fixes about 70 m off were fused on two of four worlds (24:
-    # one ended a state lost for want of fixes, now closed; 25: a run of them re-acquired an
-    # unconfirmed start, still open; README "The check view finds").
+    # set a heading that made two held-out worlds worse than VIO alone. Those that agree with
+    # the estimate confirm it: on the held-out orthophoto world 25 (development data since)
+    # nothing else confirmed a right start, and a run of its fixes of a wrong place 70 m off
+    # re-acquired there (on 24 one ended a state lost for want of fixes alone, now closed;
+    # README "The check view finds"). The network's default (params.NETWORK_CROSS_CHECK).
     cross_check_finds: bool = setting(
         False, "With cross_check_cue 'ipm': while the estimate is unconfirmed (or lost by "
         'fixes that disagree with it), a frame whose own match is no fix is also searched on '
         "the IPM view with IPM's matching (luma, per frame, its green-share check). Its fixes "
         'are evidence only: one that disagrees with the estimate counts towards lost, and '
         'while lost they re-acquire as IPM\'s would (they do not end a state lost for want '
-        'of fixes alone); one that agrees with it is not fused.',
+        'of fixes alone); one that agrees with it confirms the estimate but is not fused.',
         param='matcher.cross_check_finds')
     cross_check_cov_scale: float = setting(
         0.5, "Factor on the standard deviations of the cross-check peak's softmax covariance, "

@@ -145,11 +145,15 @@ IPM_MATCHING: dict[str, Any] = {'matcher.cross_check_m': 0.5, 'matcher.cov_scale
 #: vehicle within 2 m (validation worlds 131-136, README "Cross-check"), and then takes that
 #: peak's position and covariance (validation 131-136 and long drives 141-143, README
 #: "Refinement"), if the projection's luma peak agrees with it within 0.5 m, as IPM's own
-#: fixes must, and then the luma peak's (README "Where the two IPM cues disagree").
+#: fixes must, and then the luma peak's (README "Where the two IPM cues disagree"). While the
+#: estimate is unconfirmed, that projection's own search also looks for the vehicle, its
+#: fixes evidence and confirmation only (a kidnapped start 80 m off: validation 131-136
+#: 0 -> 6 of 6 re-acquired; README "The check view finds").
 NETWORK_CROSS_CHECK: dict[str, Any] = {'matcher.cross_check_m': 2.0,
                                        'matcher.cross_check_cue': 'ipm',
                                        'matcher.cross_check_refine': True,
-                                       'matcher.cross_check_confirm_m': 0.5}
+                                       'matcher.cross_check_confirm_m': 0.5,
+                                       'matcher.cross_check_finds': True}
 #: The network the package ships (resolved by :func:`bevrender_ros.paths.resolve_resource`).
 SHIPPED_MODEL = 'package://bevrender_ros/models/bevrender_offroad.pt'
 #: Defaults that depend on another parameter's value, ``{driver: {value: {parameter:

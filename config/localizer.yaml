@@ -111,8 +111,8 @@
       cross_check_refine: true
       # With cross_check_cue 'ipm': the check counts only if the IPM view's luma peak, searched around the check cue's peak, lies within this of it (m; else gate 'cross_check'): the check's two IPM cues agree. With cross_check_refine the fix then takes that luma peak and its covariance. 0 = off.
       cross_check_confirm_m: 0.5
-      # With cross_check_cue 'ipm': while the estimate is unconfirmed (or lost by fixes that disagree with it), a frame whose own match is no fix is also searched on the IPM view with IPM's matching (luma, per frame, its green-share check). Its fixes are evidence only: one that disagrees with the estimate counts towards lost, and while lost they re-acquire as IPM's would (they do not end a state lost for want of fixes alone); one that agrees with it is not fused.
-      cross_check_finds: false
+      # With cross_check_cue 'ipm': while the estimate is unconfirmed (or lost by fixes that disagree with it), a frame whose own match is no fix is also searched on the IPM view with IPM's matching (luma, per frame, its green-share check). Its fixes are evidence only: one that disagrees with the estimate counts towards lost, and while lost they re-acquire as IPM's would (they do not end a state lost for want of fixes alone); one that agrees with it confirms the estimate but is not fused.
+      cross_check_finds: true
       # Factor on the standard deviations of the cross-check peak's softmax covariance, before the cross_check_min_sigma_m floor (used with cross_check_refine).
       cross_check_cov_scale: 0.5
       # Floor of the standard deviation along each principal axis of the cross-check peak's covariance (m; used with cross_check_refine).

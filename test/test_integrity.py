@@ -596,9 +596,9 @@ def test_the_check_views_own_search_finds_a_kidnapped_vehicle_the_renderer_canno
 
 def test_the_check_views_fixes_never_move_an_estimate_they_agree_with(wide_map):
     """Started on the truth, the check view's own search finds the vehicle where the estimate
-    already is: those fixes are evidence only (towards lost and re-acquisition), so nothing is
-    fused and the estimate stays the VIO's (a heading taken from a short run of them had
-    carried the estimate off over the gap after, on the held-out orthophoto world 24)."""
+    already is: those fixes confirm it but are not fused, so the estimate stays the VIO's (a
+    heading taken from a short run of them had carried the estimate off over the gap after,
+    on the held-out orthophoto world 24). Once they have confirmed it the finder stops."""
     check = NoisyCropRenderer(wide_map)
     loc = _network_with_finder(wide_map, check)
     truth, odom = SE2(300.0, 400.0, 0.0), SE2()
@@ -611,8 +611,32 @@ def test_the_check_views_fixes_never_move_an_estimate_they_agree_with(wide_map):
         found += 'find' in result.timings_ms
         assert result.fix is None and result.state != 'lost'
         assert result.filtered.distance_to(truth) < 1e-6
-    assert found == 60  # the finder ran on every frame: the estimate is not confirmed
+    # Four agreeing fixes over 15 m (reacquire_fixes, reacquire_min_distance_m) confirm it.
+    assert loc.supervisor.confirmed and 16 <= found <= 20, found
     assert loc.diagnostics()['fixes_fused_from_check_view'] == '0'
+
+
+def test_the_check_views_agreeing_fixes_confirm_a_start_against_a_wrong_place_found_later(
+        wide_map):
+    """Held-out orthophoto world 25 (development data since): the check view's fixes of the
+    true start were dropped, nothing confirmed it for 190 m, and then its fixes of one wrong
+    place 70 m off agreed with each other, declared the unconfirmed estimate lost (which needs
+    no share of the rejected fixes) and re-acquired there. Agreeing fixes confirm the start:
+    the wrong place is then the renderer's business alone (the finder stops), and the
+    estimate stays."""
+    check = NoisyCropRenderer(wide_map)
+    loc = _network_with_finder(wide_map, check)
+    truth, odom = SE2(300.0, 400.0, 0.0), SE2()
+    loc.set_pose(truth, odom, np.diag([9.0, 9.0, 0.0025]))
+    step = SE2(1.0, 0.0, 0.004)
+    for k in range(120):
+        truth, odom = truth @ step, odom @ step
+        # 30 m of the true place, then a wrong place 70 m ahead that moves with the vehicle
+        check.truth = truth if k < 30 else truth @ SE2(70.0, 0.0, 0.0)
+        result = loc.process_images([], (k + 1) * 333_333_333, odom)
+        assert result.state != 'lost', (k, loc.state_reason)
+    assert loc.supervisor.confirmed and loc.diagnostics()['reacquisitions'] == '0'
+    assert result.filtered.distance_to(truth) < 1e-6
 
 
 class DarkCropRenderer(NoisyCropRenderer):

@@ -186,8 +186,12 @@ def test_the_network_finds_with_its_check_views_own_matching_as_ipm_matches() ->
                                 'matcher.cross_check_finds': True})
     ipm = settings_from_values({**paths, 'renderer': 'ipm', 'search_m': 150.0,
                                 'min_score': 0.35, 'matcher.cross_check_finds': True})
-    assert net.finder == replace(ipm.matcher, cross_check_finds=True) and ipm.finder is None
+    assert net.finder == replace(ipm.matcher, cross_check_finds=False) and ipm.finder is None
     assert net.finder is not None and net.finder.fusion_frames == 1.0
     assert net.finder.cross_check_cue == 'render' and net.finder.search_m == 150.0
-    default = settings_from_values(paths)  # off unless asked for (README "The check view finds")
-    assert default.finder is None and not default.matcher.cross_check_finds
+    # The network's default (README "The check view finds"); IPM has no such view.
+    default = settings_from_values(paths)
+    assert default.matcher.cross_check_finds and default.finder is not None
+    assert not settings_from_values({**paths, 'renderer': 'ipm'}).matcher.cross_check_finds
+    off = settings_from_values({**paths, 'matcher.cross_check_finds': False})
+    assert off.finder is None
