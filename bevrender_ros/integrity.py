@@ -55,7 +55,11 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   are not to be fused (the opt-in finder's; :meth:`FixSupervisor.corroborate`) count too,
   each within the filter's gate: on the held-out orthophoto world 25 (development data
   since) nothing else confirmed a right start for 190 m, and the finder's fixes of a wrong
-  place 70 m off then declared it lost and re-acquired there. Until then fused fixes do not turn
+  place 70 m off then declared it lost and re-acquired there. Its fixes that disagree with
+  the estimate count towards lost but stay out of the consistency window: there they made
+  the network's next right fix fail the window's test on validation world 136, and the
+  window cleared, its right fixes waited 10 frames each to be confirmed again (0.48 ->
+  0.55 m). Until then fused fixes do not turn
   ``degraded`` into ``localizing`` (one wrong fix near a wrong initial pose must not claim
   it), the VIO bound is off, and the rejected fixes that agree with each other declare the
   state lost without the ``min_agree_share`` test: a correct initial pose is confirmed
@@ -266,7 +270,7 @@ class FixSupervisor:
         self.n_check_passed += int(passed)
 
     def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True,
-              fusion_frames: float | None = None) -> bool:
+              fusion_frames: float | None = None, evidence_only: bool = False) -> bool:
         """Offer a fix that passed the per-frame quality gates; returns whether it was fused.
 
         Args:
@@ -280,10 +284,16 @@ class FixSupervisor:
             fusion_frames: effective frames of the NCC surface the fix came from (default
                 the config's ``fusion_frames``; 1 for a per-frame peak): a fix is independent
                 of an earlier one half that many frames back.
+            evidence_only: the fix comes from a source whose fixes are not fused outside the
+                lost state (the opt-in finder's): there, rejected by the prior's gates, it
+                counts towards lost but stays out of the consistency window the fused
+                fixes are tested in (module docstring, "Confirmation").
         """
         cov = np.asarray(cov, float)[:2, :2]
         ev = _Evidence(fix, odom_pose, cov, self._travel_m, self._frame,
                        self.config.fusion_frames if fusion_frames is None else fusion_frames)
+        if evidence_only and not prior_ok and self._state != 'lost':
+            return self._reject(ev, 'prior_gate')
         self._window.append(ev)
         self._trim(self._window)
         if self._state == 'lost':

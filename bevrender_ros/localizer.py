@@ -430,7 +430,7 @@ class Localizer:
                 cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
                 if sup.offer(offered.pose, cov[:2, :2], odom_pose, prior_ok=prior_ok,
-                             fusion_frames=offered_frames):
+                             fusion_frames=offered_frames, evidence_only=offered is not match):
                     fix, fix_cov = offered.pose, cov
                     self.finder_fixes += int(offered is not match)
             else:

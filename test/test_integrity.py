@@ -440,6 +440,26 @@ def test_an_unconfirmed_estimate_is_lost_on_a_minority_that_agrees():
     assert 'lost' not in states
 
 
+@pytest.mark.parametrize('evidence_only', [True, False])
+def test_an_evidence_only_fix_that_disagrees_stays_out_of_the_consistency_window(evidence_only):
+    """Validation world 136 (the network, its check view finding): one of the check view's
+    fixes that the prior's gates rejected joined the window, the network's next right fix
+    failed the window's test, and the window cleared. Evidence-only fixes count towards lost
+    but stay out of the window; the network's own rejected fixes still join it."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    _, fused, odom, truth = drive(sup, 30, lambda k, t: t)
+    assert fused[-1]
+    odom, truth = odom @ SE2(1.0, 0.0, 0.0), truth @ SE2(1.0, 0.0, 0.0)
+    sup.predict(odom, 1.0 / 3.0)
+    assert not sup.offer(truth @ SE2(0.0, 30.0, 0.0), FIX_COV, odom, prior_ok=False,
+                         fusion_frames=1.0, evidence_only=evidence_only)
+    assert sup.last_rejection == 'prior_gate' and sup.n_gated == 1
+    _, fused, *_ = drive(sup, 1, lambda k, t: t, odom=odom, truth=truth)
+    assert fused == [evidence_only]
+    assert sup.n_inconsistent == int(not evidence_only)
+
+
 def test_a_confirmed_estimate_is_not_dragged_to_a_far_place_that_agrees_with_itself():
     """Long drive 17 (IPM): six wrong fixes that agreed declared the state lost, then four
     more re-acquired a place 167 m off, over 20 sigma of the filter. Once fixes have
