@@ -356,7 +356,8 @@ class CorrectionFilter:
 
     def within_gate(self, fix_pose: SE2, fix_cov: np.ndarray, odom_pose: SE2) -> bool:
         """Whether :meth:`update` would pass the position fix ``fix_pose`` (``(2, 2)``
-        covariance, m^2) at ``odom_pose``, the filter predicted there; changes nothing."""
+        covariance, m^2) at ``odom_pose`` (the filter already predicted to it); changes
+        nothing."""
         if not self._initialized:
             return True
         cov = np.asarray(fix_cov, float)[:2, :2]

@@ -48,23 +48,23 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   second cue's own: ``Localizer._weighs_checks``).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
-* **Confirmation.** An initial pose is the operator's word, and it may be wrong (the
-  kidnapped robot). The estimate counts as *confirmed* once ``reacquire_fixes`` fixes spread
-  over ``reacquire_min_distance_m`` have been fused since the initial pose, or after a
+* **Confirmation.** An initial pose is the operator's word, and it may be wrong (the kidnapped
+  robot). The estimate counts as *confirmed* once ``reacquire_fixes`` fixes spread over
+  ``reacquire_min_distance_m`` have been fused since the initial pose, or after a
   re-acquisition (which needs as many agreeing fixes). Fixes that agree with the estimate but
-  are not to be fused (the opt-in finder's; :meth:`FixSupervisor.corroborate`) count too,
-  each within the filter's gate: on the held-out orthophoto world 25 (development data
-  since) nothing else confirmed a right start for 190 m, and the finder's fixes of a wrong
-  place 70 m off then declared it lost and re-acquired there. Its fixes that disagree with
-  the estimate count towards lost but stay out of the consistency window: there they made
-  the network's next right fix fail the window's test on validation world 136, and the
-  window cleared, its right fixes waited 10 frames each to be confirmed again (0.48 ->
-  0.55 m). Until then fused fixes do not turn
-  ``degraded`` into ``localizing`` (one wrong fix near a wrong initial pose must not claim
-  it), the VIO bound is off, and the rejected fixes that agree with each other declare the
-  state lost without the ``min_agree_share`` test: a correct initial pose is confirmed
-  within metres, a wrong one sees the true place among many scattered wrong peaks (on
-  validation world 131 with IPM, 8 of some 45 rejected fixes, 18 %).
+  are not to be fused (the check view finder's, ``matcher.cross_check_finds``;
+  :meth:`FixSupervisor.corroborate`) count too, each within the filter's gate: on the held-out
+  orthophoto world 25 (development data since) nothing else confirmed a right start for 190 m,
+  and the finder's fixes of a wrong place 70 m off then declared it lost and re-acquired there.
+  The finder's fixes that disagree with the estimate count towards lost but stay out of the
+  consistency window (validation world 136: one of them failed the network's next right fix in
+  the window's test, the window was cleared, and its right fixes waited 10 frames each to be
+  confirmed again; 0.48 -> 0.55 m). Until the estimate is confirmed, fused fixes do not turn
+  ``degraded`` into ``localizing`` (one wrong fix near a wrong initial pose must not claim it),
+  the VIO bound is off, and the rejected fixes that agree with each other declare the state
+  lost without the ``min_agree_share`` test: a correct initial pose is confirmed within metres,
+  a wrong one sees the true place among many scattered wrong peaks (on validation world 131
+  with IPM, 8 of some 45 rejected fixes, 18 %).
 * **States.** ``localizing``: a fix was fused within the last ``degraded_after_m`` metres and
   the filtered position's standard deviation is below ``degraded_sigma_m`` (and the estimate
   is confirmed, or is the initial pose). ``degraded``: no recent fused fix, an uncertain
@@ -285,7 +285,7 @@ class FixSupervisor:
                 the config's ``fusion_frames``; 1 for a per-frame peak): a fix is independent
                 of an earlier one half that many frames back.
             evidence_only: the fix comes from a source whose fixes are not fused outside the
-                lost state (the opt-in finder's): there, rejected by the prior's gates, it
+                lost state (the check view finder's): there, rejected by the prior's gates, it
                 counts towards lost but stays out of the consistency window the fused
                 fixes are tested in (module docstring, "Confirmation").
         """
@@ -330,8 +330,9 @@ class FixSupervisor:
         return True
 
     def corroborate(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
-        """Take a fix that agrees with the estimate but is not to be fused (the opt-in finder's:
-        module docstring, "Confirmation") as confirmation; returns whether it counted.
+        """Take a fix that agrees with the estimate but is not to be fused (the check view
+        finder's: module docstring, "Confirmation") as confirmation; returns whether it
+        counted.
 
         While the estimate is unconfirmed and not lost, a fix within the filter's gate under
         ``cov`` (``(2, 2)``, m^2) at ``odom_pose`` counts towards confirmation as a fused one
