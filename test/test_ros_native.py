@@ -82,9 +82,12 @@ def test_namespaced_node_with_the_shipped_params_file_localizes(world: dict[str,
     """``-r __ns:=/ugv --params-file config/localizer.yaml``: the file applies, topics move."""
     # With the world's DEM, as its benchmark runs: the network's fused fixes are cross-checked
     # against an IPM render of the frame, which needs the terrain on this hilly world.
+    # Every frame queued (frame_queue_size, the bag-replay setting): with the newest-frame
+    # default the worker skipped frames under load, and some runs got no fix.
+    frames = len(world['frames'])
     node = start_node(tmp_path, params_file=ROOT / 'config' / 'localizer.yaml',
                       ros_args=('-r', '__ns:=/ugv'), dem_path=str(world['path'] / 'dem.tif'),
-                      **_paths(world))
+                      frame_queue_size=frames, **_paths(world))
     peer = Peer()
     try:
         peer.listen('/ugv/localizer/pose_fix', PoseStamped)
@@ -95,15 +98,18 @@ def test_namespaced_node_with_the_shipped_params_file_localizes(world: dict[str,
         assert first.name == '/ugv/localizer: localization'
         assert first.message == 'waiting for VIO on /ugv/vio/odom'
         _localize(peer, world, '/ugv')
+        assert peer.spin_until(lambda: int(localizer_status(peer.received['/diagnostics']).get(
+            'frames_processed', 0)) == frames, 60.0), _log(tmp_path)
+        peer.spin(1.5)  # the last fix
         diag = localizer_status(peer.received['/diagnostics'])
         assert node.poll() is None, _log(tmp_path)
     finally:
         peer.close()
         code = stop_node(node)
     fixes = peer.received['/ugv/localizer/pose_fix']
-    assert int(diag['frames_processed']) + int(diag['dropped_busy']) == len(world['frames'])
-    # Under load the worker skips frames (dropped_busy). On this 12 s drive the cross-checked
-    # fused fixes start after the first ~20 frames (fusion and the estimate's confirmation).
+    assert diag['dropped_busy'] == '0'
+    # On this 12 s drive the cross-checked fused fixes start after the first ~20 frames
+    # (fusion and the estimate's confirmation).
     assert len(fixes) >= 3, str(diag)
     truth = world['truth']
     errors = [math.hypot(m.pose.position.x - truth.lookup(_stamp(m)).x,
