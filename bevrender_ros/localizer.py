@@ -424,8 +424,7 @@ class Localizer:
                     # ... but it confirms the estimate (turning the VIO bound on): else
                     # nothing confirmed a right start for 190 m, and wrong finder fixes that
                     # agreed declared it lost (orthophoto world 25, development data since).
-                    sup.corroborate(found.pose, self._fix_covariance(found, prior_cov)[:2, :2],
-                                    odom_pose)
+                    sup.corroborate(found.pose, found.covariance, odom_pose)
             if offered is not None:
                 cov = self._fix_covariance(offered, prior_cov)
                 # Without a yaw search the fix's heading is the prior's: fuse position only.
