@@ -26,7 +26,10 @@ hits them alike and ratios between cases hold on a loaded machine:
   (:data:`~bevrender_ros.params.NETWORK_MATCHING`: red channel, NCC surfaces fused over 20
   frames); ``bevrender 3cam 200m checked``: the network's node defaults, its fused fixes also
   cross-checked by an IPM render of the frame (``NETWORK_CROSS_CHECK``), what
-  ``config/localizer.yaml`` runs;
+  ``config/localizer.yaml`` runs; ``bevrender 3cam 200m unconfirmed``: the same started 80 m
+  ahead of the truth, so that no fix confirms the estimate and the IPM view searches on its own
+  (``find``: its render and a 200 m NCC) on every frame whose network peak is no fix, what the
+  node pays until a start is confirmed (the ratio ``unconfirmed_over_checked_total``);
 * ``... serial``: the 200 m cases with the map side of the search run in line after the
   render instead of in a second thread during it (``Localizer(overlap_search=False)``), the
   before/after of that optimisation; ``search_prep`` is the overlapped part's own time;
@@ -89,7 +92,7 @@ RESULTS_DIR = ROOT / 'bench' / 'results'
 #: ``Localizer.process``, and ``cpu``: the process's CPU time (all threads) during it, which a
 #: loaded machine inflates far less than the wall time (it does not count waiting for a core).
 STAGES = ('decode', 'preprocess', 'network', 'render', 'check_render', 'search_prep', 'match',
-          'filter', 'total', 'cpu')
+          'find', 'filter', 'total', 'cpu')
 #: Targets of issue 6 (2 cores, 3 cameras, 200 m).
 TARGET_TOTAL_MS = 50.0
 TARGET_NAIVE_RATIO = 20.0
@@ -190,7 +193,7 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
             loc = case.localizer
             assert loc is not None
             if i == 0:  # start (or a wrap-around of a short world): initial pose at the truth
-                loc.set_pose(gt, frame.odom_pose, cov0)
+                loc.set_pose(gt @ SE2(case.start_offset_m, 0.0, 0.0), frame.odom_pose, cov0)
             sub = Frame(frame.stamp_ns, [frame.images[k] for k in case.cameras],
                         frame.odom_pose, frame.odom_tilt)
             c0, t0 = time.process_time(), time.perf_counter()
@@ -280,6 +283,10 @@ def ratios(cases: list[Case], matcher: Case) -> dict[str, float]:
         if serial is not None and overlapped is not None:
             out[f'{name.split()[0]}_serial_over_overlapped'] = _paired(serial, overlapped,
                                                                        'total', 'total')
+    checked, unconfirmed = by.get('bevrender 3cam 200m checked'), by.get(
+        'bevrender 3cam 200m unconfirmed')
+    if checked is not None and unconfirmed is not None:
+        out['unconfirmed_over_checked_total'] = _paired(unconfirmed, checked, 'total', 'total')
     ipm = by.get('ipm 3cam 200m')
     if ipm is not None:
         out['ipm_over_matcher_only'] = _paired(ipm, matcher, 'total', 'total')

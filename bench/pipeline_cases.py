@@ -25,6 +25,8 @@ from bevrender_ros.world_folder import WorldFolder
 
 #: Frames of the paper's window: 5 history frames + the current one.
 NAIVE_WINDOW = 6
+#: How far ahead of the truth the unconfirmed case starts (m): the kidnapped robot's 80 m.
+KIDNAPPED_OFFSET_M = 80.0
 #: Camera subsets (indices into the 3-camera rig left, front, right) for the scaling cases.
 CAMERA_SUBSETS = {1: (1,), 2: (0, 1), 3: (0, 1, 2)}
 
@@ -130,6 +132,9 @@ class Case:
     weights: str
     localizer: Localizer | None = None
     matcher: MapMatcher | None = None
+    #: Where the case's initial pose lies: this far ahead of the truth along its heading (m;
+    #: 0: at the truth). 80 m keeps the estimate unconfirmed (a kidnapped start).
+    start_offset_m: float = 0.0
     samples: dict[str, list[float]] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -235,6 +240,13 @@ def build_cases(world: Path, cameras: list[PinholeCamera], geo_map: GeoMap,
     cases.append(Case('bevrender 3cam 200m checked', 'bevrender', CAMERA_SUBSETS[3],
                       200.0, weights, localizer(TimedModelRenderer(full_rig()), 200.0,
                                                 renderer='bevrender')))
+    # The same, started 80 m off: the estimate stays unconfirmed, so on every frame whose
+    # network peak is no fix its IPM view also searches on its own (matcher.cross_check_finds),
+    # what the node pays until fixes confirm a start.
+    cases.append(Case('bevrender 3cam 200m unconfirmed', 'bevrender', CAMERA_SUBSETS[3],
+                      200.0, weights, localizer(TimedModelRenderer(full_rig()), 200.0,
+                                                renderer='bevrender'),
+                      start_offset_m=KIDNAPPED_OFFSET_M))
     if not quick:
         cases.append(Case('bevrender 3cam 200m serial', 'bevrender', CAMERA_SUBSETS[3], 200.0,
                           weights, localizer(TimedModelRenderer(full_rig()), 200.0,

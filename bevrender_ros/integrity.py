@@ -94,9 +94,22 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   peaks that agree with it, at least half must have that cue's peak within
   ``reacquire_check_m``, where chance puts it all over the cue's search (fresh world 71,
   IPM started 80 m off: 21 luma peaks of one wrong place, their cue's peaks 15-31 m away,
-  agreed over 40 m and re-acquired 117 m off). Its pass/fail verdict is too strict for
+  agreed over 25 m and re-acquired 117 m off). Its pass/fail verdict is too strict for
   this: validation world 131's true place had its cue's peak within the check's 0.5 m on 1
-  of 33 peaks, within 10 m on 28.
+  of 33 peaks, within 10 m on 28. Where the cue does not bear the place out, agreeing
+  fixes spread over ``reacquire_uncued_m`` re-acquire it all the same, but *unconfirmed*:
+  ``degraded``, the VIO bound off, until fused fixes confirm it as they confirm an initial
+  pose, or its cue bears it out after all (``reacquire_fixes`` cross-checked peaks that
+  agree with it, spread over ``reacquire_min_distance_m``, as a re-acquisition needs them),
+  so that true fixes elsewhere can still declare it lost (validation world 152: the true
+  place's cue lay 19-41 m away over 50 m of its best peaks; 157: a place 11.7 m off
+  re-acquired that way, and then, confirmed, held the true place out with the VIO bound;
+  133: re-acquired 0.15 m off, its fixes then vetoed, it stayed unconfirmed to the end).
+* **Doubt.** A kidnapped start 80 m ahead on a straight drive keeps its true place beyond
+  what the heading-up search reaches (a 51 m BEV within a 200 m square: +-74 m), so no fix
+  can contradict it. Once ``doubt_after_m`` has passed since the initial pose without a
+  single fix agreeing with it, the search widens to ``doubt_search_m``
+  (:attr:`FixSupervisor.search_m`), the prior's gates still on, until one agrees.
 * **VIO bound.** VIO does not jump; a wrong match does. Once fixes have confirmed the estimate
   (as above), a fix that would move the vehicle further than the filter's covariance allows
   (grown by the VIO drift model since the last fused fix; chi-square
@@ -191,6 +204,9 @@ class FixSupervisor:
         self._confirm_from_m = 0.0
         #: Whether fixes have confirmed the estimate (module docstring, "Confirmation").
         self.confirmed = False
+        #: Whether the estimate is an unconfirmed re-acquisition that the cross-check's cue
+        #: did not bear out (module docstring, "States").
+        self._uncued = False
         #: Inflation factor applied to the last fused fix (nan before).
         self.last_inflation = math.nan
         #: Why the last offered fix was not fused ('' when it was, or before any):
@@ -217,9 +233,16 @@ class FixSupervisor:
 
     @property
     def search_m(self) -> float | None:
-        """The search side the localizer should use now: ``lost_search_m`` while lost, else
-        None (the matcher's own)."""
-        return self.config.lost_search_m if self._state == 'lost' else None
+        """The search side the localizer should use now (m): ``lost_search_m`` while lost,
+        ``doubt_search_m`` while no fix has agreed with the initial pose over
+        ``doubt_after_m``, else None (the matcher's own; module docstring, "States", "Doubt")."""
+        cfg = self.config
+        if self._state == 'lost':
+            return cfg.lost_search_m
+        if (not self.confirmed and self._pose_frame is not None and self._confirming == 0
+                and self._travel_m >= cfg.doubt_after_m):
+            return cfg.doubt_search_m
+        return None
 
     def set_pose(self, map_pose: SE2, odom_pose: SE2, covariance: np.ndarray) -> None:
         """Initialise from a known pose (operator, or test); the state becomes localizing."""
@@ -263,11 +286,17 @@ class FixSupervisor:
             passed: whether the second cue agreed with it.
             check_m: distance of the second cue's peak from it (m; nan: not known).
         """
-        self._checks.append(_Evidence(fix, odom_pose, np.asarray(cov, float)[:2, :2],
-                                      self._travel_m, self._frame, 1.0, passed, check_m))
+        ev = _Evidence(fix, odom_pose, np.asarray(cov, float)[:2, :2], self._travel_m,
+                       self._frame, 1.0, passed, check_m)
+        self._checks.append(ev)
         self._trim(self._checks)
         self.n_checked += 1
         self.n_check_passed += int(passed)
+        if (self._uncued and not self.confirmed and self._state != 'lost'
+                and self._cue_confirms(ev)):
+            self._uncued = False
+            self.confirmed = True
+            self._set('localizing', 're-acquisition confirmed by the cross-check cue')
 
     def offer(self, fix: SE2, cov: np.ndarray, odom_pose: SE2, prior_ok: bool = True,
               fusion_frames: float | None = None, evidence_only: bool = False) -> bool:
@@ -480,6 +509,19 @@ class FixSupervisor:
                 if not math.isnan(e.check_m)]
         return not dist or 2 * sum(d <= self.config.reacquire_check_m for d in dist) >= len(dist)
 
+    def _cue_confirms(self, ev: _Evidence) -> bool:
+        """Whether the cross-checked peaks since the last fused fix that agree with ``ev``, a
+        peak within the filter's gate, would re-acquire the estimate with the cue near
+        (:meth:`_check_cue_near`): ``reacquire_fixes`` of them spread over
+        ``reacquire_min_distance_m``."""
+        cfg = self.config
+        if not self.filter.within_gate(ev.fix, ev.cov, ev.odom):
+            return False
+        agree = self._agreeing_checks(ev.fix, ev.cov, ev.odom)
+        return (len(agree) >= cfg.reacquire_fixes
+                and agree[-1].travel_m - agree[0].travel_m >= cfg.reacquire_min_distance_m
+                and self._check_cue_near(ev))
+
     def _window_consistent(self) -> bool:
         if len(self._window) < 2:
             return True
@@ -511,6 +553,12 @@ class FixSupervisor:
         independent, ``spacing_m``-spaced fixes of ``evidence`` (empty when there are fewer, or,
         with ``share``, when the cluster holds less than ``min_agree_share`` of them). Thinning
         first bounds the pairwise test to ``window_m / spacing_m`` fixes."""
+        return self._cluster(evidence, count, spacing_m, share)[:count]
+
+    def _cluster(self, evidence: list[_Evidence], count: int, spacing_m: float,
+                 share: bool = True) -> list[_Evidence]:
+        """Every member of :meth:`_agreeing`'s cluster (not only the newest ``count``),
+        newest first."""
         cand = self._independent(spacing_m, evidence)  # newest first
         if len(cand) < count:
             return []
@@ -521,7 +569,7 @@ class FixSupervisor:
                                      self.config.consistency_probability)
         if len(members) < max(count, self.config.min_agree_share * len(cand) if share else 0):
             return []
-        return [cand[k] for k in members[:count]]
+        return [cand[k] for k in members]
 
     def _within_vio_bound(self, evidence: list[_Evidence]) -> list[_Evidence]:
         """The fixes of ``evidence`` that the VIO bound allows (all of them while fixes have
@@ -547,9 +595,12 @@ class FixSupervisor:
 
     def _try_reacquire(self) -> bool:
         cfg = self.config
-        ind = self._agreeing(self._within_vio_bound(list(self._window)), cfg.reacquire_fixes,
-                             cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
-        if not ind or not self._check_cue_near(ind[0]):
+        cluster = self._cluster(self._within_vio_bound(list(self._window)), cfg.reacquire_fixes,
+                                cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
+        ind = cluster[:cfg.reacquire_fixes]  # the newest
+        cued = bool(ind) and self._check_cue_near(ind[0])
+        if not ind or not (cued or cluster[0].travel_m - cluster[-1].travel_m
+                           >= cfg.reacquire_uncued_m):
             self.last_rejection = 'reacquiring'
             return False
         pts = self._corrections(ind)
@@ -572,10 +623,17 @@ class FixSupervisor:
         filt.reset_from_pose(SE2(now.x + float(shift[0]), now.y + float(shift[1]), now.yaw),
                              pose_cov, odom)
         self._window.clear()
-        self._used(1.0)
-        self.confirmed = True  # as many agreeing fixes as confirmation needs
         self.n_reacquired += 1
-        self._set('localizing', 're-acquired')
+        self._uncued = not cued
+        if not cued:  # to be confirmed, as an initial pose is, or by the cue
+            self.confirmed, self._confirming = False, 0
+        self._used(1.0)
+        if cued:
+            self.confirmed = True  # as many agreeing fixes as confirmation needs
+            self._set('localizing', 're-acquired')
+        else:
+            self._set('degraded', 're-acquired without the cross-check cue; '
+                      + self._confirm_reason())
         return True
 
     def _update_state(self) -> None:

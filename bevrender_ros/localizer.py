@@ -365,7 +365,8 @@ class Localizer:
             prepared = pending.result() if pending is not None else None
         t1 = time.perf_counter()
         self._full_bev = bool(np.all(valid))
-        gate_cov = None if (prior_cov is None or lost) else prior_cov[:2, :2]
+        gate_cov = None if (prior_cov is None or (lost and self.supervisor.state == 'lost')) \
+            else prior_cov[:2, :2]
         check = self.check_renderer
 
         def check_view(at: SE2) -> tuple[np.ndarray, np.ndarray]:
@@ -434,7 +435,7 @@ class Localizer:
                     self.finder_fixes += int(offered is not match)
             else:
                 sup.no_fix()
-            if (sup.search_m is not None) != lost and self.fusion is not None:
+            if self._matcher_now() is not matcher and self.fusion is not None:
                 self.fusion.reset()  # the search grid changes size: start the fusion afresh
         elif match.accepted:
             fix, fix_cov = match.pose, self._fix_covariance(match, prior_cov)

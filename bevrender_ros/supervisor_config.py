@@ -72,6 +72,18 @@ class SupervisorConfig:
         max_value=100_000.0)
     lost_search_m: float = setting(
         400.0, 'Side of the search region while lost (m).', min_value=10.0, max_value=5000.0)
+    # A kidnapped start 80 m ahead on a straight drive keeps its true place 80 m behind the
+    # heading-up search's centre, beyond the +-74 m a 200 m search places a 51 m BEV in: no
+    # fix can then contradict the estimate, and it was lost only after lost_after_m (fresh
+    # worlds 95, 99, 101 never were). 260 m reaches 104 m (validation world 158 re-acquired
+    # at 35 s for both configs; 137-142 unchanged).
+    doubt_after_m: float = setting(
+        60.0, 'Travel from the initial pose without a single fix agreeing with it after which '
+        'the search widens to doubt_search_m until one agrees (m).', min_value=1.0,
+        max_value=100_000.0)
+    doubt_search_m: float = setting(
+        260.0, 'Side of the search region while no fix has agreed with the initial pose (m).',
+        min_value=10.0, max_value=5000.0)
     reacquire_fixes: int = setting(
         4, 'Mutually consistent fixes needed to re-acquire.', min_value=2, max_value=1000)
     reacquire_min_distance_m: float = setting(
@@ -89,6 +101,17 @@ class SupervisorConfig:
         'peak within this (m) for it to re-acquire: its cue then bears out the place, where a '
         "wrong place's peaks see noise all over the cue's search.", min_value=0.1,
         max_value=1000.0)
+    # Validation worlds 151-158 (IPM started 80 m off): on 152 the true place was the best
+    # peak over 50 m of a 60 s drive, its cue's peak 19-41 m away; across 131-142 and 71 the
+    # cue lay within 10 m on 69 % of the true places' peaks but also on 16 % of wrong ones
+    # (138: 6 in a row, 135 m off). A re-acquisition without the cue stays unconfirmed, so
+    # that true fixes elsewhere can still declare it lost (157: one re-acquired 11.7 m off,
+    # then the VIO bound kept the true place out, 65 frames 'localizing' > 10 m off).
+    reacquire_uncued_m: float = setting(
+        40.0, 'Travel over which the agreeing fixes must spread to re-acquire where the '
+        "cross-check cue does not bear the place out (reacquire_check_m); such a "
+        're-acquisition is unconfirmed (degraded) until fused fixes confirm it (m).',
+        min_value=1.0, max_value=100_000.0)
     # chi-square(2) 0.999999 = 27.6, i.e. 5.3 sigma: long-17 (IPM) re-acquired a place 167 m
     # off, over 20 sigma, then followed it for 2 km.
     vio_bound_probability: float = setting(

@@ -141,6 +141,9 @@ def test_quick_bench_times_the_network_paths(tiny_world: Path, tmp_path: Path) -
     assert network, sorted(rows)
     for row in network:
         assert row['stages']['network']['median_ms'] > 0.0, row['name']
+    # Started 80 m off, the estimate stays unconfirmed: the IPM view searches on its own.
+    assert rows['bevrender 3cam 200m unconfirmed']['stages']['find']['median_ms'] > 0.0
+    assert 'unconfirmed_over_checked_total' in json.loads(out.read_text())['ratios']
 
 
 def _tune_matching(world: Path, out: Path, *args: str) -> dict[str, Any]:

@@ -292,6 +292,31 @@ def test_silence_degrades_then_loses_and_an_agreeing_fix_recovers():
     assert states == ['localizing'] and fused == [True]
 
 
+@pytest.mark.parametrize('agree', ['fused', 'corroborating'])
+def test_the_search_widens_while_no_fix_agrees_with_the_initial_pose(agree):
+    """A start 80 m ahead on a straight drive keeps its true place beyond the 200 m search:
+    after doubt_after_m with not one fix agreeing, the search widens to doubt_search_m; the
+    first fix that agrees (fused, or the check view's corroborating one) ends the doubt."""
+    cfg = SupervisorConfig()
+    assert (cfg.doubt_after_m, cfg.doubt_search_m) == (60.0, 260.0)
+    sup = FixSupervisor(FilterConfig(), cfg)
+    assert sup.search_m is None  # no initial pose: nothing to doubt
+    sup.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    drive(sup, 59, lambda k, t: None)
+    assert sup.search_m is None
+    drive(sup, 2, lambda k, t: None, odom=SE2(59.0, 0.0, 0.0), truth=SE2(59.0, 0.0, 0.0))
+    assert sup.search_m == 260.0 and sup.state == 'degraded' and not sup.lost_by_silence
+    at = SE2(61.0, 0.0, 0.0)
+    if agree == 'fused':  # the first waits for a second to confirm it; that one is fused
+        _, fused, *_ = drive(sup, 2, lambda k, t: t, odom=at, truth=at)
+        assert fused == [False, True]
+    else:
+        at = at @ SE2(1.0, 0.0, 0.0)
+        sup.predict(at, 1.0 / 3.0)
+        assert sup.corroborate(at, FIX_COV, at)
+    assert sup.search_m is None and not sup.confirmed
+
+
 def test_disagreeing_fixes_lose_then_reacquire_the_truth():
     """The kidnapped robot, on the supervisor alone: the estimate is 80 m off."""
     sup = FixSupervisor(FilterConfig(), SupervisorConfig())
@@ -306,16 +331,54 @@ def test_disagreeing_fixes_lose_then_reacquire_the_truth():
     assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
 
 
-@pytest.mark.parametrize('cue_m, reacquires', [((15.0, 31.0), False), ((0.4, 6.0), True)])
-def test_a_place_whose_check_cue_lies_all_over_its_search_declares_lost_but_is_not_reacquired(
-        cue_m, reacquires):
+@pytest.mark.parametrize('cue_m, cued', [((15.0, 31.0), False), ((0.4, 6.0), True)])
+def test_a_place_whose_check_cue_lies_all_over_its_search_is_reacquired_late_and_unconfirmed(
+        cue_m, cued):
     """Fresh world 71 (IPM started 80 m off; development data): luma peaks of one wrong place,
     each vetoed by the cross-check with its cue's peak 15-31 m away (chance, over the cue's
-    30 m search), agreed over 40 m; counted as evidence while the estimate is unconfirmed,
+    30 m search), agreed over 25 m; counted as evidence while the estimate is unconfirmed,
     they declared it lost (right: it was 80 m off) and re-acquired there, 117 m off. The true
     place of validation world 131 is vetoed as often, but its cue's peak lies 0.4-6 m away:
-    that one re-acquires."""
-    assert SupervisorConfig().reacquire_check_m == 10.0
+    that one re-acquires at once, confirmed. One whose cue lies all over its search
+    (validation world 152's true place) re-acquires only once its fixes spread over
+    reacquire_uncued_m, and unconfirmed: degraded, never 'localizing' on that alone."""
+    cfg = SupervisorConfig()
+    assert cfg.reacquire_check_m == 10.0 and cfg.reacquire_uncued_m == 40.0
+    sup = FixSupervisor(FilterConfig(), cfg)
+    sup.set_pose(SE2(80.0, 0.0, 0.0), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    rng = np.random.default_rng(2)
+    odom = truth = SE2()
+    states, reacquired_at = [], None
+    for k in range(90):
+        odom, truth = odom @ SE2(1.0, 0.0, 0.0), truth @ SE2(1.0, 0.0, 0.0)
+        sup.predict(odom, 1.0 / 3.0)
+        peak = truth @ SE2(*rng.normal(0, 0.7, 2), 0.0)
+        sup.note_check(peak, FIX_COV, odom, passed=False, check_m=float(rng.uniform(*cue_m)))
+        # A vetoed peak is evidence only while lost, or while finding an unconfirmed estimate
+        # that it contradicts (the prior's gates fail it: Localizer._is_fix).
+        if sup.state == 'lost' or not (sup.confirmed or sup.filter.within_gate(
+                peak, FIX_COV, odom)):
+            sup.offer(peak, FIX_COV, odom, prior_ok=False)
+        else:
+            sup.no_fix()
+        states.append(sup.state)
+        if reacquired_at is None and sup.n_reacquired:
+            reacquired_at = k
+    lost = states.index('lost')
+    assert sup.n_reacquired == 1 and sup.confirmed is cued
+    assert ('localizing' in states[lost:]) is cued
+    assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
+    if cued:
+        assert reacquired_at == lost + 1  # the next fix, where the fixes that lost it say
+    else:
+        assert reacquired_at >= cfg.reacquire_uncued_m - 1 and states[-1] == 'degraded'
+        assert sup.reason == '1 of 4 fixes confirm the estimate'
+
+
+def test_an_uncued_reacquisition_is_confirmed_once_its_cue_bears_it_out():
+    """Validation world 133 (IPM started 80 m off): re-acquired 0.15 m off without the cue,
+    its peaks then vetoed by the cross-check, nothing fused confirmed it to the end. Peaks
+    that agree with it, with the cue's peak near, confirm it as they would re-acquire it."""
     sup = FixSupervisor(FilterConfig(), SupervisorConfig())
     sup.set_pose(SE2(80.0, 0.0, 0.0), SE2(), np.diag([9.0, 9.0, 0.0025]))
     rng = np.random.default_rng(2)
@@ -325,15 +388,18 @@ def test_a_place_whose_check_cue_lies_all_over_its_search_declares_lost_but_is_n
         odom, truth = odom @ SE2(1.0, 0.0, 0.0), truth @ SE2(1.0, 0.0, 0.0)
         sup.predict(odom, 1.0 / 3.0)
         peak = truth @ SE2(*rng.normal(0, 0.7, 2), 0.0)
-        sup.note_check(peak, FIX_COV, odom, passed=False, check_m=float(rng.uniform(*cue_m)))
-        if sup.confirmed and sup.state != 'lost':
-            sup.no_fix()  # vetoed peaks are evidence only while finding (Localizer._is_fix)
-        else:
+        cue = (0.4, 6.0) if sup.n_reacquired else (15.0, 31.0)
+        sup.note_check(peak, FIX_COV, odom, passed=False, check_m=float(rng.uniform(*cue)))
+        if sup.state == 'lost' or not (sup.confirmed or sup.filter.within_gate(
+                peak, FIX_COV, odom)):
             sup.offer(peak, FIX_COV, odom, prior_ok=False)
+        else:
+            sup.no_fix()
         states.append(sup.state)
-    assert 'lost' in states and sup.n_reacquired == int(reacquires)
-    assert ('localizing' in states[states.index('lost'):]) is reacquires
-    assert (sup.filter.map_pose(odom).distance_to(truth) < 2.0) is reacquires
+    assert sup.n_reacquired == 1 and sup.confirmed and states[-1] == 'localizing'
+    back = states.index('localizing', states.index('lost'))
+    assert 'degraded' in states[states.index('lost'):back]  # re-acquired, then confirmed
+    assert sup.filter.map_pose(odom).distance_to(truth) < 2.0
 
 
 @pytest.mark.parametrize('odom_x', [0.0, 1000.0])
