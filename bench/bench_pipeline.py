@@ -192,7 +192,8 @@ def run_bench(world: Path, model: Path | None = None, *, quick: bool = False,
         for case in [cases[k] for k in order_rng.permutation(len(cases))]:
             loc = case.localizer
             assert loc is not None
-            if i == 0:  # start (or a wrap-around of a short world): initial pose at the truth
+            if i == 0:  # start (or a wrap-around of a short world): initial pose at the truth,
+                # or the case's start_offset_m ahead of it
                 loc.set_pose(gt @ SE2(case.start_offset_m, 0.0, 0.0), frame.odom_pose, cov0)
             sub = Frame(frame.stamp_ns, [frame.images[k] for k in case.cameras],
                         frame.odom_pose, frame.odom_tilt)

@@ -108,7 +108,9 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
 * **Doubt.** A kidnapped start 80 m ahead on a straight drive keeps its true place beyond
   what the heading-up search reaches (a 51 m BEV within a 200 m square: +-74 m), so no fix
   can contradict it. Once ``doubt_after_m`` has passed since the initial pose without a
-  single fix agreeing with it, the search widens to ``doubt_search_m``
+  single fix agreeing with it, nor a peak the cross-check judged (a right start whose peaks
+  it vetoes: validation world 134 started on the truth, IPM, 0.60 -> 0.67 m in the coarse
+  widened search without this), the search widens to ``doubt_search_m``
   (:attr:`FixSupervisor.search_m`), the prior's gates still on, until one agrees.
 * **VIO bound.** VIO does not jump; a wrong match does. Once fixes have confirmed the estimate
   (as above), a fix that would move the vehicle further than the filter's covariance allows
@@ -207,6 +209,9 @@ class FixSupervisor:
         #: Whether the estimate is an unconfirmed re-acquisition that the cross-check's cue
         #: did not bear out (module docstring, "States").
         self._uncued = False
+        #: Whether a peak the cross-check judged, passed or vetoed, has agreed with the
+        #: estimate since the initial pose (no doubt then: module docstring, "Doubt").
+        self._peak_agreed = False
         #: Inflation factor applied to the last fused fix (nan before).
         self.last_inflation = math.nan
         #: Why the last offered fix was not fused ('' when it was, or before any):
@@ -240,7 +245,7 @@ class FixSupervisor:
         if self._state == 'lost':
             return cfg.lost_search_m
         if (not self.confirmed and self._pose_frame is not None and self._confirming == 0
-                and self._travel_m >= cfg.doubt_after_m):
+                and not self._peak_agreed and self._travel_m >= cfg.doubt_after_m):
             return cfg.doubt_search_m
         return None
 
@@ -290,6 +295,8 @@ class FixSupervisor:
                        self._frame, 1.0, passed, check_m)
         self._checks.append(ev)
         self._trim(self._checks)
+        if not (self.confirmed or self._peak_agreed):
+            self._peak_agreed = self.filter.within_gate(ev.fix, ev.cov, odom_pose)
         self.n_checked += 1
         self.n_check_passed += int(passed)
         if (self._uncued and not self.confirmed and self._state != 'lost'

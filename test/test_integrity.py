@@ -315,6 +315,15 @@ def test_the_search_widens_while_no_fix_agrees_with_the_initial_pose(agree):
         sup.predict(at, 1.0 / 3.0)
         assert sup.corroborate(at, FIX_COV, at)
     assert sup.search_m is None and not sup.confirmed
+    # A right start whose peaks the cross-check vetoes is not in doubt (validation world 134,
+    # IPM started on the truth: the coarse widened search cost it 0.07 m).
+    vetoed = FixSupervisor(FilterConfig(), cfg)
+    vetoed.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
+    vetoed.predict(SE2(1.0, 0.0, 0.0), 1.0 / 3.0)
+    vetoed.note_check(SE2(1.0, 0.5, 0.0), FIX_COV, SE2(1.0, 0.0, 0.0), passed=False,
+                      check_m=20.0)
+    drive(vetoed, 70, lambda k, t: None, odom=SE2(1.0, 0.0, 0.0), truth=SE2(1.0, 0.0, 0.0))
+    assert vetoed.search_m is None and not vetoed.confirmed
 
 
 def test_disagreeing_fixes_lose_then_reacquire_the_truth():
