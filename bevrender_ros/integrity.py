@@ -295,12 +295,13 @@ class FixSupervisor:
                        self._frame, 1.0, passed, check_m)
         self._checks.append(ev)
         self._trim(self._checks)
-        if not (self.confirmed or self._peak_agreed):
-            self._peak_agreed = self.filter.within_gate(ev.fix, ev.cov, odom_pose)
         self.n_checked += 1
         self.n_check_passed += int(passed)
-        if (self._uncued and not self.confirmed and self._state != 'lost'
-                and self._cue_confirms(ev)):
+        if self.confirmed:
+            return
+        agrees = self.filter.within_gate(ev.fix, ev.cov, odom_pose)
+        self._peak_agreed = self._peak_agreed or agrees
+        if agrees and self._uncued and self._state != 'lost' and self._cue_confirms(ev):
             self._uncued = False
             self.confirmed = True
             self._set('localizing', 're-acquisition confirmed by the cross-check cue')
@@ -517,13 +518,11 @@ class FixSupervisor:
         return not dist or 2 * sum(d <= self.config.reacquire_check_m for d in dist) >= len(dist)
 
     def _cue_confirms(self, ev: _Evidence) -> bool:
-        """Whether the cross-checked peaks since the last fused fix that agree with ``ev``, a
-        peak within the filter's gate, would re-acquire the estimate with the cue near
+        """Whether the cross-checked peaks since the last fused fix that agree with ``ev`` (a
+        peak within the filter's gate) would re-acquire the estimate with the cue near
         (:meth:`_check_cue_near`): ``reacquire_fixes`` of them spread over
         ``reacquire_min_distance_m``."""
         cfg = self.config
-        if not self.filter.within_gate(ev.fix, ev.cov, ev.odom):
-            return False
         agree = self._agreeing_checks(ev.fix, ev.cov, ev.odom)
         return (len(agree) >= cfg.reacquire_fixes
                 and agree[-1].travel_m - agree[0].travel_m >= cfg.reacquire_min_distance_m

@@ -352,7 +352,7 @@ class Localizer:
             prior_cov = self.filter.pose_covariance(odom_pose)
         self._last_stamp_ns = stamp_ns
         matcher = self._matcher_now()
-        lost = matcher is not self.matcher
+        widened = matcher is not self.matcher  # lost, or the initial pose in doubt
         t0 = time.perf_counter()
         pending: Future[PreparedSearch] | None = None
         if self._search_pool is not None:
@@ -365,8 +365,8 @@ class Localizer:
             prepared = pending.result() if pending is not None else None
         t1 = time.perf_counter()
         self._full_bev = bool(np.all(valid))
-        gate_cov = None if (prior_cov is None or (lost and self.supervisor.state == 'lost')) \
-            else prior_cov[:2, :2]
+        gate_cov = None if (prior_cov is None or (widened and self.supervisor.state == 'lost')) \
+            else prior_cov[:2, :2]  # in doubt the prior's gates stay on
         check = self.check_renderer
 
         def check_view(at: SE2) -> tuple[np.ndarray, np.ndarray]:
@@ -492,7 +492,8 @@ class Localizer:
         return self._wide_finder
 
     def _matcher_now(self) -> MapMatcher:
-        """The matcher of this frame: the widened one while lost, else the configured one."""
+        """The matcher of this frame: the widened one while lost or in doubt
+        (:attr:`FixSupervisor.search_m`), else the configured one."""
         wide_m = self.supervisor.search_m if self.use_filter else None
         if wide_m is None or wide_m <= self.matcher.config.search_m:
             return self.matcher

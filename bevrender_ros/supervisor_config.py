@@ -78,8 +78,9 @@ class SupervisorConfig:
     # worlds 95, 99, 101 never were). 260 m reaches 104 m (validation world 158 re-acquired
     # at 35 s for both configs; 137-142 unchanged).
     doubt_after_m: float = setting(
-        60.0, 'Travel from the initial pose without a single fix agreeing with it after which '
-        'the search widens to doubt_search_m until one agrees (m).', min_value=1.0,
+        60.0, 'Travel from the initial pose without a single fix (nor a peak the cross-check '
+        'judged) agreeing with it after which the search widens to doubt_search_m until one '
+        'agrees (m).', min_value=1.0,
         max_value=100_000.0)
     doubt_search_m: float = setting(
         260.0, 'Side of the search region while no fix has agreed with the initial pose (m).',
@@ -110,7 +111,7 @@ class SupervisorConfig:
     reacquire_uncued_m: float = setting(
         40.0, 'Travel over which the agreeing fixes must spread to re-acquire where the '
         "cross-check cue does not bear the place out (reacquire_check_m); such a "
-        're-acquisition is unconfirmed (degraded) until fused fixes confirm it (m).',
+        're-acquisition is unconfirmed (degraded) until fused fixes or the cue confirm it (m).',
         min_value=1.0, max_value=100_000.0)
     # chi-square(2) 0.999999 = 27.6, i.e. 5.3 sigma: long-17 (IPM) re-acquired a place 167 m
     # off, over 20 sigma, then followed it for 2 km.

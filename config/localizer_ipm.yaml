@@ -177,7 +177,7 @@
       lost_after_m: 200.0
       # Side of the search region while lost (m).
       lost_search_m: 400.0
-      # Travel from the initial pose without a single fix agreeing with it after which the search widens to doubt_search_m until one agrees (m).
+      # Travel from the initial pose without a single fix (nor a peak the cross-check judged) agreeing with it after which the search widens to doubt_search_m until one agrees (m).
       doubt_after_m: 60.0
       # Side of the search region while no fix has agreed with the initial pose (m).
       doubt_search_m: 260.0
@@ -187,7 +187,7 @@
       reacquire_min_distance_m: 15.0
       # Of the peaks the matcher's cross-check judged since the last fused fix that agree with a re-acquisition's place, at least half must have the cross-check cue's peak within this (m) for it to re-acquire: its cue then bears out the place, where a wrong place's peaks see noise all over the cue's search.
       reacquire_check_m: 10.0
-      # Travel over which the agreeing fixes must spread to re-acquire where the cross-check cue does not bear the place out (reacquire_check_m); such a re-acquisition is unconfirmed (degraded) until fused fixes confirm it (m).
+      # Travel over which the agreeing fixes must spread to re-acquire where the cross-check cue does not bear the place out (reacquire_check_m); such a re-acquisition is unconfirmed (degraded) until fused fixes or the cue confirm it (m).
       reacquire_uncued_m: 40.0
       # Chi-square probability of the VIO bound: once fixes have confirmed the estimate, a fix whose position the filter's covariance (grown by the VIO drift model since the last fused fix) puts outside it counts neither towards lost nor towards re-acquisition: VIO does not jump, a wrong match does.
       vio_bound_probability: 0.999999
