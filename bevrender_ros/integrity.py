@@ -45,7 +45,11 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   from 1.4 to 5.3 m off; on that drive and 62 it passed 39-49 % of the peaks within 1.5 m
   of the truth, 2-3 % of those 3-8 m off). The localizer reports the verdicts only where the
   fix is the peak the cross-check judged (not with ``cross_check_refine``, where it is the
-  second cue's own: ``Localizer._weighs_checks``).
+  second cue's own: ``Localizer._weighs_checks``). Those verdicts, like the window and the
+  rejected fixes, cover the last ``window_m`` of travel, trimmed every frame: kept until
+  the next verdict came, the check view's vetoed peaks of the start of fresh long drive 62
+  (the network; development data) still counted 300 m on and held back 50 right fixes that
+  would have ended a state lost for want of fixes (max 5.64 m; 5.20 m trimmed).
 * **Innovation gate.** A fix is fused only when it is within the filter's Mahalanobis gate
   under the honest covariance (``FilterConfig.gate_probability``).
 * **Confirmation.** An initial pose is the operator's word, and it may be wrong (the kidnapped
@@ -272,6 +276,10 @@ class FixSupervisor:
             self._travel_m += odom_pose.distance_to(self._last_odom)
         self._last_odom = odom_pose
         self._frame += 1
+        # Evidence older than window_m of travel says nothing of where the vehicle is now,
+        # also through stretches without fixes or checks (nothing appended, nothing trimmed).
+        for buf in (self._window, self._rejected, self._checks):
+            self._trim(buf)
         self.filter.predict(odom_pose, dt=dt)
 
     def no_fix(self) -> None:

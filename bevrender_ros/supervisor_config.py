@@ -32,7 +32,8 @@ class SupervisorConfig:
         100.0, 'Cap of the covariance inflation factor for correlated fixes.', min_value=1.0,
         max_value=1e6)
     window_m: float = setting(
-        100.0, 'Travel covered by the sequence-consistency window (m).', min_value=1.0,
+        100.0, 'Travel covered by the sequence-consistency window, the rejected fixes and '
+        "the cross-check's verdicts the supervisor keeps (m).", min_value=1.0,
         max_value=10_000.0)
     window_fixes: int = setting(
         400, 'Fixes kept in the sequence-consistency window at most.', min_value=2,

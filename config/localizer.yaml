@@ -153,7 +153,7 @@
       correlation_m: 20.0
       # Cap of the covariance inflation factor for correlated fixes.
       max_inflation: 100.0
-      # Travel covered by the sequence-consistency window (m).
+      # Travel covered by the sequence-consistency window, the rejected fixes and the cross-check's verdicts the supervisor keeps (m).
       window_m: 100.0
       # Fixes kept in the sequence-consistency window at most.
       window_fixes: 400

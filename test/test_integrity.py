@@ -223,6 +223,26 @@ def test_lost_for_want_of_fixes_a_lone_jump_the_cross_check_mostly_vetoes_stays_
         assert sup.state == ('localizing' if expect else 'lost')
 
 
+def test_checked_peaks_older_than_the_window_do_not_hold_back_a_later_jump():
+    """Fresh long drive 62 (the network; development data): the check view's peaks, vetoed
+    near the start, were still in the supervisor's record 300 m later (nothing new had been
+    checked, so nothing was trimmed), and held back 50 right fixes that would have ended a
+    state lost for want of fixes (max 5.64 m, 5.20 m once trimmed). Evidence older than
+    ``window_m`` of travel is dropped every frame."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([1.0, 1.0, 1e-4]))
+    _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+    _, odom, truth = drive_checked(sup, 60, lambda k, t: t @ SE2(0.0, 7.0, 0.0),
+                                   lambda k: k % 30 == 29, odom, truth)
+    states, *_ , odom, truth = drive(sup, 150, lambda k, t: None, odom=odom, truth=truth)
+    assert states[-1] == 'lost' and sup.lost_by_silence
+    # Later fixes of the same correction, not themselves cross-checked (the network's,
+    # pinned by the check view: Localizer._weighs_checks).
+    _, fused, odom, truth = drive(sup, 1, lambda k, t: t @ SE2(0.0, 7.0, 0.0), odom=odom,
+                                  truth=truth)
+    assert fused == [True] and sup.state != 'lost'
+
+
 def test_a_jump_within_the_vio_drift_over_the_span_needs_no_span():
     """Validation world 132 (IPM): right fixes 0.7 m from the estimate, outside their own
     tight covariance, waited 7 m for a span and were lost to the cross-check. A move within
