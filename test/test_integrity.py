@@ -234,7 +234,7 @@ def test_checked_peaks_older_than_the_window_do_not_hold_back_a_later_jump():
     _, _, odom, truth = drive(sup, 30, lambda k, t: t)
     _, odom, truth = drive_checked(sup, 60, lambda k, t: t @ SE2(0.0, 7.0, 0.0),
                                    lambda k: k % 30 == 29, odom, truth)
-    states, *_ , odom, truth = drive(sup, 150, lambda k, t: None, odom=odom, truth=truth)
+    states, *_, odom, truth = drive(sup, 150, lambda k, t: None, odom=odom, truth=truth)
     assert states[-1] == 'lost' and sup.lost_by_silence
     # Later fixes of the same correction, not themselves cross-checked (the network's,
     # pinned by the check view: Localizer._weighs_checks).
