@@ -52,6 +52,7 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.gates import passes_quality
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
+from bevrender_ros.params import NodeSettings
 from bevrender_ros.world_folder import WorldFolder
 
 #: 95 % quantile of the chi-square distribution with 2 degrees of freedom.
@@ -161,6 +162,21 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
 FALSE_LOCALIZING_M = 10.0
 
 
+def network_trained_on(settings: NodeSettings, world: Path) -> bool:
+    """Whether the settings' network (renderer ``bevrender``) was trained or validated on
+    ``world``'s terrain (its preset and seed, or orthophoto and seed; the model's metadata),
+    so that its figures there are not held out. False for the IPM renderer."""
+    from bevrender_ros.model.export import load_exported
+    from bevrender_ros.paths import resolve_resource
+    from bevrender_ros.training.data import training_world_names, world_name
+
+    if settings['renderer'] != 'bevrender' or not settings['model_path']:
+        return False
+    _, meta = load_exported(resolve_resource(settings['model_path']))
+    meta_world = WorldFolder(world).meta()
+    return 'seed' in meta_world and world_name(meta_world) in training_world_names(meta)
+
+
 def closed_loop(world: Path, params: Path, max_frames: int | None = None,
                 use_dem: bool = True, start_offset_m: float = 0.0) -> dict[str, Any]:
     """Run ``params``' localizer with its filter over ``world``: APE and NEES of the published
@@ -172,7 +188,12 @@ def closed_loop(world: Path, params: Path, max_frames: int | None = None,
     :data:`FALSE_LOCALIZING_M` off once the initial state had changed."""
     from bevrender_ros.pipeline import build_localizer
 
-    loc, _ = build_localizer(_settings(params, world, use_filter=None, use_dem=use_dem))
+    settings = _settings(params, world, use_filter=None, use_dem=use_dem)
+    loc, _ = build_localizer(settings)
+    trained_on = network_trained_on(settings, world)
+    if trained_on:
+        print(f'warning: {world.name}: the network was trained on this world (its model '
+              'metadata names it): not held-out data for it', file=sys.stderr, flush=True)
     vio_e, filt_e, filt_n, fix_e, fix_n, states = [], [], [], [], [], []
     t0_ns, recovered_s, recovered_err, false_localizing, changed = None, None, None, 0, False
     for frame, gt, vio in _anchored_frames(world, loc, max_frames, start_offset_m):
@@ -202,6 +223,7 @@ def closed_loop(world: Path, params: Path, max_frames: int | None = None,
             'fixes': len(fix_e), 'fix_ape_m': float(np.mean(fix_e)) if fix_e else None,
             'fix_nees': nees_summary(fix_n),
             'states': {k: states.count(k) for k in sorted(set(states))},
+            'network_trained_on_world': trained_on,
             'start_offset_m': start_offset_m, 'false_localizing_frames': false_localizing,
             **({'recovered_s': recovered_s, 'error_at_recovery_m': recovered_err}
                if start_offset_m else {})}

@@ -27,6 +27,24 @@ from bevrender_ros.world_folder import WorldFolder
 EVAL_SEEDS = range(1, 21)
 
 
+def training_world_names(model_metadata: dict[str, Any]) -> set[str]:
+    """Folder names (``<preset>-<seed>``, ``ortho-<image>-<seed>``) of the worlds an exported
+    model was trained or validated on, from its metadata (``load_exported``'s second value;
+    empty when it does not say)."""
+    data = model_metadata.get('training', {}).get('data', {})
+    return {str(seq['name']) for key in ('sequences', 'val_sequences')
+            for seq in data.get(key, []) if isinstance(seq, dict) and 'name' in seq}
+
+
+def world_name(world_meta: dict[str, Any]) -> str:
+    """The folder name a training config gives the world of a ``world.yaml`` (``world_folder``):
+    the same preset and seed (and orthophoto) simulate the same terrain."""
+    if world_meta.get('map_image'):
+        from bevrender_ros.sim.orthophotos import world_name as ortho_world
+        return ortho_world(Path(str(world_meta['map_image'])).stem, int(world_meta['seed']))
+    return f'{world_meta.get("preset", "offroad")}-{int(world_meta["seed"])}'
+
+
 def world_folder(worlds_dir: str | Path, spec: dict[str, Any]) -> Path:
     """Folder of a simulated world spec ``{preset, seed, frames[, map_size]}``, or of a world on
     a corpus orthophoto ``{map_image: NAME, seed, frames[, preset]}``

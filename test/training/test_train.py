@@ -157,6 +157,27 @@ def test_config_overrides_and_errors(tmp_path: Path) -> None:
         ensure_world(tmp_path, {'preset': 'offroad', 'seed': 11})
 
 
+def test_the_worlds_a_model_was_trained_on_are_known_by_the_names_evaluation_gives_them(
+        ) -> None:
+    """The shipped network was trained on offroad seeds 101-106 and 108-117 (107 its
+    validation): figures of it there are not held out (bench/calibrate_covariance.py flags
+    them), whatever the number of frames simulated (the map is largely the same)."""
+    from bevrender_ros.model.export import load_exported
+    from bevrender_ros.training.data import training_world_names, world_folder, world_name
+    _, meta = load_exported(Path(__file__).resolve().parents[2] / 'models'
+                            / 'bevrender_offroad.pt')
+    names = training_world_names(meta)
+    assert {world_name({'preset': 'offroad', 'seed': s, 'frames': 180})
+            for s in (101, 107, 111, 117)} <= names
+    assert not {world_name({'preset': 'offroad', 'seed': s}) for s in (1, 118, 131, 161)} & names
+    # An orthophoto world is named from its image, as a training config names it.
+    spec = {'map_image': 'yell-541000-4977000', 'seed': 301}
+    assert world_name({'preset': 'offroad', 'seed': 301, 'map_image':
+                       '.cache/orthophotos/yell-541000-4977000.tif'}) == \
+        world_folder('worlds', spec).name
+    assert training_world_names({}) == set()
+
+
 def test_card_lists_every_real_orthophoto_trained_on_with_its_licence() -> None:
     from bevrender_ros.training.card import orthophoto_table
     worlds = [{'preset': 'offroad', 'seed': 101},
