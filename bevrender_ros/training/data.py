@@ -28,31 +28,34 @@ EVAL_SEEDS = range(1, 21)
 
 
 def training_world_names(model_metadata: dict[str, Any]) -> set[str]:
-    """Folder names (``<preset>-<seed>``, ``ortho-<image>-<seed>``) of the worlds an exported
-    model was trained or validated on, from its metadata (``load_exported``'s second value;
-    empty when it does not say)."""
+    """Names (:func:`world_name`) of the worlds an exported model was trained or validated on,
+    from its metadata (``load_exported``'s second value): its sequences and its world specs
+    (empty when it says neither)."""
     data = model_metadata.get('training', {}).get('data', {})
-    return {str(seq['name']) for key in ('sequences', 'val_sequences')
-            for seq in data.get(key, []) if isinstance(seq, dict) and 'name' in seq}
+    names = {str(seq['name']) for seq in data.get('sequences', [])
+             if isinstance(seq, dict) and 'name' in seq}
+    return names | {world_name(spec) for key in ('worlds', 'val_worlds')
+                    for spec in data.get(key, []) if isinstance(spec, dict) and 'seed' in spec}
 
 
-def world_name(world_meta: dict[str, Any]) -> str:
-    """The folder name a training config gives the world of a ``world.yaml`` (``world_folder``):
-    the same preset and seed (and orthophoto) simulate the same terrain."""
-    if world_meta.get('map_image'):
+def world_name(spec: dict[str, Any]) -> str:
+    """Folder name of a world: ``<preset>-<seed>``, or ``ortho-<image>-<seed>`` on a corpus
+    orthophoto, from a training config's world spec (``map_image: NAME``) or a ``world.yaml``
+    (``map_image``: the image's path). The same preset and seed simulate largely the same map
+    whatever the number of frames."""
+    if spec.get('map_image'):
         from bevrender_ros.sim.orthophotos import world_name as ortho_world
-        return ortho_world(Path(str(world_meta['map_image'])).stem, int(world_meta['seed']))
-    return f'{world_meta.get("preset", "offroad")}-{int(world_meta["seed"])}'
+        image = Path(str(spec['map_image']))
+        name = image.stem if image.suffix.lower() in ('.tif', '.tiff') else image.name
+        return ortho_world(name, int(spec['seed']))
+    return f'{spec.get("preset", "offroad")}-{int(spec["seed"])}'
 
 
 def world_folder(worlds_dir: str | Path, spec: dict[str, Any]) -> Path:
     """Folder of a simulated world spec ``{preset, seed, frames[, map_size]}``, or of a world on
     a corpus orthophoto ``{map_image: NAME, seed, frames[, preset]}``
     (:mod:`bevrender_ros.sim.orthophotos`)."""
-    if spec.get('map_image'):
-        from bevrender_ros.sim.orthophotos import world_name
-        return Path(worlds_dir) / world_name(str(spec['map_image']), int(spec['seed']))
-    return Path(worlds_dir) / f'{spec.get("preset", "offroad")}-{int(spec["seed"])}'
+    return Path(worlds_dir) / world_name(spec)
 
 
 def ensure_world(worlds_dir: str | Path, spec: dict[str, Any],
