@@ -52,7 +52,6 @@ from bevrender_ros.geometry import SE2
 from bevrender_ros.images import decode_any
 from bevrender_ros.gates import passes_quality
 from bevrender_ros.localizer import DEFAULT_INITIAL_SIGMAS
-from bevrender_ros.params import NodeSettings
 from bevrender_ros.world_folder import WorldFolder
 
 #: 95 % quantile of the chi-square distribution with 2 degrees of freedom.
@@ -162,19 +161,17 @@ def record(world: Path, params: Path, out: Path, max_frames: int | None = None,
 FALSE_LOCALIZING_M = 10.0
 
 
-def network_trained_on(settings: NodeSettings, world: Path) -> bool:
-    """Whether the settings' network (renderer ``bevrender``) was trained or validated on
-    ``world``'s terrain (its preset and seed, or orthophoto and seed; the model's metadata),
-    so that its figures there are not held out. False for the IPM renderer."""
-    from bevrender_ros.model.export import load_exported
-    from bevrender_ros.paths import resolve_resource
+def network_trained_on(renderer: Any, world: Path) -> bool:
+    """Whether the localizer's ``renderer`` is a network trained or validated on ``world``'s
+    terrain (its preset and seed, or orthophoto and seed; the model's metadata, which the
+    network renderer keeps), so that its figures there are not held out. False for IPM."""
     from bevrender_ros.training.data import training_world_names, world_name
 
-    if settings['renderer'] != 'bevrender' or not settings['model_path']:
+    metadata = getattr(renderer, 'metadata', None)
+    if not metadata:
         return False
-    _, meta = load_exported(resolve_resource(settings['model_path']))
     meta_world = WorldFolder(world).meta()
-    return 'seed' in meta_world and world_name(meta_world) in training_world_names(meta)
+    return 'seed' in meta_world and world_name(meta_world) in training_world_names(metadata)
 
 
 def closed_loop(world: Path, params: Path, max_frames: int | None = None,
@@ -188,9 +185,8 @@ def closed_loop(world: Path, params: Path, max_frames: int | None = None,
     :data:`FALSE_LOCALIZING_M` off once the initial state had changed."""
     from bevrender_ros.pipeline import build_localizer
 
-    settings = _settings(params, world, use_filter=None, use_dem=use_dem)
-    loc, _ = build_localizer(settings)
-    trained_on = network_trained_on(settings, world)
+    loc, _ = build_localizer(_settings(params, world, use_filter=None, use_dem=use_dem))
+    trained_on = network_trained_on(loc.renderer, world)
     if trained_on:
         print(f'warning: {world.name}: the network was trained on this world (its model '
               'metadata names it): not held-out data for it', file=sys.stderr, flush=True)
