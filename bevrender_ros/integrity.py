@@ -93,7 +93,15 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
   the drift over ``confirm_span_m`` that the cross-check's share (above) does not support
   (fresh long drive 64, IPM, with that share for confirmation alone: the jump above was
   held back, the state was lost after 200 m without a fused fix, and a fix 5.6 m off, of
-  the place whose peaks the cross-check had vetoed, ended it alone; max 7.0 m). A
+  the place whose peaks the cross-check had vetoed, ended it alone; max 7.0 m). Such a
+  jump of an estimate that fixes have not confirmed (an initial pose, an uncued
+  re-acquisition) ends it only as a re-acquisition does, whatever that share: nothing
+  anchors the estimate it would move (development long drive 62, IPM, started on the
+  truth: lost after 200 m without a fix, one fix 7.9 m off, of a place whose peaks lay 5-8 m
+  along the track for 40 m, passed with 5 of the 41 judged peaks that agreed with it, ended
+  it alone and turned the heading by 2 deg; the estimate, 7.5 m off with a 1.3 m sigma,
+  held right fixes out as inconsistent for 130 m and reached 10.3 m, where VIO alone was
+  at most 5.6 m off). A
   re-acquisition needs the cross-check's cue near the place it would move to: of the judged
   peaks that agree with it, at least half must have that cue's peak within
   ``reacquire_check_m``, where chance puts it all over the cue's search (fresh world 71,
@@ -344,9 +352,8 @@ class FixSupervisor:
         if self._state == 'lost':
             fused = self._try_reacquire()
             inflation = self._inflation()
-            if not fused and self._lost_by_silence and prior_ok and not (
-                    self._jump(fix, cov, odom_pose) == 2
-                    and not self._checks_agree(fix, cov, odom_pose)) and self.filter.update(
+            if not fused and self._lost_by_silence and prior_ok and self._ends_silence(
+                    fix, cov, odom_pose) and self.filter.update(
                     fix, cov, odom_pose, inflation=inflation):
                 # Lost only for want of fixes, and this one agrees with the estimate.
                 self._used(inflation)
@@ -493,6 +500,16 @@ class FixSupervisor:
             return 0
         span_var = self.filter.config.drift_xy_per_sqrt_m ** 2 * self.config.confirm_span_m
         return 2 if float(d @ np.linalg.solve(cov + span_var * np.eye(2), d)) > gate else 1
+
+    def _ends_silence(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> bool:
+        """Whether ``fix`` may end a state lost for want of fixes by itself, within the
+        filter's gate (module docstring, "States"): unless it is a jump beyond the VIO drift
+        over ``confirm_span_m`` (:meth:`_jump` 2), which needs a confirmed estimate and the
+        cross-check's share (:meth:`_checks_agree`); an unconfirmed estimate is left to
+        :meth:`_try_reacquire`."""
+        if self._jump(fix, cov, odom_pose) < 2:
+            return True
+        return self.confirmed and self._checks_agree(fix, cov, odom_pose)
 
     def _agreeing_checks(self, fix: SE2, cov: np.ndarray, odom_pose: SE2) -> list[_Evidence]:
         """The cross-checked peaks since the last fused fix whose implied corrections agree

@@ -312,6 +312,36 @@ def test_silence_degrades_then_loses_and_an_agreeing_fix_recovers():
     assert states == ['localizing'] and fused == [True]
 
 
+@pytest.mark.parametrize('confirmed', [False, True])
+def test_a_far_fix_ends_the_silence_of_an_unconfirmed_estimate_only_as_a_reacquisition(
+        confirmed):
+    """Development long drive 62 (IPM): started on the truth, no fix in 200 m, one fix 7.9 m
+    off (a jump beyond the fix's covariance and the drift over confirm_span_m, within the
+    filter's gate) ended the silence alone and held the estimate 7.5-10 m off. With no fix
+    confirming the estimate it must pass the re-acquisition's test; once fixes have
+    confirmed it, one such fix still ends it (the cross-check's share permitting)."""
+    sup = FixSupervisor(FilterConfig(), SupervisorConfig())
+    sup.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 1e-4]))
+    odom = truth = SE2()
+    if confirmed:
+        _, _, odom, truth = drive(sup, 30, lambda k, t: t)
+        assert sup.confirmed
+    _, _, odom, truth = drive(sup, 220, lambda k, t: None, odom=odom, truth=truth)
+    assert sup.state == 'lost' and sup.lost_by_silence
+    off = SE2(8.0, 0.0, 0.0)  # along the track
+    step = SE2(1.0, 0.0, 0.0)
+    probe, at = truth @ step @ off, odom @ step
+    assert sup.filter.within_gate(probe, FIX_COV, at) and sup._jump(probe, FIX_COV, at) == 2
+    states, fused, odom, truth = drive(sup, 1, lambda k, t: t @ off, odom=odom, truth=truth)
+    assert fused == [confirmed]
+    if confirmed:
+        return
+    assert states == ['lost'] and sup.last_rejection == 'reacquiring'
+    # Agreeing fixes spread over reacquire_min_distance_m re-acquire the place they say.
+    states, fused, *_ = drive(sup, 20, lambda k, t: t @ off, odom=odom, truth=truth)
+    assert sup.n_reacquired == 1 and states[-1] != 'lost'
+
+
 @pytest.mark.parametrize('agree', ['fused', 'corroborating'])
 def test_the_search_widens_while_no_fix_agrees_with_the_initial_pose(agree):
     """A start 80 m ahead on a straight drive keeps its true place beyond the 200 m search:
