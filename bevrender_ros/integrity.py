@@ -120,9 +120,13 @@ It owns the :class:`~bevrender_ros.filtering.CorrectionFilter` and decides, per 
 * **Doubt.** A kidnapped start 80 m ahead on a straight drive keeps its true place beyond
   what the heading-up search reaches (a 51 m BEV within a 200 m square: +-74 m), so no fix
   can contradict it. Once ``doubt_after_m`` has passed since the initial pose without a
-  single fix agreeing with it, nor a peak the cross-check judged (a right start whose peaks
-  it vetoes: validation world 134 started on the truth, IPM, 0.60 -> 0.67 m in the coarse
-  widened search without this), the search widens to ``doubt_search_m``
+  single fix agreeing with it, nor ``reacquire_fixes`` peaks the cross-check judged that
+  agree with it and with each other, spread over ``reacquire_min_distance_m`` (a right
+  start whose peaks it vetoes: validation world 134 started on the truth, IPM, 0.60 ->
+  0.67 m in the coarse widened search without this; a single judged peak had been enough,
+  and on world 170 started 80 m off six vetoed peaks of one lookalike near the wrong start,
+  over 9 m, kept the search narrow to the end, where the widened one has the network find
+  the true place from 24 s on), the search widens to ``doubt_search_m``
   (:attr:`FixSupervisor.search_m`), the prior's gates still on, until one agrees.
 * **VIO bound.** VIO does not jump; a wrong match does. Once fixes have confirmed the estimate
   (as above), a fix that would move the vehicle further than the filter's covariance allows
@@ -221,8 +225,11 @@ class FixSupervisor:
         #: Whether the estimate is an unconfirmed re-acquisition that the cross-check's cue
         #: did not bear out (module docstring, "States").
         self._uncued = False
-        #: Whether a peak the cross-check judged, passed or vetoed, has agreed with the
-        #: estimate since the initial pose (no doubt then: module docstring, "Doubt").
+        #: Peaks the cross-check judged, passed or vetoed, that agreed with the unconfirmed
+        #: estimate since the initial pose (over the last ``window_m``), and whether
+        #: ``reacquire_fixes`` of them that agree with each other spread over
+        #: ``reacquire_min_distance_m`` (no doubt then: module docstring, "Doubt").
+        self._agreed_peaks: deque[_Evidence] = deque()
         self._peak_agreed = False
         #: Inflation factor applied to the last fused fix (nan before).
         self.last_inflation = math.nan
@@ -316,7 +323,13 @@ class FixSupervisor:
         if self.confirmed:
             return
         agrees = self.filter.within_gate(ev.fix, ev.cov, odom_pose)
-        self._peak_agreed = self._peak_agreed or agrees
+        if agrees and not self._peak_agreed:
+            self._agreed_peaks.append(ev)
+            self._trim(self._agreed_peaks)
+            cfg = self.config
+            self._peak_agreed = bool(self._cluster(
+                list(self._agreed_peaks), cfg.reacquire_fixes,
+                cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1), share=False))
         if agrees and self._uncued and self._state != 'lost' and self._cue_confirms(ev):
             self._uncued = False
             self.confirmed = True

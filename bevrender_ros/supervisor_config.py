@@ -79,9 +79,10 @@ class SupervisorConfig:
     # worlds 95, 99, 101 never were). 260 m reaches 104 m (validation world 158 re-acquired
     # at 35 s for both configs; 137-142 unchanged).
     doubt_after_m: float = setting(
-        60.0, 'Travel from the initial pose without a single fix (nor a peak the cross-check '
-        'judged) agreeing with it after which the search widens to doubt_search_m until one '
-        'agrees (m).', min_value=1.0,
+        60.0, 'Travel from the initial pose without a single fix agreeing with it (nor '
+        'reacquire_fixes peaks the cross-check judged that agree with it and with each other '
+        'over reacquire_min_distance_m) after which the search widens to doubt_search_m '
+        'until one agrees (m).', min_value=1.0,
         max_value=100_000.0)
     doubt_search_m: float = setting(
         260.0, 'Side of the search region while no fix has agreed with the initial pose (m).',

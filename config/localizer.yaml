@@ -177,7 +177,7 @@
       lost_after_m: 200.0
       # Side of the search region while lost (m).
       lost_search_m: 400.0
-      # Travel from the initial pose without a single fix (nor a peak the cross-check judged) agreeing with it after which the search widens to doubt_search_m until one agrees (m).
+      # Travel from the initial pose without a single fix agreeing with it (nor reacquire_fixes peaks the cross-check judged that agree with it and with each other over reacquire_min_distance_m) after which the search widens to doubt_search_m until one agrees (m).
       doubt_after_m: 60.0
       # Side of the search region while no fix has agreed with the initial pose (m).
       doubt_search_m: 260.0

@@ -365,15 +365,33 @@ def test_the_search_widens_while_no_fix_agrees_with_the_initial_pose(agree):
         sup.predict(at, 1.0 / 3.0)
         assert sup.corroborate(at, FIX_COV, at)
     assert sup.search_m is None and not sup.confirmed
-    # A right start whose peaks the cross-check vetoes is not in doubt (validation world 134,
-    # IPM started on the truth: the coarse widened search cost it 0.07 m).
-    vetoed = FixSupervisor(FilterConfig(), cfg)
-    vetoed.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
-    vetoed.predict(SE2(1.0, 0.0, 0.0), 1.0 / 3.0)
-    vetoed.note_check(SE2(1.0, 0.5, 0.0), FIX_COV, SE2(1.0, 0.0, 0.0), passed=False,
-                      check_m=20.0)
-    drive(vetoed, 70, lambda k, t: None, odom=SE2(1.0, 0.0, 0.0), truth=SE2(1.0, 0.0, 0.0))
-    assert vetoed.search_m is None and not vetoed.confirmed
+
+
+def test_only_judged_peaks_that_agree_over_a_span_keep_the_initial_pose_out_of_doubt():
+    """A right start whose peaks the cross-check vetoes is not in doubt (validation world 134,
+    IPM started on the truth: the coarse widened search cost it 0.07 m), once
+    ``reacquire_fixes`` judged peaks that agree with it and with each other span
+    ``reacquire_min_distance_m``. A few neighbouring frames that see one lookalike near a
+    wrong start do not keep the doubt away (world 170 started 80 m off, the network: six
+    vetoed peaks 50-59 m on, over 9 m, had kept the search narrow to the end)."""
+    cfg = SupervisorConfig()
+
+    def judged(frames: range) -> FixSupervisor:
+        sup = FixSupervisor(FilterConfig(), cfg)
+        sup.set_pose(SE2(), SE2(), np.diag([9.0, 9.0, 0.0025]))
+        odom = SE2()
+        for k in range(70):
+            odom = odom @ SE2(1.0, 0.0, 0.0)
+            sup.predict(odom, 1.0 / 3.0)
+            if k in frames:
+                sup.note_check(odom @ SE2(0.0, 0.5, 0.0), FIX_COV, odom, passed=False,
+                               check_m=20.0)
+            sup.no_fix()
+        assert not sup.confirmed
+        return sup
+
+    assert judged(range(0, 20)).search_m is None
+    assert judged(range(0, 8)).search_m == cfg.doubt_search_m  # 4 spaced 5 m apart need 16
 
 
 def test_disagreeing_fixes_lose_then_reacquire_the_truth():
