@@ -326,10 +326,8 @@ class FixSupervisor:
         if agrees and not self._peak_agreed:
             self._agreed_peaks.append(ev)
             self._trim(self._agreed_peaks)
-            cfg = self.config
-            self._peak_agreed = bool(self._cluster(
-                list(self._agreed_peaks), cfg.reacquire_fixes,
-                cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1), share=False))
+            self._peak_agreed = bool(self._reacquiring_cluster(list(self._agreed_peaks),
+                                                               share=False))
         if agrees and self._uncued and self._state != 'lost' and self._cue_confirms(ev):
             self._uncued = False
             self.confirmed = True
@@ -615,6 +613,14 @@ class FixSupervisor:
             return []
         return [cand[k] for k in members]
 
+    def _reacquiring_cluster(self, evidence: list[_Evidence], share: bool = True
+                             ) -> list[_Evidence]:
+        """:meth:`_cluster` of ``evidence`` as a re-acquisition asks for it: ``reacquire_fixes``
+        agreeing fixes spaced to span ``reacquire_min_distance_m``."""
+        cfg = self.config
+        return self._cluster(evidence, cfg.reacquire_fixes,
+                             cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1), share)
+
     def _within_vio_bound(self, evidence: list[_Evidence]) -> list[_Evidence]:
         """The fixes of ``evidence`` that the VIO bound allows (all of them while fixes have
         not confirmed the estimate since the initial pose, which may be wrong: a kidnapped
@@ -639,8 +645,7 @@ class FixSupervisor:
 
     def _try_reacquire(self) -> bool:
         cfg = self.config
-        cluster = self._cluster(self._within_vio_bound(list(self._window)), cfg.reacquire_fixes,
-                                cfg.reacquire_min_distance_m / (cfg.reacquire_fixes - 1))
+        cluster = self._reacquiring_cluster(self._within_vio_bound(list(self._window)))
         ind = cluster[:cfg.reacquire_fixes]  # the newest
         cued = bool(ind) and self._check_cue_near(ind[0])
         if not ind or not (cued or cluster[0].travel_m - cluster[-1].travel_m
